@@ -1,0 +1,69 @@
+"""`teleop`: one command-line entry point with a subcommand per job.
+
+    teleop router                 # embedded Zenoh router on tcp/127.0.0.1:7447
+    teleop robot                  # simulated Sawyer executor
+    teleop recognizer             # perception + S-ST-GCN + FSM
+    teleop operator --source synthetic
+    teleop demo                   # everything above on loopback, scripted operator
+
+Each service package contributes its own subcommands through a `register(subparsers)` function
+in its `cli.py`, so this module stays a frame and imports no heavy dependency before a
+subcommand is chosen.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import logging
+import sys
+
+from shared.logs import setup_logging
+from shared.settings import SettingsError
+
+# Modules whose `register(subparsers)` adds subcommands, in --help order.
+COMMAND_MODULES = (
+    "services.router",
+    "services.operator_side.cli",
+    "services.recognizer.cli",
+    "services.robot_side.cli",
+    "services.demo",
+)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="teleop",
+        description="Teleoperation by action recognition: operator camera -> S-ST-GCN -> FSM -> simulated Sawyer.",
+    )
+    parser.add_argument("-v", "--verbose", action="count", default=0, help="more logging (-vv for debug)")
+    parser.add_argument("-q", "--quiet", action="store_true", help="warnings and errors only")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    sub.required = True
+    for name in COMMAND_MODULES:
+        try:
+            module = importlib.import_module(name)
+        except ModuleNotFoundError as exc:
+            if exc.name and exc.name.startswith(name.rsplit(".", 1)[0]):
+                continue  # a service not built yet: its commands are simply absent
+            raise
+        module.register(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    level = logging.WARNING if args.quiet else (logging.DEBUG if args.verbose > 1 else logging.INFO)
+    setup_logging(level)
+    try:
+        return int(args.func(args) or 0)
+    except SettingsError as exc:
+        print(f"teleop {args.command}: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,1 @@
+"""The wire contract shared by every service: schemas, codec, key expressions, transport, settings."""

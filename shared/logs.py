@@ -1,0 +1,37 @@
+"""Logging set-up shared by every process, and a rate limiter for repeated warnings."""
+
+from __future__ import annotations
+
+import logging
+import os
+import sys
+import time
+
+
+def setup_logging(level: int = logging.INFO) -> None:
+    name = os.environ.get("TELEOP_LOG_NAME", "")
+    fmt = "%(asctime)s.%(msecs)03d %(levelname).1s " + (f"[{name}] " if name else "") + "%(name)s: %(message)s"
+    logging.basicConfig(level=level, format=fmt, datefmt="%H:%M:%S", stream=sys.stderr, force=True)
+    for noisy in ("zenoh", "matplotlib", "PIL", "ultralytics", "absl"):
+        logging.getLogger(noisy).setLevel(max(level, logging.WARNING))
+
+
+class RateLimitedLog:
+    """Logs at most once per `interval_s`, reporting how many calls were suppressed in between."""
+
+    def __init__(self, logger: logging.Logger, interval_s: float = 5.0) -> None:
+        self.logger = logger
+        self.interval_s = interval_s
+        self._last = -float("inf")
+        self._suppressed = 0
+
+    def warning(self, msg: str, *args: object) -> None:
+        now = time.monotonic()
+        if now - self._last < self.interval_s:
+            self._suppressed += 1
+            return
+        if self._suppressed:
+            msg = msg + f" (+{self._suppressed} similar suppressed)"
+        self._suppressed = 0
+        self._last = now
+        self.logger.warning(msg, *args)

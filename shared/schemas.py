@@ -1,0 +1,244 @@
+"""Every message on the wire, as a pydantic v2 model.
+
+Each model has a class-level `SCHEMA` ("teleop.<Name>/<version>") that the codec writes into
+the payload's `schema` field and checks on decode; bump the version when a change breaks old
+readers. Every message also carries the sender's `session` id. Arrays (node coordinates, joint
+vectors) are numpy arrays in Python and travel as raw little-endian buffers with dtype and shape
+(see `shared.codec`). Scalar floats reject NaN and infinity; node coordinates allow NaN, which
+means "not detected" (actions.md).
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Any, ClassVar, Literal
+
+import numpy as np
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, PlainSerializer
+
+NODE_NAMES: tuple[str, ...] = (
+    "left_shoulder",
+    "right_shoulder",
+    "right_elbow",
+    "right_wrist",
+    "right_pinky",
+    "right_index",
+    "right_thumb",
+    "object",
+)
+N_NODES = len(NODE_NAMES)
+ACTION_CLASSES: tuple[str, ...] = ("cut", "stab", "flip", "push")
+IDLE = "idle"
+ActionName = Literal["cut", "stab", "flip", "push"]
+CommandAction = Literal["cut", "stab", "flip", "push", "hold", "stop"]
+
+
+# --------------------------------------------------------------------------- arrays
+
+
+def encode_array(a: np.ndarray) -> dict[str, Any]:
+    a = np.ascontiguousarray(a)
+    le = a.astype(a.dtype.newbyteorder("<"), copy=False)
+    return {"dtype": le.dtype.str, "shape": list(le.shape), "data": le.tobytes()}
+
+
+def _array_validator(dtype: str, shape: tuple[int | None, ...] | None, allow_nan: bool):
+    want = np.dtype(dtype)
+
+    def validate(value: Any) -> np.ndarray:
+        if isinstance(value, dict):
+            try:
+                src = np.dtype(value["dtype"])
+                dims = tuple(int(d) for d in value["shape"])
+                buf = value["data"]
+            except (KeyError, TypeError) as exc:
+                raise ValueError(f"array needs dtype, shape and data ({exc})") from None
+            if not isinstance(buf, bytes | bytearray | memoryview):
+                raise ValueError("array data must be bytes")
+            if src.kind not in "fiub":
+                raise ValueError(f"array dtype {src} not allowed")
+            if int(np.prod(dims)) * src.itemsize != len(buf):
+                raise ValueError(f"array data is {len(buf)} bytes, shape {dims} of {src} needs {int(np.prod(dims)) * src.itemsize}")
+            arr = np.frombuffer(buf, dtype=src).reshape(dims)
+        elif isinstance(value, np.ndarray):
+            arr = value
+        elif isinstance(value, list | tuple):
+            arr = np.asarray(value, dtype=want)
+        else:
+            raise ValueError(f"expected an array, got {type(value).__name__}")
+        if arr.dtype.kind not in "fiub":
+            raise ValueError(f"array dtype {arr.dtype} not allowed")
+        arr = arr.astype(want, copy=False)
+        if shape is not None:
+            if arr.ndim != len(shape) or any(s is not None and s != d for s, d in zip(shape, arr.shape, strict=True)):
+                raise ValueError(f"array shape {arr.shape} does not match {shape}")
+        if want.kind == "f":
+            bad = np.isinf(arr) if allow_nan else ~np.isfinite(arr)
+            if bad.any():
+                raise ValueError("array holds " + ("infinity" if allow_nan else "NaN or infinity"))
+        return arr
+
+    return validate
+
+
+def Array(dtype: str, shape: tuple[int | None, ...] | None = None, allow_nan: bool = False) -> Any:
+    """An ndarray field of fixed dtype (and optionally shape) serialised as a raw buffer."""
+    return Annotated[
+        np.ndarray,
+        BeforeValidator(_array_validator(dtype, shape, allow_nan)),
+        PlainSerializer(encode_array, return_type=dict),
+    ]
+
+
+class Message(BaseModel):
+    """Base of every wire message."""
+
+    model_config = ConfigDict(
+        extra="forbid", arbitrary_types_allowed=True, allow_inf_nan=False, frozen=False, strict=False
+    )
+    SCHEMA: ClassVar[str] = ""
+    session: str = Field(description="sender's session id")
+
+
+class Frame(Message):
+    """One operator camera image."""
+
+    SCHEMA: ClassVar[str] = "teleop.Frame/1"
+    seq: int = Field(ge=0)
+    capture_time: float = Field(description="unix time the image was captured, s")
+    width: int = Field(gt=0, le=8192)
+    height: int = Field(gt=0, le=8192)
+    encoding: Literal["jpeg", "png", "bgr8"] = "jpeg"
+    data: bytes
+    truth: int | None = Field(None, description="ground-truth action index when the source knows it (-1 idle)")
+
+
+class Observation(Message):
+    """The 8 graph nodes of one frame (actions.md order), normalised image x,y; NaN = not detected."""
+
+    SCHEMA: ClassVar[str] = "teleop.Observation/1"
+    seq: int = Field(ge=0)
+    frame_time: float = Field(description="capture time of the frame it came from, unix s")
+    nodes: Array("<f4", (N_NODES, 2), allow_nan=True)  # type: ignore[valid-type]
+    confidence: Array("<f4", (N_NODES,), allow_nan=True) | None = None  # type: ignore[valid-type]
+    object_box: tuple[float, float, float, float] | None = Field(
+        None, description="detector box x1,y1,x2,y2 normalised"
+    )
+    source: Literal["perception", "replay", "synthetic"]
+    timings_ms: dict[str, float] = Field(default_factory=dict, description="time spent per stage, ms")
+    truth: int | None = Field(None, description="ground-truth action index when known (-1 idle)")
+    dropped_frames: int = Field(0, ge=0, description="frames skipped by latest-frame-wins so far")
+
+
+class Recognition(Message):
+    """The classifier's output for one frame, and the FSM's state after it."""
+
+    SCHEMA: ClassVar[str] = "teleop.Recognition/1"
+    seq: int = Field(ge=0)
+    frame_time: float
+    time: float = Field(description="unix time the recognition was made")
+    classes: list[str]
+    probabilities: Array("<f4", (None,)) | None = None  # type: ignore[valid-type]
+    label: str | None = Field(None, description="argmax class, 'idle', or None while the window fills")
+    confidence: float = Field(0.0, ge=0.0, le=1.0)
+    window_fill: float = Field(ge=0.0, le=1.0)
+    window_size: int = Field(gt=0)
+    fps: float = Field(20.0, gt=0)
+    fsm_state: str = Field("idle", description="idle | confirming | executing | hold")
+    fsm_action: str | None = None
+    fsm_count: int = 0
+    fsm_needed: int = 0
+    fsm_reason: str = ""
+    timings_ms: dict[str, float] = Field(default_factory=dict)
+    truth: int | None = None
+
+
+class ActionCommand(Message):
+    """The action the robot should be doing now; re-sent at a fixed rate (level-triggered)."""
+
+    SCHEMA: ClassVar[str] = "teleop.ActionCommand/1"
+    command_id: int = Field(ge=0, description="monotonic per recognizer run")
+    action: CommandAction
+    issued_time: float
+    ttl_s: float = Field(0.5, gt=0, le=60)
+    recognition_seq: int | None = None
+    reason: str = ""
+    origin: str = Field("recognizer", description="who issued it: recognizer | operator | client")
+    epoch: int = Field(0, ge=0, description="issuer's start time in ms; a new epoch resets id ordering")
+
+
+class RobotState(Message):
+    """The simulated arm's state, published at the control rate."""
+
+    SCHEMA: ClassVar[str] = "teleop.RobotState/1"
+    time: float
+    sim_time: float = 0.0
+    joint_names: list[str]
+    positions: Array("<f8", (None,))  # type: ignore[valid-type]
+    velocities: Array("<f8", (None,))  # type: ignore[valid-type]
+    efforts: Array("<f8", (None,)) | None = None  # type: ignore[valid-type]
+    endpoint_position: Array("<f8", (3,))  # type: ignore[valid-type]
+    endpoint_orientation: Array("<f8", (4,))  # type: ignore[valid-type]
+    executing: str | None = Field(None, description="action whose trajectory is running")
+    progress: float = Field(0.0, ge=0.0, le=1.0)
+    started_time: float | None = Field(None, description="unix time the current trajectory started")
+    last_command_id: int = -1
+    last_command_origin: str = ""
+    mode: Literal["idle", "executing", "hold", "stopped", "watchdog"] = "idle"
+    sponge_position: Array("<f8", (3,)) | None = None  # type: ignore[valid-type]
+    counters: dict[str, int] = Field(default_factory=dict)
+
+
+class CameraFrame(Message):
+    """The robot-side camera image, for the operator's visual feedback."""
+
+    SCHEMA: ClassVar[str] = "teleop.CameraFrame/1"
+    seq: int = Field(ge=0)
+    time: float
+    width: int = Field(gt=0, le=8192)
+    height: int = Field(gt=0, le=8192)
+    encoding: Literal["jpeg", "png"] = "jpeg"
+    data: bytes
+
+
+class Heartbeat(Message):
+    """Periodic status of a service: alive, and its counters."""
+
+    SCHEMA: ClassVar[str] = "teleop.Heartbeat/1"
+    service: str
+    pid: int
+    seq: int = Field(ge=0)
+    time: float
+    started_time: float
+    counters: dict[str, int] = Field(default_factory=dict)
+    status: str = "ok"
+
+
+class Request(Message):
+    """A request to a queryable (the robot's Intera-style API): a method name and its arguments."""
+
+    SCHEMA: ClassVar[str] = "teleop.Request/1"
+    method: str
+    args: dict[str, Any] = Field(default_factory=dict)
+
+
+class Reply(Message):
+    """The answer to a Request: `ok` with a result, or an error text."""
+
+    SCHEMA: ClassVar[str] = "teleop.Reply/1"
+    ok: bool
+    result: Any = None
+    error: str = ""
+
+
+ALL_MESSAGES: tuple[type[Message], ...] = (
+    Frame,
+    Observation,
+    Recognition,
+    ActionCommand,
+    RobotState,
+    CameraFrame,
+    Heartbeat,
+    Request,
+    Reply,
+)
+BY_SCHEMA: dict[str, type[Message]] = {m.SCHEMA: m for m in ALL_MESSAGES}

@@ -1,0 +1,209 @@
+"""Validated settings for every service, from defaults < TOML file < TELEOP_* env < CLI flags.
+
+Each service declares one pydantic-settings model (a subclass of `TeleopSettings`) and the
+CLI derives its flags from that model, so `--help` always lists every field with its default
+and the environment variable that overrides it. Nothing here knows about a particular service.
+
+    class RobotSettings(TeleopSettings):
+        model_config = SettingsConfigDict(env_prefix="TELEOP_ROBOT_")
+        toml_table: ClassVar[str] = "robot"
+        rate_hz: float = Field(50.0, gt=0, description="state publishing rate")
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import tomllib
+import types
+import typing
+from pathlib import Path
+from typing import Any, ClassVar, Literal, TypeVar
+
+from pydantic import Field, ValidationError
+from pydantic.fields import FieldInfo
+from pydantic_settings import (
+    BaseSettings,
+    InitSettingsSource,
+    PydanticBaseSettingsSource,
+    SettingsConfigDict,
+)
+
+S = TypeVar("S", bound="TeleopSettings")
+
+DEFAULT_ROUTER_ENDPOINT = "tcp/127.0.0.1:7447"
+
+
+class SettingsError(ValueError):
+    """A settings source (file, env, flag) held a value that does not validate."""
+
+
+class TeleopSettings(BaseSettings):
+    """Base for every service's settings: env prefix TELEOP_, unknown keys rejected."""
+
+    model_config = SettingsConfigDict(env_prefix="TELEOP_", extra="forbid", validate_default=True)
+    toml_table: ClassVar[str] = ""
+    _toml_data: ClassVar[dict[str, Any]] = {}
+
+    @classmethod
+    def settings_customise_sources(
+        cls,
+        settings_cls: type[BaseSettings],
+        init_settings: PydanticBaseSettingsSource,
+        env_settings: PydanticBaseSettingsSource,
+        dotenv_settings: PydanticBaseSettingsSource,
+        file_secret_settings: PydanticBaseSettingsSource,
+    ) -> tuple[PydanticBaseSettingsSource, ...]:
+        toml = InitSettingsSource(settings_cls, init_kwargs=dict(cls._toml_data))
+        return (init_settings, env_settings, toml)
+
+
+class NetworkSettings(TeleopSettings):
+    """How a process joins the Zenoh network; shared by every service."""
+
+    model_config = SettingsConfigDict(env_prefix="TELEOP_NET_")
+    toml_table: ClassVar[str] = "network"
+
+    session_id: str = Field(
+        "default",
+        pattern=r"^[a-z0-9_-]+$",
+        description="namespace of this operator-robot pair: keys are teleop/<session_id>/...",
+    )
+    mode: Literal["client", "peer"] = Field("client", description="zenoh mode of a service")
+    connect: list[str] = Field(
+        default_factory=lambda: [DEFAULT_ROUTER_ENDPOINT],
+        description="zenoh endpoints to connect to (comma-separated)",
+    )
+    listen: list[str] = Field(default_factory=list, description="zenoh endpoints to listen on")
+    multicast_scouting: bool = Field(False, description="enable UDP multicast scouting (leaves loopback)")
+    connect_retry_s: float = Field(0.5, gt=0, description="pause between attempts to reach the router")
+    heartbeat_hz: float = Field(2.0, gt=0, description="rate of the service's Heartbeat message")
+    impair: str = Field(
+        "",
+        description="synthetic network impairment, e.g. 'robot/command=latency:150ms,jitter:30ms,loss:0.05'"
+        " (see docs/protocol.md)",
+    )
+    impair_seed: int = Field(0, description="seed of the impairment's random draws")
+
+
+class RouterSettings(TeleopSettings):
+    """The embedded Zenoh router (a zenoh-python session in router mode)."""
+
+    model_config = SettingsConfigDict(env_prefix="TELEOP_ROUTER_")
+    toml_table: ClassVar[str] = "router"
+
+    listen: list[str] = Field(
+        default_factory=lambda: [DEFAULT_ROUTER_ENDPOINT], description="endpoints the router listens on"
+    )
+    multicast_scouting: bool = Field(False, description="enable UDP multicast scouting")
+
+
+# --------------------------------------------------------------------------- CLI derivation
+
+
+def _flag(name: str) -> str:
+    return "--" + name.replace("_", "-")
+
+
+def _is_list(annotation: Any) -> bool:
+    return typing.get_origin(annotation) in (list, tuple)
+
+
+def _is_bool(annotation: Any) -> bool:
+    if annotation is bool:
+        return True
+    origin = typing.get_origin(annotation)
+    if origin in (typing.Union, types.UnionType):
+        args = [a for a in typing.get_args(annotation) if a is not type(None)]
+        return args == [bool]
+    return False
+
+
+def _default_text(info: FieldInfo) -> str:
+    if info.default_factory is not None:
+        value = info.default_factory()  # type: ignore[call-arg]
+    else:
+        value = info.default
+    if isinstance(value, list):
+        return ",".join(map(str, value)) or "none"
+    if isinstance(value, Path):
+        return str(value)
+    if value is None or value == "":
+        return "none"
+    return str(value)
+
+
+def add_settings_arguments(parser: argparse.ArgumentParser, model: type[TeleopSettings], title: str) -> None:
+    """Add one flag per field of `model`; flags default to None so unset ones don't override env/TOML."""
+    group = parser.add_argument_group(title)
+    prefix = model.model_config.get("env_prefix", "TELEOP_")
+    for name, info in model.model_fields.items():
+        env = (prefix + name).upper()
+        helptext = f"{info.description or name} (default: {_default_text(info)}; env {env})"
+        helptext = helptext.replace("%", "%%")
+        dest = f"{model.__name__}.{name}"
+        if _is_bool(info.annotation):
+            group.add_argument(_flag(name), dest=dest, action=argparse.BooleanOptionalAction, default=None, help=helptext)
+        else:
+            metavar = "A,B" if _is_list(info.annotation) else name.upper()
+            group.add_argument(_flag(name), dest=dest, default=None, metavar=metavar, help=helptext)
+
+
+def add_config_argument(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--config",
+        type=Path,
+        default=None,
+        metavar="FILE.toml",
+        help="TOML file with [network], [router], [robot], [recognizer], [operator] tables",
+    )
+
+
+def _cli_overrides(model: type[TeleopSettings], args: argparse.Namespace) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for name, info in model.model_fields.items():
+        value = getattr(args, f"{model.__name__}.{name}", None)
+        if value is None:
+            continue
+        if _is_list(info.annotation) and isinstance(value, str):
+            value = [v.strip() for v in value.split(",") if v.strip()]
+        out[name] = value
+    return out
+
+
+def _read_toml(path: Path | None, table: str) -> dict[str, Any]:
+    if path is None or not table:
+        return {}
+    try:
+        data = tomllib.loads(Path(path).read_text())
+    except FileNotFoundError as exc:
+        raise SettingsError(f"config file {path} not found") from exc
+    except tomllib.TOMLDecodeError as exc:
+        raise SettingsError(f"config file {path}: {exc}") from exc
+    section = data.get(table, {})
+    if not isinstance(section, dict):
+        raise SettingsError(f"config file {path}: [{table}] must be a table")
+    return section
+
+
+def load_settings(model: type[S], args: argparse.Namespace | None = None, **overrides: Any) -> S:
+    """Build `model` from defaults, the TOML file named by --config, TELEOP_* env and CLI flags."""
+    config_path = getattr(args, "config", None) if args is not None else None
+    toml = _read_toml(config_path, model.toml_table)
+    cli = _cli_overrides(model, args) if args is not None else {}
+    cli.update(overrides)
+    model._toml_data = toml
+    try:
+        return model(**cli)
+    except ValidationError as exc:
+        problems = "; ".join(
+            f"{'.'.join(map(str, e['loc'])) or '?'}: {e['msg']} (got {e.get('input')!r})" for e in exc.errors()
+        )
+        raise SettingsError(f"invalid {model.__name__}: {problems}") from None
+    finally:
+        model._toml_data = {}
+
+
+def dump_settings(settings: TeleopSettings) -> str:
+    """One-line JSON of the effective settings, for the start-up log."""
+    return json.dumps(settings.model_dump(mode="json"), sort_keys=True)
