@@ -21,7 +21,16 @@ ROBOT_API = "robot/api"
 HEARTBEAT = "status/{service}"
 ALIVE = "alive/{service}"
 
-STREAMS: tuple[str, ...] = (FRAME, OBSERVATION, OPERATOR_CONTROL, RECOGNITION, COMMAND, STATE, CAMERA, ROBOT_API)
+STREAMS: tuple[str, ...] = (
+    FRAME,
+    OBSERVATION,
+    OPERATOR_CONTROL,
+    RECOGNITION,
+    COMMAND,
+    STATE,
+    CAMERA,
+    ROBOT_API,
+)
 SERVICES: tuple[str, ...] = ("router", "operator", "recognizer", "robot")
 
 _CHUNK = re.compile(r"^[a-z0-9_-]+$")
@@ -54,4 +63,4 @@ def alive_pattern(session: str) -> str:
 def stream_of(session: str, key_expr: str) -> str:
     """Inverse of `key`: the stream part of a full key."""
     prefix = f"{ROOT}/{session}/"
-    return key_expr[len(prefix):] if key_expr.startswith(prefix) else key_expr
+    return key_expr[len(prefix) :] if key_expr.startswith(prefix) else key_expr

@@ -10,7 +10,9 @@ import time
 
 def setup_logging(level: int = logging.INFO) -> None:
     name = os.environ.get("TELEOP_LOG_NAME", "")
-    fmt = "%(asctime)s.%(msecs)03d %(levelname).1s " + (f"[{name}] " if name else "") + "%(name)s: %(message)s"
+    fmt = (
+        "%(asctime)s.%(msecs)03d %(levelname).1s " + (f"[{name}] " if name else "") + "%(name)s: %(message)s"
+    )
     logging.basicConfig(level=level, format=fmt, datefmt="%H:%M:%S", stream=sys.stderr, force=True)
     for noisy in ("zenoh", "matplotlib", "PIL", "ultralytics", "absl"):
         logging.getLogger(noisy).setLevel(max(level, logging.WARNING))

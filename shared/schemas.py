@@ -57,7 +57,9 @@ def _array_validator(dtype: str, shape: tuple[int | None, ...] | None, allow_nan
             if src.kind not in "fiub":
                 raise ValueError(f"array dtype {src} not allowed")
             if int(np.prod(dims)) * src.itemsize != len(buf):
-                raise ValueError(f"array data is {len(buf)} bytes, shape {dims} of {src} needs {int(np.prod(dims)) * src.itemsize}")
+                raise ValueError(
+                    f"array data is {len(buf)} bytes, shape {dims} of {src} needs {int(np.prod(dims)) * src.itemsize}"
+                )
             arr = np.frombuffer(buf, dtype=src).reshape(dims)
         elif isinstance(value, np.ndarray):
             arr = value
@@ -69,7 +71,9 @@ def _array_validator(dtype: str, shape: tuple[int | None, ...] | None, allow_nan
             raise ValueError(f"array dtype {arr.dtype} not allowed")
         arr = arr.astype(want, copy=False)
         if shape is not None:
-            if arr.ndim != len(shape) or any(s is not None and s != d for s, d in zip(shape, arr.shape, strict=True)):
+            if arr.ndim != len(shape) or any(
+                s is not None and s != d for s, d in zip(shape, arr.shape, strict=True)
+            ):
                 raise ValueError(f"array shape {arr.shape} does not match {shape}")
         if want.kind == "f":
             bad = np.isinf(arr) if allow_nan else ~np.isfinite(arr)
@@ -109,7 +113,9 @@ class Frame(Message):
     height: int = Field(gt=0, le=8192)
     encoding: Literal["jpeg", "png", "bgr8"] = "jpeg"
     data: bytes
-    truth: int | None = Field(None, description="ground-truth action index when the source knows it (-1 idle)")
+    truth: int | None = Field(
+        None, description="ground-truth action index when the source knows it (-1 idle)"
+    )
 
 
 class Observation(Message):

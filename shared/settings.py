@@ -143,7 +143,9 @@ def add_settings_arguments(parser: argparse.ArgumentParser, model: type[TeleopSe
         helptext = helptext.replace("%", "%%")
         dest = f"{model.__name__}.{name}"
         if _is_bool(info.annotation):
-            group.add_argument(_flag(name), dest=dest, action=argparse.BooleanOptionalAction, default=None, help=helptext)
+            group.add_argument(
+                _flag(name), dest=dest, action=argparse.BooleanOptionalAction, default=None, help=helptext
+            )
         else:
             metavar = "A,B" if _is_list(info.annotation) else name.upper()
             group.add_argument(_flag(name), dest=dest, default=None, metavar=metavar, help=helptext)
@@ -197,7 +199,8 @@ def load_settings(model: type[S], args: argparse.Namespace | None = None, **over
         return model(**cli)
     except ValidationError as exc:
         problems = "; ".join(
-            f"{'.'.join(map(str, e['loc'])) or '?'}: {e['msg']} (got {e.get('input')!r})" for e in exc.errors()
+            f"{'.'.join(map(str, e['loc'])) or '?'}: {e['msg']} (got {e.get('input')!r})"
+            for e in exc.errors()
         )
         raise SettingsError(f"invalid {model.__name__}: {problems}") from None
     finally:

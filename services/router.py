@@ -1,0 +1,68 @@
+"""`teleop router`: an embedded Zenoh router (a zenoh-python session in router mode).
+
+    teleop router                                  # listens on tcp/127.0.0.1:7447
+    teleop router --listen tcp/0.0.0.0:7447        # reachable from other machines
+    python -m services.router
+
+Since zenoh 1.9 a router no longer relays between peers, so every service runs in client mode
+and connects here. In deployment the official `eclipse/zenoh` image plays this role.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import sys
+import threading
+
+from shared.settings import RouterSettings, add_config_argument, add_settings_arguments, load_settings
+
+log = logging.getLogger("teleop.router")
+
+
+def run_router(settings: RouterSettings, stop: threading.Event | None = None) -> int:
+    import zenoh
+
+    from shared.transport import zenoh_config
+
+    stop = stop or threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    cfg = zenoh_config("router", listen=settings.listen, multicast=settings.multicast_scouting)
+    try:
+        session = zenoh.open(cfg)
+    except zenoh.ZError as exc:
+        log.error("router could not listen on %s: %s", ",".join(settings.listen), exc)
+        return 1
+    try:
+        log.info("zenoh router %s listening on %s", session.info.zid(), ",".join(settings.listen))
+        print(f"router ready on {','.join(settings.listen)}", flush=True)
+        while not stop.wait(0.2):
+            pass
+    finally:
+        session.close()
+        log.info("router stopped")
+    return 0
+
+
+def _cmd(args: argparse.Namespace) -> int:
+    return run_router(load_settings(RouterSettings, args))
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "router",
+        help="run the embedded zenoh router",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    add_config_argument(p)
+    add_settings_arguments(p, RouterSettings, "router settings")
+    p.set_defaults(func=_cmd)
+
+
+if __name__ == "__main__":
+    from services.cli import main
+
+    sys.exit(main(["router", *sys.argv[1:]]))

@@ -1,0 +1,136 @@
+"""The lifecycle every service process shares: start, join the network, announce itself,
+heartbeat, and shut down cleanly on SIGINT/SIGTERM within 2 s.
+
+    async def body(ctx: ServiceContext) -> None:
+        pub = ctx.transport.publisher(keys.STATE)
+        while not ctx.stop.is_set():
+            ...
+            await ctx.sleep(0.02)
+
+    sys.exit(run_service("robot", net_settings, body))
+
+The body gets an open `Transport` (liveliness token declared, peers watched), an asyncio stop
+event, and a `counters` dict whose values go out in every Heartbeat. When the body returns or
+raises, or a signal arrives, the transport is closed and the process exits.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import os
+import signal
+import threading
+import time
+from collections.abc import Awaitable, Callable
+from dataclasses import dataclass, field
+
+from shared import keys
+from shared.schemas import Heartbeat
+from shared.settings import NetworkSettings
+from shared.transport import Transport, open_transport
+
+log = logging.getLogger(__name__)
+
+SHUTDOWN_GRACE_S = 1.5
+
+
+@dataclass
+class ServiceContext:
+    name: str
+    transport: Transport
+    stop: asyncio.Event
+    counters: dict[str, int] = field(default_factory=dict)
+    status: str = "ok"
+    started_time: float = field(default_factory=time.time)
+
+    async def sleep(self, seconds: float) -> bool:
+        """Sleep, waking early on stop; returns True when the service should stop."""
+        with contextlib.suppress(TimeoutError):
+            await asyncio.wait_for(self.stop.wait(), seconds)
+        return self.stop.is_set()
+
+
+Body = Callable[[ServiceContext], Awaitable[None]]
+
+
+async def _heartbeat(ctx: ServiceContext, hz: float) -> None:
+    pub = ctx.transport.publisher(keys.HEARTBEAT.format(service=ctx.name))
+    seq = 0
+    while not ctx.stop.is_set():
+        counters = {**ctx.transport.counters(), **ctx.counters}
+        pub.put(
+            Heartbeat(
+                session=ctx.transport.session_id,
+                service=ctx.name,
+                pid=os.getpid(),
+                seq=seq,
+                time=time.time(),
+                started_time=ctx.started_time,
+                counters=counters,
+                status=ctx.status,
+            )
+        )
+        seq += 1
+        if await ctx.sleep(1.0 / hz):
+            break
+
+
+async def serve(name: str, net: NetworkSettings, body: Body) -> int:
+    loop = asyncio.get_running_loop()
+    stop = asyncio.Event()
+    thread_stop = threading.Event()  # wakes the connect-retry loop, which runs off the event loop
+
+    def request_stop(signame: str) -> None:
+        if not stop.is_set():
+            log.info("%s received: stopping %s", signame, name)
+        stop.set()
+        thread_stop.set()
+
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        with contextlib.suppress(NotImplementedError, RuntimeError):
+            loop.add_signal_handler(sig, request_stop, sig.name)
+
+    log.info(
+        "%s starting (pid %d, session %s, %s -> %s)",
+        name,
+        os.getpid(),
+        net.session_id,
+        net.mode,
+        ",".join(net.connect) or "-",
+    )
+    try:
+        async with open_transport(net, service=name, stop=thread_stop) as transport:
+            transport.watch_peers()
+            ctx = ServiceContext(name=name, transport=transport, stop=stop)
+            log.info("%s joined the network; liveliness %s", name, keys.alive_key(net.session_id, name))
+            tasks = [
+                asyncio.create_task(body(ctx), name=f"{name}-body"),
+                asyncio.create_task(_heartbeat(ctx, net.heartbeat_hz), name=f"{name}-heartbeat"),
+            ]
+            stopper = asyncio.create_task(stop.wait())
+            done, _ = await asyncio.wait([tasks[0], stopper], return_when=asyncio.FIRST_COMPLETED)
+            stop.set()
+            rc = 0
+            if tasks[0] in done and tasks[0].exception() is not None:
+                log.error("%s failed", name, exc_info=tasks[0].exception())
+                rc = 1
+            # Give the body a moment to finish its own clean-up, then cancel what is left.
+            pending = [t for t in tasks if not t.done()]
+            if pending:
+                _, still = await asyncio.wait(pending, timeout=SHUTDOWN_GRACE_S)
+                for t in still:
+                    t.cancel()
+                await asyncio.gather(*still, return_exceptions=True)
+            stopper.cancel()
+    except asyncio.CancelledError:
+        log.info("%s stopped before joining the network", name)
+        return 0
+    log.info("%s stopped", name)
+    return rc
+
+
+def run_service(name: str, net: NetworkSettings, body: Body) -> int:
+    """Run a service to completion in a fresh event loop; returns the exit code."""
+    return asyncio.run(serve(name, net, body))

@@ -1,0 +1,162 @@
+"""Reader and writer of the keypoint-session `.npz` file (actions.md, "Keypoint-session file").
+
+One file holds one operator session: the 8 graph nodes per frame (NaN where not detected),
+a per-frame label (index into `classes`, -1 where no action is labelled), the class names and
+the frame rate; optionally per-node confidence and a JSON `meta` string. The synthetic operator,
+perception's recorder, replay, training and evaluation all go through these two functions, so a
+malformed file fails in one place, with an error naming the file and the offending key.
+
+    data = load_session("runs/data/train/cut_0001.npz")
+    save_session("copy.npz", data)
+"""
+
+from __future__ import annotations
+
+import json
+import zipfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from shared.schemas import ACTION_CLASSES, N_NODES
+
+REQUIRED_KEYS = ("nodes", "labels", "classes", "fps")
+
+
+class SessionFileError(ValueError):
+    """A keypoint-session file is missing, unreadable, or holds a key of the wrong type or shape."""
+
+    def __init__(self, path: str | Path, key: str | None, problem: str) -> None:
+        self.path = str(path)
+        self.key = key
+        where = f"{self.path}" + (f", key '{key}'" if key else "")
+        super().__init__(f"{where}: {problem}")
+
+
+@dataclass
+class SessionData:
+    """One session in memory; shapes as in actions.md."""
+
+    nodes: np.ndarray  # float32 [T, 8, 2], NaN = not detected
+    labels: np.ndarray  # int16 [T], -1 = no action
+    classes: list[str] = field(default_factory=lambda: list(ACTION_CLASSES))
+    fps: float = 20.0
+    confidence: np.ndarray | None = None  # float32 [T, 8]
+    meta: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        self.nodes = np.asarray(self.nodes, dtype=np.float32)
+        self.labels = np.asarray(self.labels, dtype=np.int16)
+        if self.confidence is not None:
+            self.confidence = np.asarray(self.confidence, dtype=np.float32)
+        _check_arrays("<memory>", self.nodes, self.labels, self.classes, self.fps, self.confidence)
+
+    @property
+    def n_frames(self) -> int:
+        return int(self.nodes.shape[0])
+
+    @property
+    def duration_s(self) -> float:
+        return self.n_frames / self.fps
+
+
+def _check_arrays(
+    path: str | Path,
+    nodes: np.ndarray,
+    labels: np.ndarray,
+    classes: list[str],
+    fps: float,
+    confidence: np.ndarray | None,
+) -> None:
+    if nodes.ndim != 3 or nodes.shape[1:] != (N_NODES, 2):
+        raise SessionFileError(path, "nodes", f"shape {nodes.shape}, expected [T, {N_NODES}, 2]")
+    if np.isinf(nodes).any():
+        raise SessionFileError(path, "nodes", "holds infinity (use NaN for 'not detected')")
+    t = nodes.shape[0]
+    if labels.shape != (t,):
+        raise SessionFileError(
+            path, "labels", f"shape {labels.shape}, expected [{t}] (one per frame of nodes)"
+        )
+    if len(classes) == 0 or not all(isinstance(c, str) and c for c in classes):
+        raise SessionFileError(path, "classes", f"must be non-empty class names, got {classes!r}")
+    if labels.size and (labels.min() < -1 or labels.max() >= len(classes)):
+        raise SessionFileError(
+            path, "labels", f"values in [{labels.min()}, {labels.max()}], allowed -1..{len(classes) - 1}"
+        )
+    if not np.isfinite(fps) or fps <= 0:
+        raise SessionFileError(path, "fps", f"must be a positive number, got {fps!r}")
+    if confidence is not None and confidence.shape != (t, N_NODES):
+        raise SessionFileError(path, "confidence", f"shape {confidence.shape}, expected [{t}, {N_NODES}]")
+
+
+def load_session(path: str | Path) -> SessionData:
+    """Read and validate one `.npz` session; raises SessionFileError naming the file and key."""
+    path = Path(path)
+    if not path.is_file():
+        raise SessionFileError(path, None, "file not found")
+    try:
+        npz = np.load(path, allow_pickle=False)
+    except (OSError, ValueError, zipfile.BadZipFile) as exc:
+        raise SessionFileError(path, None, f"not a readable .npz file ({exc})") from None
+    with npz:
+        for key in REQUIRED_KEYS:
+            if key not in npz.files:
+                raise SessionFileError(path, key, f"required key missing (file has {sorted(npz.files)})")
+        try:
+            raw = {k: npz[k] for k in npz.files}
+        except ValueError as exc:  # e.g. an object array that would need pickle
+            raise SessionFileError(path, None, f"unreadable array ({exc})") from None
+    nodes = raw["nodes"]
+    if nodes.dtype.kind != "f":
+        raise SessionFileError(path, "nodes", f"dtype {nodes.dtype}, expected float32")
+    labels = raw["labels"]
+    if labels.dtype.kind not in "iu":
+        raise SessionFileError(path, "labels", f"dtype {labels.dtype}, expected int16")
+    classes_arr = raw["classes"]
+    if classes_arr.dtype.kind not in "US" or classes_arr.ndim != 1:
+        raise SessionFileError(
+            path, "classes", f"expected a 1-D string array, got {classes_arr.dtype} {classes_arr.shape}"
+        )
+    classes = [str(c) for c in classes_arr.tolist()]
+    fps_arr = raw["fps"]
+    if fps_arr.shape not in ((), (1,)) or fps_arr.dtype.kind not in "fiu":
+        raise SessionFileError(path, "fps", f"expected a numeric scalar, got {fps_arr.dtype} {fps_arr.shape}")
+    fps = float(fps_arr.reshape(()))
+    confidence = raw.get("confidence")
+    if confidence is not None and confidence.dtype.kind != "f":
+        raise SessionFileError(path, "confidence", f"dtype {confidence.dtype}, expected float32")
+    meta: dict[str, Any] = {}
+    if "meta" in raw:
+        try:
+            meta = json.loads(str(raw["meta"].reshape(())))
+        except (json.JSONDecodeError, ValueError) as exc:
+            raise SessionFileError(path, "meta", f"not a JSON string ({exc})") from None
+        if not isinstance(meta, dict):
+            raise SessionFileError(path, "meta", "JSON must be an object")
+    nodes = nodes.astype(np.float32, copy=False)
+    labels = labels.astype(np.int16, copy=False)
+    if confidence is not None:
+        confidence = confidence.astype(np.float32, copy=False)
+    _check_arrays(path, nodes, labels, classes, fps, confidence)
+    return SessionData(nodes=nodes, labels=labels, classes=classes, fps=fps, confidence=confidence, meta=meta)
+
+
+def save_session(path: str | Path, data: SessionData) -> Path:
+    """Write `data` as a compressed `.npz`; returns the path written."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    arrays: dict[str, np.ndarray] = {
+        "nodes": data.nodes.astype(np.float32),
+        "labels": data.labels.astype(np.int16),
+        "classes": np.asarray(data.classes, dtype=str),
+        "fps": np.float64(data.fps),
+    }
+    if data.confidence is not None:
+        arrays["confidence"] = data.confidence.astype(np.float32)
+    if data.meta:
+        arrays["meta"] = np.asarray(json.dumps(data.meta, sort_keys=True))
+    with path.open("wb") as fh:
+        np.savez_compressed(fh, **arrays)
+    return path

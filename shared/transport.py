@@ -1,0 +1,436 @@
+"""A small asyncio layer over zenoh-python (which has no asyncio API).
+
+    async with open_transport(NetworkSettings(), service="robot") as t:
+        state_pub = t.publisher(keys.STATE)
+        state_pub.put(RobotState(...))
+        async for cmd in t.subscribe(keys.COMMAND, ActionCommand, policy="fifo"):
+            ...
+
+Zenoh calls our callbacks on its own threads; they only copy the payload, decode and validate
+it (microseconds), and hand the message to the event loop with `call_soon_threadsafe`. Each
+subscription has a bounded queue and an explicit overflow policy: `latest` keeps the newest
+`maxsize` messages and counts what it drops (frames, observations, state, camera); `fifo` keeps
+everything up to a large bound and logs every overflow loudly (commands). A payload that fails
+to decode is counted, logged (rate-limited) and dropped; the subscriber keeps running.
+
+Sessions are always closed (`async with`), since a zenoh session left open with a callback
+subscriber hangs the interpreter at exit. Clients retry reaching the router with a log line
+until it is up, and zenoh reconnects them by itself when the router restarts.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import collections
+import contextlib
+import json
+import logging
+import threading
+import time
+from collections.abc import AsyncIterator, Awaitable, Callable
+from typing import Generic, Literal, TypeVar
+
+import zenoh
+
+from shared import keys
+from shared.codec import CodecError, decode, encode
+from shared.impairment import ImpairedSender, parse_spec, rule_for
+from shared.logs import RateLimitedLog
+from shared.schemas import Message, Reply, Request
+from shared.settings import NetworkSettings
+
+log = logging.getLogger(__name__)
+
+M = TypeVar("M", bound=Message)
+Policy = Literal["latest", "fifo"]
+MSGPACK = zenoh.Encoding("application/msgpack")
+RECONNECT = {"period_init_ms": 200, "period_max_ms": 1000, "period_increase_factor": 1.5}
+
+
+class TransportError(RuntimeError):
+    """A request that got no usable answer, or a transport used after close."""
+
+
+def zenoh_config(
+    mode: str,
+    connect: list[str] = (),  # type: ignore[assignment]
+    listen: list[str] = (),  # type: ignore[assignment]
+    multicast: bool = False,
+) -> zenoh.Config:
+    cfg = zenoh.Config()
+    cfg.insert_json5("mode", json.dumps(mode))
+    cfg.insert_json5("scouting/multicast/enabled", json.dumps(multicast))
+    cfg.insert_json5("scouting/gossip/enabled", json.dumps(mode == "peer"))
+    cfg.insert_json5("listen/endpoints", json.dumps(list(listen)))
+    cfg.insert_json5("connect/endpoints", json.dumps(list(connect)))
+    # Reconnect quickly after a router restart (defaults start at 1 s and back off to 4 s).
+    cfg.insert_json5("connect/retry", json.dumps(RECONNECT))
+    return cfg
+
+
+def open_session(settings: NetworkSettings, stop: threading.Event | None = None) -> zenoh.Session | None:
+    """Open a session, retrying while the router is unreachable; None if `stop` is set first."""
+    cfg_args = dict(
+        mode=settings.mode,
+        connect=settings.connect,
+        listen=settings.listen,
+        multicast=settings.multicast_scouting,
+    )
+    attempt = 0
+    while True:
+        try:
+            session = zenoh.open(zenoh_config(**cfg_args))
+            if attempt:
+                log.info("reached zenoh router at %s after %d retries", ",".join(settings.connect), attempt)
+            return session
+        except zenoh.ZError as exc:
+            if attempt == 0 or attempt % 20 == 0:
+                log.warning(
+                    "zenoh router at %s not reachable (%s); retrying every %.1f s",
+                    ",".join(settings.connect),
+                    str(exc).splitlines()[0][:120],
+                    settings.connect_retry_s,
+                )
+            attempt += 1
+            if stop is not None:
+                if stop.wait(settings.connect_retry_s):
+                    return None
+            else:
+                time.sleep(settings.connect_retry_s)
+
+
+class Publisher(Generic[M]):
+    """Typed publisher on one stream; applies that stream's impairment, if any."""
+
+    def __init__(self, transport: Transport, stream: str, reliable_block: bool, express: bool) -> None:
+        self.stream = stream
+        self.key = transport.key(stream)
+        congestion = zenoh.CongestionControl.BLOCK if reliable_block else zenoh.CongestionControl.DROP
+        priority = zenoh.Priority.INTERACTIVE_HIGH if reliable_block else zenoh.Priority.DATA
+        self._pub = transport.session.declare_publisher(
+            self.key, encoding=MSGPACK, congestion_control=congestion, priority=priority, express=express
+        )
+        self.published = 0
+        imp = rule_for(transport.impair_rules, stream)
+        self.impaired: ImpairedSender | None = None
+        if imp is not None:
+            seed = hash((transport.settings.impair_seed, stream)) & 0xFFFFFFFF
+            self.impaired = ImpairedSender(self._raw_put, imp, seed)
+            log.info("impairment on %s: %s", stream, imp)
+
+    def _raw_put(self, payload: bytes) -> None:
+        self._pub.put(payload)
+
+    def put(self, msg: M) -> None:
+        payload = encode(msg)
+        self.published += 1
+        if self.impaired is not None:
+            self.impaired(payload)
+        else:
+            self._pub.put(payload)
+
+    def undeclare(self) -> None:
+        with contextlib.suppress(zenoh.ZError):
+            self._pub.undeclare()
+
+
+class Subscription(Generic[M], AsyncIterator[M]):
+    """Messages of one type from one stream, delivered into asyncio with an overflow policy."""
+
+    def __init__(
+        self,
+        transport: Transport,
+        stream: str,
+        msg_type: type[M] | None,
+        policy: Policy,
+        maxsize: int,
+        any_session: bool = False,
+    ) -> None:
+        self.stream = stream
+        self.msg_type = msg_type
+        self.policy = policy
+        self.maxsize = maxsize
+        self.received = 0
+        self.dropped = 0
+        self.bad = 0
+        self.last_error = ""
+        self._loop = transport.loop
+        self._buf: collections.deque[M] = collections.deque()
+        self._waiter: asyncio.Future[None] | None = None
+        self._closed = False
+        self._badlog = RateLimitedLog(log, 5.0)
+        key = transport.key(stream) if not any_session else f"{keys.ROOT}/*/{stream}"
+        self.key = key
+        self._sub = transport.session.declare_subscriber(
+            key, zenoh.handlers.Callback(self._on_sample, indirect=False)
+        )
+
+    # zenoh thread -------------------------------------------------------------------------
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        if sample.kind != zenoh.SampleKind.PUT:
+            return
+        try:
+            msg = decode(sample.payload.to_bytes(), self.msg_type)
+        except CodecError as exc:
+            self.bad += 1
+            self.last_error = str(exc)
+            self._badlog.warning("dropped bad payload on %s (%d so far): %s", self.key, self.bad, exc)
+            return
+        try:
+            self._loop.call_soon_threadsafe(self._push, msg)
+        except RuntimeError:
+            pass  # loop closed during shutdown
+
+    # event-loop thread --------------------------------------------------------------------
+    def _push(self, msg: M) -> None:
+        if self._closed:
+            return
+        self.received += 1
+        if len(self._buf) >= self.maxsize:
+            self._buf.popleft()
+            self.dropped += 1
+            if self.policy == "fifo":
+                log.error("queue of %s overflowed (%d): dropped the oldest message", self.key, self.maxsize)
+        self._buf.append(msg)
+        if self._waiter is not None and not self._waiter.done():
+            self._waiter.set_result(None)
+
+    def get_nowait(self) -> M | None:
+        return self._buf.popleft() if self._buf else None
+
+    def drain(self) -> list[M]:
+        items = list(self._buf)
+        self._buf.clear()
+        return items
+
+    async def get(self, timeout: float | None = None) -> M:
+        """Next message; raises TimeoutError after `timeout`, StopAsyncIteration once closed."""
+        while not self._buf:
+            if self._closed:
+                raise StopAsyncIteration
+            self._waiter = self._loop.create_future()
+            try:
+                if timeout is None:
+                    await self._waiter
+                else:
+                    await asyncio.wait_for(self._waiter, timeout)
+            finally:
+                self._waiter = None
+        return self._buf.popleft()
+
+    def __aiter__(self) -> Subscription[M]:
+        return self
+
+    async def __anext__(self) -> M:
+        return await self.get()
+
+    def stats(self) -> dict[str, int]:
+        return {"received": self.received, "dropped": self.dropped, "bad": self.bad}
+
+    def close(self) -> None:
+        self._closed = True
+        with contextlib.suppress(zenoh.ZError):
+            self._sub.undeclare()
+        if self._waiter is not None and not self._waiter.done():
+            self._waiter.set_result(None)
+
+
+RequestHandler = Callable[[Request], Reply | Awaitable[Reply]]
+
+
+class Transport:
+    """One zenoh session, namespaced by the network settings' session id."""
+
+    def __init__(
+        self, session: zenoh.Session, settings: NetworkSettings, service: str, loop: asyncio.AbstractEventLoop
+    ) -> None:
+        self.session = session
+        self.settings = settings
+        self.service = service
+        self.session_id = settings.session_id
+        self.loop = loop
+        self.impair_rules = parse_spec(settings.impair) if settings.impair else []
+        self._subs: list[Subscription] = []
+        self._pubs: list[Publisher] = []
+        self._others: list[object] = []
+        self._token: zenoh.LivelinessToken | None = None
+        self.peers: set[str] = set()
+        self._peer_listeners: list[Callable[[str, bool], None]] = []
+        self.bad_requests = 0
+        self._closed = False
+
+    def key(self, stream: str) -> str:
+        return keys.key(self.session_id, stream)
+
+    # publish / subscribe --------------------------------------------------------------------
+    def publisher(self, stream: str, *, reliable: bool = False, express: bool = True) -> Publisher:
+        """`reliable=True`: block rather than drop under congestion (commands); else drop (media)."""
+        pub: Publisher = Publisher(self, stream, reliable, express)
+        self._pubs.append(pub)
+        return pub
+
+    def subscribe(
+        self,
+        stream: str,
+        msg_type: type[M] | None = None,
+        *,
+        policy: Policy = "latest",
+        maxsize: int | None = None,
+        any_session: bool = False,
+    ) -> Subscription[M]:
+        size = maxsize if maxsize is not None else (1 if policy == "latest" else 4096)
+        sub: Subscription[M] = Subscription(self, stream, msg_type, policy, size, any_session)
+        self._subs.append(sub)
+        return sub
+
+    # request / reply ------------------------------------------------------------------------
+    def queryable(self, stream: str, handler: RequestHandler) -> None:
+        """Answer `Request`s on `stream`; the handler runs on the event loop (sync or async)."""
+        key = self.key(stream)
+
+        def on_query(query: zenoh.Query) -> None:
+            payload = query.payload.to_bytes() if query.payload is not None else b""
+            try:
+                req = decode(payload, Request)
+            except CodecError as exc:
+                self.bad_requests += 1
+                reply = Reply(session=self.session_id, ok=False, error=f"bad request: {exc}")
+                query.reply(key, encode(reply), encoding=MSGPACK)
+                query.drop()
+                return
+            try:
+                asyncio.run_coroutine_threadsafe(self._answer(query, key, req, handler), self.loop)
+            except RuntimeError:
+                query.drop()
+
+        self._others.append(self.session.declare_queryable(key, on_query))
+
+    async def _answer(self, query: zenoh.Query, key: str, req: Request, handler: RequestHandler) -> None:
+        try:
+            result = handler(req)
+            if asyncio.iscoroutine(result) or isinstance(result, asyncio.Future):
+                result = await result
+            reply = result
+        except Exception as exc:  # a handler bug must reach the caller, not kill the service
+            log.exception("request %s failed", req.method)
+            reply = Reply(session=self.session_id, ok=False, error=f"{type(exc).__name__}: {exc}")
+        try:
+            query.reply(key, encode(reply), encoding=MSGPACK)
+        except Exception as exc:
+            log.warning("could not answer %s: %s", req.method, exc)
+        finally:
+            query.drop()
+
+    async def request(self, stream: str, req: Request, timeout: float = 5.0) -> Reply:
+        """Send a Request to the queryable on `stream` and wait for its Reply."""
+        key = self.key(stream)
+        payload = encode(req)
+
+        def call() -> list[zenoh.Reply]:
+            return list(self.session.get(key, payload=payload, encoding=MSGPACK, timeout=timeout))
+
+        replies = await asyncio.to_thread(call)
+        if not replies:
+            raise TransportError(f"no queryable answers on {key}")
+        first = replies[0]
+        if first.ok is None:
+            err = first.err.payload.to_bytes().decode(errors="replace") if first.err else "?"
+            raise TransportError(f"request {req.method} on {key} failed: {err}")
+        try:
+            return decode(first.ok.payload.to_bytes(), Reply)
+        except CodecError as exc:
+            raise TransportError(f"bad reply on {key}: {exc}") from None
+
+    # liveliness ------------------------------------------------------------------------------
+    def declare_alive(self) -> None:
+        self._token = self.session.liveliness().declare_token(keys.alive_key(self.session_id, self.service))
+
+    def watch_peers(self, listener: Callable[[str, bool], None] | None = None) -> None:
+        """Track which services are alive; `listener(service, alive)` runs on the event loop."""
+        if listener is not None:
+            self._peer_listeners.append(listener)
+        if any(isinstance(o, _PeerWatch) for o in self._others):
+            return
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            service = str(sample.key_expr).rsplit("/", 1)[-1]
+            alive = sample.kind == zenoh.SampleKind.PUT
+            with contextlib.suppress(RuntimeError):
+                self.loop.call_soon_threadsafe(self._peer_changed, service, alive)
+
+        sub = self.session.liveliness().declare_subscriber(
+            keys.alive_pattern(self.session_id),
+            zenoh.handlers.Callback(on_sample, indirect=False),
+            history=True,
+        )
+        self._others.append(_PeerWatch(sub))
+
+    def _peer_changed(self, service: str, alive: bool) -> None:
+        was = service in self.peers
+        if alive:
+            self.peers.add(service)
+        else:
+            self.peers.discard(service)
+        if was != alive:
+            log.info("peer %s %s", service, "appeared" if alive else "vanished")
+        for listener in self._peer_listeners:
+            listener(service, alive)
+
+    def counters(self) -> dict[str, int]:
+        out: dict[str, int] = {}
+        for sub in self._subs:
+            name = sub.stream.replace("/", "_")
+            out[f"{name}_received"] = sub.received
+            out[f"{name}_dropped"] = sub.dropped
+            out[f"{name}_bad"] = sub.bad
+        for pub in self._pubs:
+            name = pub.stream.replace("/", "_")
+            out[f"{name}_published"] = pub.published
+            if pub.impaired is not None:
+                out[f"{name}_impair_lost"] = pub.impaired.lost
+        if self.bad_requests:
+            out["bad_requests"] = self.bad_requests
+        return out
+
+    def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        for sub in self._subs:
+            sub.close()
+        for pub in self._pubs:
+            pub.undeclare()
+        if self._token is not None:
+            with contextlib.suppress(zenoh.ZError):
+                self._token.undeclare()
+        for other in self._others:
+            with contextlib.suppress(Exception):
+                other.undeclare()  # type: ignore[attr-defined]
+        with contextlib.suppress(zenoh.ZError):
+            self.session.close()
+
+
+class _PeerWatch:
+    def __init__(self, sub: object) -> None:
+        self.sub = sub
+
+    def undeclare(self) -> None:
+        self.sub.undeclare()  # type: ignore[attr-defined]
+
+
+@contextlib.asynccontextmanager
+async def open_transport(
+    settings: NetworkSettings, service: str, stop: threading.Event | None = None, alive: bool = True
+) -> AsyncIterator[Transport]:
+    """Open (retrying), declare the liveliness token, and always close."""
+    loop = asyncio.get_running_loop()
+    session = await asyncio.to_thread(open_session, settings, stop)
+    if session is None:
+        raise asyncio.CancelledError("stopped before the router was reached")
+    transport = Transport(session, settings, service, loop)
+    try:
+        if alive:
+            transport.declare_alive()
+        yield transport
+    finally:
+        await asyncio.to_thread(transport.close)
