@@ -35,7 +35,10 @@ def encode(msg: Message) -> bytes:
     """Serialise a message (validated at construction) to msgpack bytes."""
     body = msg.model_dump(mode="python")
     body["schema"] = msg.SCHEMA
-    return msgpack.packb(body, use_bin_type=True)
+    try:
+        return msgpack.packb(body, use_bin_type=True)
+    except (OverflowError, TypeError, ValueError) as exc:  # e.g. an int beyond 64 bits in a free-form dict
+        raise CodecError("unencodable", f"{msg.SCHEMA}: {exc}") from None
 
 
 def _describe(exc: ValidationError) -> str:

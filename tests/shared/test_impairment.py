@@ -1,0 +1,94 @@
+"""Impairment spec parsing, and its statistics measured on the real Zenoh path."""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import time
+
+import pytest
+
+from shared.impairment import ImpairmentSpecError, parse_spec, rule_for
+from shared.schemas import Heartbeat
+from shared.settings import NetworkSettings
+from shared.transport import open_transport
+
+
+def test_parse_and_match() -> None:
+    rules = parse_spec(
+        "robot/command=latency:150ms,jitter:30ms,loss:0.05; operator/*=latency:0.02s; **=dup:0.1"
+    )
+    cmd = rule_for(rules, "robot/command")
+    assert cmd is not None and (cmd.latency_s, cmd.jitter_s, cmd.loss) == (0.15, 0.03, 0.05)
+    assert rule_for(rules, "operator/frame").latency_s == pytest.approx(0.02)
+    assert rule_for(rules, "robot/state").dup == 0.1
+    assert rule_for(parse_spec("robot/command=latency:5ms"), "robot/state") is None
+
+
+@pytest.mark.parametrize(
+    "spec, needle",
+    [
+        ("robot/command", "expected STREAM="),
+        ("robot/command=latency:fast", "duration"),
+        ("robot/command=loss:1.5", "outside"),
+        ("robot/command=warp:1", "unknown parameter"),
+        ("Robot Command=loss:0.1", "bad stream pattern"),
+        ("robot/command=loss", "name:value"),
+    ],
+)
+def test_bad_specs_say_what_is_wrong(spec: str, needle: str) -> None:
+    with pytest.raises(ImpairmentSpecError, match=needle):
+        parse_spec(spec)
+
+
+async def _measure(router_endpoint: str, spec: str, n: int, seed: int = 1):
+    net_tx = NetworkSettings(connect=[router_endpoint], session_id="imp", impair=spec, impair_seed=seed)
+    net_rx = NetworkSettings(connect=[router_endpoint], session_id="imp")
+    async with open_transport(net_rx, "rx") as rx, open_transport(net_tx, "tx") as tx:
+        sub = rx.subscribe("test/data", Heartbeat, policy="fifo", maxsize=10 * n)
+        pub = tx.publisher("test/data", reliable=True)
+        await asyncio.sleep(0.3)
+        arrivals: list[tuple[int, float, float]] = []
+
+        async def collect():
+            while True:
+                m = await sub.get()
+                arrivals.append((m.seq, m.time, time.time()))
+
+        task = asyncio.create_task(collect())
+        for i in range(n):
+            pub.put(Heartbeat(session="imp", service="tx", pid=0, seq=i, time=time.time(), started_time=0))
+            await asyncio.sleep(0.002)
+        await asyncio.sleep(0.6)
+        task.cancel()
+        return arrivals, pub.impaired
+
+
+async def test_latency_and_loss_statistics(router) -> None:
+    n, p = 500, 0.1
+    arrivals, impaired = await _measure(router.endpoint, "test/data=latency:80ms,jitter:15ms,loss:0.1", n)
+    delays = [(rx - tx) for _, tx, rx in arrivals]
+    mean = sum(delays) / len(delays)
+    assert 0.9 * 0.080 <= mean <= 1.1 * 0.080, mean
+    lost = n - len({s for s, _, _ in arrivals})
+    tolerance = 4 * math.sqrt(n * p * (1 - p))
+    assert abs(lost - n * p) <= tolerance, (lost, tolerance)
+    assert impaired.lost == lost
+    std = (sum((d - mean) ** 2 for d in delays) / len(delays)) ** 0.5
+    assert 0.010 < std < 0.020, std
+    seqs = [s for s, _, _ in arrivals]
+    assert seqs != sorted(seqs), "15 ms jitter at 2 ms spacing must reorder some messages"
+
+
+async def test_duplication_statistics(router) -> None:
+    n, p = 400, 0.2
+    arrivals, impaired = await _measure(router.endpoint, "test/*=dup:0.2", n)
+    dups = len(arrivals) - len({s for s, _, _ in arrivals})
+    assert abs(dups - n * p) <= 4 * math.sqrt(n * p * (1 - p))
+    assert impaired.duplicated == dups
+
+
+async def test_no_rule_means_no_impairment(router) -> None:
+    arrivals, impaired = await _measure(router.endpoint, "robot/command=loss:1.0", 100)
+    assert impaired is None
+    assert [s for s, _, _ in arrivals] == list(range(100))

@@ -1,0 +1,67 @@
+"""Settings precedence (defaults < TOML < env < CLI), validation errors and --help text."""
+
+from __future__ import annotations
+
+import argparse
+
+import pytest
+
+from shared.settings import (
+    NetworkSettings,
+    SettingsError,
+    add_config_argument,
+    add_settings_arguments,
+    load_settings,
+)
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser()
+    add_config_argument(p)
+    add_settings_arguments(p, NetworkSettings, "network")
+    return p
+
+
+def test_defaults_run_on_loopback(monkeypatch) -> None:
+    for var in ("TELEOP_NET_CONNECT", "TELEOP_NET_SESSION_ID"):
+        monkeypatch.delenv(var, raising=False)
+    s = load_settings(NetworkSettings, _parser().parse_args([]))
+    assert s.connect == ["tcp/127.0.0.1:7447"] and s.mode == "client" and not s.multicast_scouting
+
+
+def test_precedence_toml_env_cli(tmp_path, monkeypatch) -> None:
+    cfg = tmp_path / "teleop.toml"
+    cfg.write_text('[network]\nsession_id = "fromtoml"\nheartbeat_hz = 4.0\nconnect = ["tcp/127.0.0.1:1"]\n')
+    args = _parser().parse_args(["--config", str(cfg)])
+    s = load_settings(NetworkSettings, args)
+    assert (s.session_id, s.heartbeat_hz) == ("fromtoml", 4.0)
+    monkeypatch.setenv("TELEOP_NET_SESSION_ID", "fromenv")
+    assert load_settings(NetworkSettings, args).session_id == "fromenv"
+    args = _parser().parse_args(
+        ["--config", str(cfg), "--session-id", "fromcli", "--connect", "tcp/a:1,tcp/b:2"]
+    )
+    s = load_settings(NetworkSettings, args)
+    assert s.session_id == "fromcli" and s.connect == ["tcp/a:1", "tcp/b:2"] and s.heartbeat_hz == 4.0
+
+
+def test_bad_values_name_the_field(tmp_path) -> None:
+    with pytest.raises(SettingsError, match="session_id"):
+        load_settings(NetworkSettings, _parser().parse_args(["--session-id", "Has Spaces"]))
+    with pytest.raises(SettingsError, match="heartbeat_hz"):
+        load_settings(NetworkSettings, _parser().parse_args(["--heartbeat-hz", "-1"]))
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[network\n")
+    with pytest.raises(SettingsError, match="bad.toml"):
+        load_settings(NetworkSettings, _parser().parse_args(["--config", str(bad)]))
+    unknown = tmp_path / "unknown.toml"
+    unknown.write_text("[network]\nbogus = 1\n")
+    with pytest.raises(SettingsError, match="bogus"):
+        load_settings(NetworkSettings, _parser().parse_args(["--config", str(unknown)]))
+
+
+def test_help_documents_every_field_with_default_and_env() -> None:
+    text = _parser().format_help()
+    for name in NetworkSettings.model_fields:
+        assert "--" + name.replace("_", "-") in text
+        assert "TELEOP_NET_" + name.upper() in text
+    assert "default: tcp/127.0.0.1:7447" in text
