@@ -25,6 +25,7 @@ import threading
 import time
 from collections.abc import Awaitable, Callable
 from dataclasses import dataclass, field
+from typing import TypeVar
 
 from shared import keys
 from shared.schemas import Heartbeat
@@ -34,6 +35,7 @@ from shared.transport import Transport, open_transport
 log = logging.getLogger(__name__)
 
 SHUTDOWN_GRACE_S = 1.5
+T = TypeVar("T")
 
 
 @dataclass
@@ -131,6 +133,17 @@ async def serve(name: str, net: NetworkSettings, body: Body) -> int:
     return rc
 
 
+def run_loop(coro: Awaitable[T]) -> T:
+    """asyncio.run on uvloop when it is installed: its cross-thread wake-up (zenoh callback ->
+    event loop) is several times cheaper than the default loop's, which is most of the
+    transport's overhead over raw zenoh (bench/transport.py)."""
+    try:
+        import uvloop
+    except ImportError:
+        return asyncio.run(coro)  # type: ignore[arg-type]
+    return uvloop.run(coro)  # type: ignore[arg-type]
+
+
 def run_service(name: str, net: NetworkSettings, body: Body) -> int:
     """Run a service to completion in a fresh event loop; returns the exit code."""
-    return asyncio.run(serve(name, net, body))
+    return run_loop(serve(name, net, body))
