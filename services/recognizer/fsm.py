@@ -1,0 +1,149 @@
+"""The finite-state machine between the classifier and the robot (paper, Sec. II.C).
+
+The paper's rule: the robot executes an action only once the same action has been recognised
+K times in a row; while executing, it switches only when a new action is recognised K times in
+a row; inconsistent predictions are ignored (the current action continues, or the robot stays
+idle). Beyond the paper, so the robot never moves when nobody asks it to:
+
+- a confidence floor: a prediction below it counts as "no confident action";
+- the idle output, or no confident action, recognised K times in a row leads to hold;
+- no classifiable window (operator out of view, observations stopped) for longer than
+  `lost_timeout_s` leads to hold.
+
+The machine is pure: it is fed (label, confidence, time) and returns a `Decision`; every
+transition is logged with its reason. The service turns decisions into ActionCommands.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+
+from shared.schemas import ACTION_CLASSES, IDLE
+
+log = logging.getLogger(__name__)
+
+UNCERTAIN = "uncertain"
+HOLD = "hold"
+
+
+@dataclass(frozen=True)
+class FSMConfig:
+    k: int = 5
+    confidence_floor: float = 0.6
+    lost_timeout_s: float = 1.0
+
+    def __post_init__(self) -> None:
+        if self.k < 1:
+            raise ValueError(f"FSM k must be >= 1, got {self.k}")
+        if not 0.0 <= self.confidence_floor <= 1.0:
+            raise ValueError(f"confidence floor must be in [0, 1], got {self.confidence_floor}")
+
+
+@dataclass(frozen=True)
+class Transition:
+    time: float
+    before: str
+    after: str
+    reason: str
+
+
+@dataclass
+class Decision:
+    """What the robot should do after this step, and the machine's state for display."""
+
+    desired: str  # an action name or "hold"
+    state: str  # idle | confirming | executing | hold
+    candidate: str | None
+    count: int
+    needed: int
+    reason: str
+    transition: Transition | None = None
+
+
+@dataclass
+class ActionFSM:
+    config: FSMConfig = field(default_factory=FSMConfig)
+    current: str | None = None  # action being executed, None = idle/hold
+    candidate: str | None = None
+    count: int = 0
+    held: bool = False  # True once we went to hold (vs. never having acted)
+    last_valid_time: float | None = None
+    reason: str = "start"
+    transitions: list[Transition] = field(default_factory=list)
+
+    def _normalise(self, label: str | None, confidence: float) -> str | None:
+        if label is None:
+            return None
+        if label != IDLE and label not in ACTION_CLASSES:
+            raise ValueError(f"unknown label {label!r}")
+        if label in ACTION_CLASSES and confidence < self.config.confidence_floor:
+            return UNCERTAIN
+        return label
+
+    def _switch(self, now: float, new: str | None, reason: str) -> Transition:
+        before = self.current or (HOLD if self.held else IDLE)
+        self.current = new
+        if new is None:
+            self.held = True
+        after = new or HOLD
+        t = Transition(now, before, after, reason)
+        self.transitions.append(t)
+        self.reason = reason
+        log.info("FSM %s -> %s: %s", before, after, reason)
+        return t
+
+    def step(self, label: str | None, confidence: float, now: float) -> Decision:
+        """Feed one recognition (None = no classifiable window this frame)."""
+        k = self.config.k
+        lab = self._normalise(label, confidence)
+        transition: Transition | None = None
+        if lab is None:
+            transition = self.tick(now)
+        else:
+            self.last_valid_time = now
+            # idle and "no confident action" both argue for hold: they count as one candidate
+            group = IDLE if lab in (IDLE, UNCERTAIN) else lab
+            target = group if group != IDLE else None
+            if target == self.current:
+                self.candidate, self.count = None, 0
+            else:
+                if group == self.candidate:
+                    self.count += 1
+                else:
+                    self.candidate, self.count = group, 1
+                if self.count >= k:
+                    if target is None:
+                        why = "idle" if lab == IDLE else "no confident action"
+                        transition = self._switch(now, None, f"{why} recognised {k} times in a row")
+                    else:
+                        transition = self._switch(now, target, f"{target} recognised {k} times in a row")
+                    self.candidate, self.count = None, 0
+        return self.decision(transition)
+
+    def tick(self, now: float) -> Transition | None:
+        """Advance time without a recognition; holds when nothing valid came for too long."""
+        if self.current is None or self.last_valid_time is None:
+            return None
+        gap = now - self.last_valid_time
+        if gap > self.config.lost_timeout_s:
+            self.candidate, self.count = None, 0
+            return self._switch(now, None, f"no classifiable observation for {gap:.1f} s (operator out of view?)")
+        return None
+
+    def decision(self, transition: Transition | None = None) -> Decision:
+        if self.candidate is not None:
+            state = "confirming"
+        elif self.current is not None:
+            state = "executing"
+        else:
+            state = HOLD if self.held else IDLE
+        return Decision(
+            desired=self.current or HOLD,
+            state=state,
+            candidate=self.candidate,
+            count=self.count,
+            needed=self.config.k,
+            reason=self.reason,
+            transition=transition,
+        )

@@ -1,0 +1,97 @@
+"""The FSM on scripted label streams: the paper's K-in-a-row rule and the hold extensions."""
+
+from __future__ import annotations
+
+import pytest
+
+from services.recognizer.fsm import ActionFSM, FSMConfig
+
+
+def run(labels, k=5, floor=0.6, dt=0.05, conf=0.9):
+    fsm = ActionFSM(FSMConfig(k=k, confidence_floor=floor))
+    out = []
+    for i, lab in enumerate(labels):
+        c = conf
+        if isinstance(lab, tuple):
+            lab, c = lab
+        out.append(fsm.step(lab, c, i * dt).desired)
+    return fsm, out
+
+
+def test_needs_k_in_a_row_to_execute() -> None:
+    fsm, out = run(["cut"] * 4)
+    assert out == ["hold"] * 4
+    fsm, out = run(["cut"] * 5)
+    assert out[-1] == "cut" and out[:4] == ["hold"] * 4
+    assert fsm.transitions[-1].reason == "cut recognised 5 times in a row"
+
+
+def test_inconsistent_predictions_are_ignored_while_idle() -> None:
+    _, out = run(["cut", "stab", "cut", "cut", "flip", "cut", "cut", "cut", "cut", "push"] * 3)
+    assert set(out) == {"hold"}
+
+
+def test_switch_only_after_k_consistent_new_predictions() -> None:
+    labels = ["cut"] * 5 + ["stab"] * 3 + ["cut"] + ["stab"] * 4 + ["stab"]
+    fsm, out = run(labels)
+    assert out[4] == "cut"
+    assert all(o == "cut" for o in out[4:13]), "a short burst of stab must not switch"
+    assert out[13] == "stab"
+    assert [t.after for t in fsm.transitions] == ["cut", "stab"]
+
+
+def test_misclassification_burst_does_not_interrupt_execution() -> None:
+    labels = ["push"] * 6 + ["flip", "flip", "cut", "flip", "idle", "flip"] + ["push"] * 5
+    _, out = run(labels)
+    assert all(o == "push" for o in out[4:])
+
+
+def test_idle_k_times_leads_to_hold() -> None:
+    fsm, out = run(["stab"] * 5 + ["idle"] * 5)
+    assert out[4] == "stab" and out[8] == "stab" and out[9] == "hold"
+    assert fsm.decision().state == "hold"
+    assert "idle recognised 5 times" in fsm.transitions[-1].reason
+
+
+def test_confidence_floor() -> None:
+    # confident cut never reached 5 in a row: the low-confidence ones break the streak
+    _, out = run([("cut", 0.9), ("cut", 0.9), ("cut", 0.3), ("cut", 0.9), ("cut", 0.9), ("cut", 0.9)])
+    assert set(out) == {"hold"}
+    # while executing, K low-confidence predictions mean "no confident action" -> hold
+    fsm, out = run(["flip"] * 5 + [("flip", 0.2)] * 2 + [("cut", 0.3)] * 3)
+    assert out[-1] == "hold" and "no confident action" in fsm.transitions[-1].reason
+
+
+def test_low_confidence_and_idle_together_count_towards_hold() -> None:
+    _, out = run(["cut"] * 5 + ["idle", ("stab", 0.1), "idle", ("push", 0.2), "idle"])
+    assert out[-1] == "hold"
+
+
+def test_lost_observations_lead_to_hold() -> None:
+    fsm = ActionFSM(FSMConfig(k=3, lost_timeout_s=1.0))
+    for i in range(3):
+        fsm.step("cut", 0.9, i * 0.05)
+    assert fsm.decision().desired == "cut"
+    assert fsm.step(None, 0.0, 0.5).desired == "cut"  # window not classifiable, but not for long
+    assert fsm.tick(1.0) is None
+    t = fsm.tick(1.2)
+    assert t is not None and fsm.decision().desired == "hold" and "no classifiable observation" in t.reason
+
+
+def test_idle_while_idle_is_not_a_transition() -> None:
+    fsm, out = run(["idle"] * 20)
+    assert set(out) == {"hold"} and fsm.transitions == [] and fsm.decision().state == "idle"
+
+
+def test_bad_config_and_label() -> None:
+    with pytest.raises(ValueError, match="k must be"):
+        FSMConfig(k=0)
+    with pytest.raises(ValueError, match="unknown label"):
+        ActionFSM().step("dance", 1.0, 0.0)
+
+
+def test_decision_reports_confirmation_progress() -> None:
+    fsm = ActionFSM(FSMConfig(k=5))
+    for i in range(3):
+        d = fsm.step("flip", 0.9, i * 0.05)
+    assert (d.state, d.candidate, d.count, d.needed) == ("confirming", "flip", 3, 5)
