@@ -25,6 +25,7 @@ from shared.settings import SettingsError
 COMMAND_MODULES = (
     "services.router",
     "services.operator_side.cli",
+    "services.recognizer.service_cli",
     "services.recognizer.cli",
     "services.robot_side.cli",
     "services.demo",

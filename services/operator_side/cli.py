@@ -1,0 +1,33 @@
+"""`teleop operator`: the operator-side service."""
+
+from __future__ import annotations
+
+import argparse
+
+from services.operator_side.settings import OperatorSettings
+from shared.settings import NetworkSettings, add_config_argument, add_settings_arguments, load_settings
+
+
+def _cmd(args: argparse.Namespace) -> int:
+    from services.operator_side.service import run_operator
+    from shared.service import run_service
+
+    net = load_settings(NetworkSettings, args)
+    s = load_settings(OperatorSettings, args)
+    fps_explicit = getattr(args, "OperatorSettings.fps", None) is not None
+    return run_service("operator", net, lambda ctx: run_operator(ctx, s, fps_explicit))
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    from services.operator_side import service
+
+    p = sub.add_parser(
+        "operator",
+        help="stream the operator camera / keypoints, show robot feedback",
+        description=service.__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    add_config_argument(p)
+    add_settings_arguments(p, OperatorSettings, "operator settings")
+    add_settings_arguments(p, NetworkSettings, "network settings")
+    p.set_defaults(func=_cmd)

@@ -1,0 +1,45 @@
+"""Settings of the operator side (`teleop operator`)."""
+
+from __future__ import annotations
+
+from typing import ClassVar, Literal
+
+from pydantic import Field
+from pydantic_settings import SettingsConfigDict
+
+from shared.settings import TeleopSettings
+
+
+class OperatorSettings(TeleopSettings):
+    model_config = SettingsConfigDict(env_prefix="TELEOP_OPERATOR_")
+    toml_table: ClassVar[str] = "operator"
+
+    source: Literal["synthetic", "session", "video", "images", "camera"] = Field(
+        "synthetic",
+        description="what the operator camera is: synthetic scripted operator, a keypoint session "
+        "(.npz), a video file, an image folder, or a camera index",
+    )
+    input: str = Field("", description="path of the session/video/image folder, or the camera index")
+    script: str = Field(
+        "demo", description="synthetic script: 'demo' or segments like 'idle:3,stab:5,idle:2' (seconds)"
+    )
+    seed: int = Field(0, description="seed of the synthetic operator")
+    fps: float = Field(
+        20.0,
+        gt=0,
+        le=120,
+        description="publishing rate (sources with their own rate keep it unless this is set explicitly)",
+    )
+    loop: bool = Field(False, description="start the source again when it ends")
+    jpeg_quality: int = Field(80, ge=10, le=100, description="JPEG quality of published frames")
+    max_width: int = Field(640, gt=0, description="frames wider than this are scaled down before publishing")
+    wait_for: list[str] = Field(
+        default_factory=lambda: ["recognizer"],
+        description="services to wait for (liveliness) before streaming",
+    )
+    wait_timeout_s: float = Field(60.0, gt=0, description="give up waiting for them after this long")
+    linger_s: float = Field(1.0, ge=0, description="keep running this long after the source ends")
+    status_period_s: float = Field(1.0, gt=0, description="period of the live feedback log line")
+    console: bool = Field(False, description="serve the operator console web page")
+    console_host: str = Field("127.0.0.1", description="console bind address")
+    console_port: int = Field(8080, ge=0, le=65535, description="console port (0 = any free port)")

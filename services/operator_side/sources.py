@@ -1,0 +1,182 @@
+"""What the operator side can stream: keypoint sources (synthetic operator, recorded session)
+publish Observations directly; image sources (video file, image folder, camera) publish JPEG
+Frames for the recognizer's perception. All are plain iterators; pacing is the service's job.
+"""
+
+from __future__ import annotations
+
+import re
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from services.operator_side.settings import OperatorSettings
+
+IMAGE_SUFFIXES = {".jpg", ".jpeg", ".png", ".bmp"}
+
+
+class SourceError(ValueError):
+    """A source that cannot be opened; the message names the path or setting."""
+
+
+@dataclass
+class KeypointItem:
+    nodes: np.ndarray  # float32 [8, 2], NaN = not detected
+    label: int | None
+    confidence: np.ndarray | None = None
+
+
+@dataclass
+class ImageItem:
+    image: np.ndarray  # BGR uint8
+    label: int | None = None
+
+
+def parse_script(text: str):
+    """'demo' or 'idle:3,stab:5,idle:2' -> list of Segment."""
+    from services.operator_side.synthetic import DEMO_SCRIPT, Segment
+
+    if text.strip() == "demo":
+        return list(DEMO_SCRIPT)
+    segments = []
+    for part in filter(None, (p.strip() for p in text.split(","))):
+        m = re.fullmatch(r"([a-z]+):([0-9]*\.?[0-9]+)", part)
+        if not m:
+            raise SourceError(f"script segment {part!r}: expected ACTION:SECONDS, e.g. stab:5")
+        action = None if m.group(1) == "idle" else m.group(1)
+        try:
+            segments.append(Segment(action, float(m.group(2))))
+        except ValueError as exc:
+            raise SourceError(f"script segment {part!r}: {exc}") from None
+    if not segments:
+        raise SourceError("script is empty")
+    return segments
+
+
+class Source:
+    kind: str = "keypoints"  # or "images"
+    fps: float = 20.0
+    observation_source: str = "synthetic"
+
+    def items(self) -> Iterator[KeypointItem | ImageItem]:
+        raise NotImplementedError
+
+    def close(self) -> None:
+        pass
+
+
+class SyntheticSource(Source):
+    observation_source = "synthetic"
+
+    def __init__(self, script: str, fps: float, seed: int, loop: bool) -> None:
+        from services.operator_side.synthetic import SyntheticOperator
+
+        self.fps = fps
+        self.segments = parse_script(script)
+        self._op = SyntheticOperator(self.segments, fps=fps, seed=seed, loop=loop)
+
+    def items(self) -> Iterator[KeypointItem]:
+        for nodes, label in self._op.frames():
+            yield KeypointItem(nodes.astype(np.float32), int(label))
+
+
+class SessionSource(Source):
+    observation_source = "replay"
+
+    def __init__(self, path: str, loop: bool, fps: float | None) -> None:
+        from shared.sessions import load_session
+
+        if not path:
+            raise SourceError("--source session needs --input FILE.npz")
+        self.data = load_session(path)  # raises SessionFileError naming file and key
+        self.fps = fps or float(self.data.fps)
+        self.loop = loop
+
+    def items(self) -> Iterator[KeypointItem]:
+        d = self.data
+        while True:
+            for t in range(d.n_frames):
+                conf = d.confidence[t] if d.confidence is not None else None
+                yield KeypointItem(d.nodes[t].astype(np.float32), int(d.labels[t]), conf)
+            if not self.loop:
+                return
+
+
+class VideoSource(Source):
+    """A video file or a camera (cv2.VideoCapture)."""
+
+    kind = "images"
+
+    def __init__(self, target: str | int, loop: bool, fps: float | None) -> None:
+        import cv2
+
+        self.target = target
+        self.loop = loop
+        self.cap = cv2.VideoCapture(target)
+        if not self.cap.isOpened():
+            what = f"camera {target}" if isinstance(target, int) else f"video file {target}"
+            raise SourceError(f"cannot open {what}")
+        native = self.cap.get(cv2.CAP_PROP_FPS) or 0.0
+        self.fps = fps or (native if 1.0 <= native <= 120.0 else 20.0)
+
+    def items(self) -> Iterator[ImageItem]:
+        import cv2
+
+        while True:
+            ok, frame = self.cap.read()
+            if not ok:
+                if self.loop and not isinstance(self.target, int):
+                    self.cap.set(cv2.CAP_PROP_POS_FRAMES, 0)
+                    continue
+                return
+            yield ImageItem(frame)
+
+    def close(self) -> None:
+        self.cap.release()
+
+
+class ImageFolderSource(Source):
+    kind = "images"
+
+    def __init__(self, folder: str, loop: bool, fps: float) -> None:
+        p = Path(folder)
+        if not p.is_dir():
+            raise SourceError(f"image folder {folder} does not exist")
+        self.paths = sorted(f for f in p.iterdir() if f.suffix.lower() in IMAGE_SUFFIXES)
+        if not self.paths:
+            raise SourceError(f"image folder {folder} holds no {'/'.join(sorted(IMAGE_SUFFIXES))} files")
+        self.fps = fps
+        self.loop = loop
+
+    def items(self) -> Iterator[ImageItem]:
+        import cv2
+
+        while True:
+            for path in self.paths:
+                img = cv2.imread(str(path))
+                if img is None:
+                    raise SourceError(f"image {path} cannot be read")
+                yield ImageItem(img)
+            if not self.loop:
+                return
+
+
+def open_source(s: OperatorSettings, fps_explicit: bool) -> Source:
+    fps = s.fps if fps_explicit else None
+    if s.source == "synthetic":
+        return SyntheticSource(s.script, s.fps, s.seed, s.loop)
+    if s.source == "session":
+        return SessionSource(s.input, s.loop, fps)
+    if s.source == "video":
+        if not s.input or not Path(s.input).is_file():
+            raise SourceError(f"video file {s.input or '(none: use --input)'} does not exist")
+        return VideoSource(s.input, s.loop, fps)
+    if s.source == "images":
+        return ImageFolderSource(s.input, s.loop, s.fps)
+    try:
+        index = int(s.input or "0")
+    except ValueError:
+        raise SourceError(f"camera index must be an integer, got {s.input!r}") from None
+    return VideoSource(index, False, fps)

@@ -1,0 +1,207 @@
+"""The recognizer: Frame -> perception -> Observation -> moving window -> S-ST-GCN -> FSM -> ActionCommand.
+
+    teleop recognizer                          # shipped N_w=40 checkpoint, K=5
+    teleop recognizer --k 7 --confidence-floor 0.7
+    python -m services.recognizer
+
+Observations arrive either from the operator side directly (keypoint sources) or from this
+service's own perception of camera Frames. Perception runs in a worker thread on the newest frame
+only (latest-frame-wins: frames that arrive while it works replace each other and are counted as
+dropped), so latency cannot build up. Every observation advances the moving window one frame and
+yields a Recognition; the FSM turns recognitions into the desired action, which is published at
+once on a change and re-published at `command_hz` with monotonic ids and a time-to-live
+(level-triggered: losing a message never loses the operator's intent).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import time
+
+import numpy as np
+
+from services.recognizer.fsm import ActionFSM, Decision, FSMConfig
+from services.recognizer.perception.settings import PerceptionSettings
+from services.recognizer.settings import RecognizerSettings
+from shared import keys
+from shared.pacing import Pacer
+from shared.schemas import IDLE, ActionCommand, Frame, Observation, Recognition
+from shared.service import ServiceContext
+
+log = logging.getLogger("teleop.recognizer")
+
+
+class RecognitionPipeline:
+    """Window + classifier + FSM, fed one Observation at a time; no network inside (testable)."""
+
+    def __init__(self, settings: RecognizerSettings, session: str) -> None:
+        from services.recognizer.streaming import StreamingRecognizer
+
+        self.settings = settings
+        self.session = session
+        self.recognizer = StreamingRecognizer.from_checkpoint(settings.checkpoint)
+        self.fsm = ActionFSM(
+            FSMConfig(
+                k=settings.k,
+                confidence_floor=settings.confidence_floor,
+                lost_timeout_s=settings.lost_timeout_s,
+            )
+        )
+        self.decision: Decision = self.fsm.decision()
+        self.classes = list(self.recognizer.classes)
+        self.fps = 20.0
+        log.info(
+            "S-ST-GCN window %d frames, outputs %s; FSM K=%d, floor %.2f",
+            self.recognizer.window_size,
+            self.classes,
+            settings.k,
+            settings.confidence_floor,
+        )
+
+    def push(self, obs: Observation, now: float | None = None) -> Recognition:
+        now = time.time() if now is None else now
+        t0 = time.perf_counter()
+        out = self.recognizer.push(np.asarray(obs.nodes, dtype=np.float32))
+        gcn_ms = (time.perf_counter() - t0) * 1e3
+        label = out.label
+        if label is not None and label != IDLE and label not in self.classes:
+            label = None
+        self.decision = self.fsm.step(label if out.ready else None, float(out.confidence), now)
+        d = self.decision
+        timings = dict(obs.timings_ms)
+        timings["gcn"] = gcn_ms
+        return Recognition(
+            session=self.session,
+            seq=obs.seq,
+            frame_time=obs.frame_time,
+            time=now,
+            classes=self.classes,
+            probabilities=out.probabilities,
+            label=label if out.ready else None,
+            confidence=float(np.clip(out.confidence, 0.0, 1.0)),
+            window_fill=float(out.fill),
+            window_size=self.recognizer.window_size,
+            fps=self.fps,
+            fsm_state=d.state,
+            fsm_action=d.candidate
+            if d.state == "confirming"
+            else (d.desired if d.desired != "hold" else None),
+            fsm_count=d.count,
+            fsm_needed=d.needed,
+            fsm_reason=d.reason if out.ready else out.reason,
+            timings_ms=timings,
+            truth=obs.truth,
+        )
+
+
+class CommandIssuer:
+    """Level-triggered commands: monotonic ids within an epoch, re-sent at a fixed rate."""
+
+    def __init__(self, ctx: ServiceContext, settings: RecognizerSettings) -> None:
+        self.pub = ctx.transport.publisher(keys.COMMAND, reliable=True)
+        self.session = ctx.transport.session_id
+        self.ttl = settings.command_ttl_s
+        self.epoch = int(time.time() * 1000)
+        self.next_id = 0
+        self.desired = "hold"
+        self.reason = "start"
+        self.recognition_seq: int | None = None
+
+    def set(self, desired: str, reason: str, seq: int | None) -> bool:
+        changed = desired != self.desired
+        self.desired, self.reason, self.recognition_seq = desired, reason, seq
+        return changed
+
+    def send(self) -> ActionCommand:
+        cmd = ActionCommand(
+            session=self.session,
+            command_id=self.next_id,
+            action=self.desired,  # type: ignore[arg-type]
+            issued_time=time.time(),
+            ttl_s=self.ttl,
+            recognition_seq=self.recognition_seq,
+            reason=self.reason,
+            origin="recognizer",
+            epoch=self.epoch,
+        )
+        self.next_id += 1
+        self.pub.put(cmd)
+        return cmd
+
+
+async def run_recognizer(
+    ctx: ServiceContext, s: RecognizerSettings, perception: PerceptionSettings | None = None
+) -> None:
+    t = ctx.transport
+    pipeline = RecognitionPipeline(s, t.session_id)
+    rec_pub = t.publisher(keys.RECOGNITION)
+    obs_pub = t.publisher(keys.OBSERVATION) if s.perception else None
+    issuer = CommandIssuer(ctx, s)
+    observations = t.subscribe(keys.OBSERVATION, Observation, policy="latest", maxsize=s.observation_backlog)
+    last_obs_time = [time.monotonic()]
+
+    def handle(obs: Observation) -> None:
+        last_obs_time[0] = time.monotonic()
+        rec = pipeline.push(obs)
+        rec_pub.put(rec)
+        d = pipeline.decision
+        if issuer.set(d.desired, d.reason, obs.seq):
+            issuer.send()  # a change goes out at once; the ticker repeats it
+        ctx.counters["recognitions"] = ctx.counters.get("recognitions", 0) + 1
+        ctx.counters["observations_dropped"] = observations.dropped
+
+    async def consume_observations() -> None:
+        async for obs in observations:
+            handle(obs)
+
+    async def perceive_frames() -> None:
+        from services.recognizer.perception.perceiver import Perceiver, to_observation
+
+        frames = t.subscribe(keys.FRAME, Frame, policy="latest", maxsize=1)
+        perceiver = None
+        try:
+            async for frame in frames:
+                if perceiver is None:  # MediaPipe + detector load only once frames actually come
+                    perceiver = await asyncio.to_thread(Perceiver, perception or PerceptionSettings())
+                result = await asyncio.to_thread(perceiver.process_frame, frame)
+                ctx.counters["frames_dropped"] = frames.dropped
+                if result is None:
+                    ctx.counters["frames_rejected"] = ctx.counters.get("frames_rejected", 0) + 1
+                    continue
+                obs = to_observation(
+                    result, t.session_id, frame.seq, frame.capture_time, frames.dropped, frame.truth
+                )
+                assert obs_pub is not None
+                obs_pub.put(obs)  # the operator's console draws the skeleton from these
+                handle(obs)
+        finally:
+            if perceiver is not None:
+                await asyncio.to_thread(perceiver.close)
+
+    async def ticker() -> None:
+        pacer = Pacer("commands", s.command_hz)
+        while not ctx.stop.is_set():
+            if time.monotonic() - last_obs_time[0] > s.lost_timeout_s:
+                tr = pipeline.fsm.tick(time.time())
+                if tr is not None:
+                    pipeline.decision = pipeline.fsm.decision(tr)
+                    issuer.set(pipeline.decision.desired, tr.reason, None)
+            issuer.send()
+            await pacer.wait()
+
+    tasks = [asyncio.create_task(consume_observations()), asyncio.create_task(ticker())]
+    if s.perception:
+        tasks.append(asyncio.create_task(perceive_frames()))
+    log.info(
+        "recognizer ready: observations on %s, commands on %s", t.key(keys.OBSERVATION), t.key(keys.COMMAND)
+    )
+    print("recognizer ready", flush=True)
+    try:
+        await ctx.stop.wait()
+    finally:
+        for task in tasks:
+            task.cancel()
+        await asyncio.gather(*tasks, return_exceptions=True)
+        if pipeline.fsm.transitions:
+            log.info("FSM transitions this run: %d", len(pipeline.fsm.transitions))

@@ -1,0 +1,40 @@
+"""`teleop recognizer`: the recognizer service command."""
+
+from __future__ import annotations
+
+import argparse
+
+from services.recognizer.perception.settings import PerceptionSettings
+from services.recognizer.settings import RecognizerSettings
+from shared.settings import NetworkSettings, add_config_argument, add_settings_arguments, load_settings
+
+
+def _cmd(args: argparse.Namespace) -> int:
+    from services.recognizer.service import run_recognizer
+    from shared.service import run_service
+
+    net = load_settings(NetworkSettings, args)
+    s = load_settings(RecognizerSettings, args)
+    perception = load_settings(PerceptionSettings, args)
+    return run_service("recognizer", net, lambda ctx: run_recognizer(ctx, s, perception))
+
+
+DESCRIPTION = """The recognizer: Frame -> perception -> Observation -> moving window -> S-ST-GCN -> FSM -> ActionCommand.
+
+    teleop recognizer                          # shipped N_w=40 checkpoint, K=5
+    teleop recognizer --k 7 --confidence-floor 0.7
+    python -m services.recognizer"""
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "recognizer",
+        help="run the recognizer service (perception, S-ST-GCN, FSM)",
+        description=DESCRIPTION,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    add_config_argument(p)
+    add_settings_arguments(p, RecognizerSettings, "recognizer settings")
+    add_settings_arguments(p, PerceptionSettings, "perception settings")
+    add_settings_arguments(p, NetworkSettings, "network settings")
+    p.set_defaults(func=_cmd)

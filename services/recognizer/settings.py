@@ -1,0 +1,35 @@
+"""Settings of the recognizer service (`teleop recognizer`)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import ClassVar
+
+from pydantic import Field
+from pydantic_settings import SettingsConfigDict
+
+from shared.settings import TeleopSettings
+
+
+class RecognizerSettings(TeleopSettings):
+    model_config = SettingsConfigDict(env_prefix="TELEOP_RECOGNIZER_")
+    toml_table: ClassVar[str] = "recognizer"
+
+    checkpoint: Path | None = Field(None, description="S-ST-GCN checkpoint (none = the shipped N_w=40 model)")
+    k: int = Field(
+        5, ge=1, le=100, description="FSM: consecutive identical recognitions needed to act or switch"
+    )
+    confidence_floor: float = Field(
+        0.6, ge=0.0, le=1.0, description="FSM: an action below this probability counts as no confident action"
+    )
+    lost_timeout_s: float = Field(
+        1.0, gt=0, description="FSM: hold after this long without a classifiable window"
+    )
+    command_hz: float = Field(
+        10.0, gt=0, le=200, description="rate at which the desired action is re-published"
+    )
+    command_ttl_s: float = Field(0.5, gt=0, le=10, description="time-to-live of each ActionCommand")
+    observation_backlog: int = Field(8, ge=1, description="observations queued before the oldest are dropped")
+    perception: bool = Field(
+        True, description="run perception on incoming camera Frames (else keypoints only)"
+    )
