@@ -29,7 +29,7 @@ N_NODES = len(NODE_NAMES)
 ACTION_CLASSES: tuple[str, ...] = ("cut", "stab", "flip", "push")
 IDLE = "idle"
 ActionName = Literal["cut", "stab", "flip", "push"]
-CommandAction = Literal["cut", "stab", "flip", "push", "hold", "stop"]
+CommandAction = Literal["cut", "stab", "flip", "push", "hold", "stop", "resume"]
 
 
 # --------------------------------------------------------------------------- arrays
