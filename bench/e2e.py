@@ -1,0 +1,82 @@
+"""End-to-end delays of the whole system over scripted sessions (real processes, loopback).
+
+    .venv/bin/python bench/e2e.py [--runs 3] [--k 5] [--impair SPEC]
+
+Each run is one `teleop demo --json` with a different random script (seeded): idle, then 3-5
+actions with idle stretches. Reports the delay from each action segment's onset to the robot
+starting the new trajectory (median, p90), the first-action delay, the false-command rate per
+minute of idle, and, as the baseline measured in the same run, the paper's figures: the first
+action after the 2 s window wait, later actions 0.4 s after the operator completed them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+
+def script_for(seed: int) -> str:
+    from services.operator_side.synthetic import random_script
+
+    segs = random_script(np.random.default_rng(seed))
+    return ",".join(f"{s.action or 'idle'}:{s.duration_s:.1f}" for s in segs)
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--runs", type=int, default=3)
+    ap.add_argument("--k", type=int, default=5)
+    ap.add_argument("--impair", default="")
+    ap.add_argument("--seed", type=int, default=100)
+    a = ap.parse_args()
+    transition, first, idle_s, false_cmds, oks = [], [], 0.0, 0, 0
+    for r in range(a.runs):
+        script = script_for(a.seed + r)
+        cmd = [sys.executable, "-m", "services.cli", "-q", "demo", "--json", "--script", script,
+               "--seed", str(a.seed + r), "--k", str(a.k), "--log-dir", f"runs/bench_e2e/{r}"]
+        if a.impair:
+            cmd += ["--impair", a.impair]
+        out = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=900)
+        try:
+            summary = json.loads(out.stdout.strip().splitlines()[-1])
+        except (IndexError, json.JSONDecodeError):
+            print(f"run {r}: no summary (exit {out.returncode}): {out.stderr[-1500:]}", file=sys.stderr)
+            return 1
+        oks += summary["ok"]
+        false_cmds += summary["false_commands"]
+        segs = summary["segments"]
+        actions = [s for s in segs if s["expected"] is not None]
+        for i, s in enumerate(actions):
+            if s["delay_s"] is not None:
+                (first if i == 0 else transition).append(s["delay_s"])
+        for i, s in enumerate(segs):
+            if s["expected"] is None and i + 1 < len(segs):
+                idle_s += segs[i + 1]["onset_s"] - s["onset_s"]
+        print(f"run {r}: ok={summary['ok']} false={summary['false_commands']} "
+              f"delays={[s['delay_s'] for s in actions]}  script={script}", flush=True)
+    tr = np.asarray(transition)
+    print()
+    print(f"end-to-end over {a.runs} scripted sessions (K={a.k}{', impair ' + a.impair if a.impair else ''})")
+    print(f"  runs fully correct            {oks}/{a.runs}")
+    if len(tr):
+        print(f"  action onset -> robot start   median {np.median(tr):.2f} s, p90 {np.percentile(tr, 90):.2f} s"
+              f"  (n={len(tr)}; target median <= 1.0 s)")
+    if first:
+        print(f"  first action delay            median {np.median(first):.2f} s (n={len(first)})")
+    print(f"  false commands                {false_cmds} in {idle_s / 60:.1f} min of idle "
+          f"= {false_cmds / max(idle_s / 60, 1e-9):.2f} per minute (target 0)")
+    print("  paper (real operator, Wi-Fi): first action executed ~2.0 s after the operator completed it "
+          "(2 s window wait); a later action 0.4 s after its completion")
+    return 0 if oks == a.runs else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

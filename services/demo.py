@@ -1,0 +1,243 @@
+"""`teleop demo` (= `make demo`): the whole system on loopback, driven by a scripted operator.
+
+    teleop demo                               # synthetic operator: idle, stab, cut, push, flip
+    teleop demo --session runs/data/script_0000.npz --json
+    teleop demo --impair 'robot/command=latency:150ms,jitter:30ms,loss:0.05'
+    teleop demo --console                     # also serve the operator console
+
+Starts the embedded router and the robot, recognizer and operator services as separate
+processes (their logs go to --log-dir), prints one live line a second, and at the end a table
+of each scripted segment with the expected action, the executed action and the delay from its
+onset, plus a timeline figure like the paper's. Exit code 0 only when every action segment was
+executed as the right action and nothing was executed during idle stretches.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import logging
+import os
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+log = logging.getLogger("teleop.demo")
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class Fleet:
+    """The service processes of one run, started with `python -m services.cli`, logs to files."""
+
+    def __init__(self, log_dir: Path, env: dict[str, str]) -> None:
+        self.log_dir = log_dir
+        self.env = env
+        self.procs: dict[str, subprocess.Popen] = {}
+        self._files: list = []
+
+    def start(self, name: str, args: list[str]) -> subprocess.Popen:
+        out = open(self.log_dir / f"{name}.log", "w")  # noqa: SIM115 - closed in stop_all
+        self._files.append(out)
+        env = {**os.environ, **self.env, "TELEOP_LOG_NAME": name, "PYTHONUNBUFFERED": "1"}
+        proc = subprocess.Popen([sys.executable, "-m", "services.cli", *args], cwd=ROOT, stdout=out,
+                                stderr=subprocess.STDOUT, env=env)
+        self.procs[name] = proc
+        log.info("started %s (pid %d): teleop %s", name, proc.pid, " ".join(args))
+        return proc
+
+    def stop(self, name: str, timeout: float = 5.0) -> int | None:
+        proc = self.procs.get(name)
+        if proc is None:
+            return None
+        if proc.poll() is None:
+            proc.terminate()
+            try:
+                proc.wait(timeout)
+            except subprocess.TimeoutExpired:
+                log.warning("%s did not stop within %.0f s: killing it", name, timeout)
+                proc.kill()
+                proc.wait()
+        return proc.returncode
+
+    def stop_all(self) -> None:
+        for name in reversed(list(self.procs)):
+            self.stop(name)
+        for f in self._files:
+            f.close()
+
+
+def _live_line(elapsed: float, rec, state, truth: str) -> str:
+    if rec is None:
+        r = "recognizer -"
+    elif rec.label is None:
+        r = f"window {rec.window_fill * 100:3.0f}% ({rec.fsm_reason or 'filling'})"
+    else:
+        r = f"recognised {rec.label:5s} {rec.confidence:.2f}"
+    fsm = "-"
+    if rec is not None:
+        fsm = rec.fsm_state
+        if rec.fsm_state == "confirming":
+            fsm += f" {rec.fsm_action} ({rec.fsm_count}/{rec.fsm_needed})"
+        elif rec.fsm_action:
+            fsm += f" {rec.fsm_action}"
+    robot = "-" if state is None else f"{state.mode}{' ' + state.executing if state.executing else ''}"
+    lat = f"{(rec.time - rec.frame_time) * 1e3:5.1f} ms" if rec is not None else "-"
+    return f"t={elapsed:5.1f}s operator={truth:5s} | {r} | fsm {fsm} | robot {robot} | capture->recognition {lat}"
+
+
+async def _run(args: argparse.Namespace) -> int:
+    from services.demo_report import plot_timeline, score
+    from shared import keys
+    from shared.schemas import ACTION_CLASSES, ActionCommand, Observation, Recognition, RobotState
+    from shared.settings import NetworkSettings
+    from shared.transport import open_transport
+
+    log_dir = Path(args.log_dir)
+    log_dir.mkdir(parents=True, exist_ok=True)
+    port = args.port or _free_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    session = args.session_id
+    env = {"TELEOP_NET_CONNECT": endpoint, "TELEOP_NET_SESSION_ID": session}
+    if args.impair:
+        env["TELEOP_NET_IMPAIR"] = args.impair
+    fleet = Fleet(log_dir, env)
+    net = NetworkSettings(connect=[endpoint], session_id=session)
+    observations: list[Observation] = []
+    recognitions: list[Recognition] = []
+    states: list[RobotState] = []
+    commands: list[ActionCommand] = []
+    try:
+        fleet.start("router", ["router", "--listen", endpoint])
+        async with open_transport(net, "demo", alive=False) as t:
+            t.watch_peers()
+            subs = {
+                "obs": t.subscribe(keys.OBSERVATION, Observation, policy="fifo", maxsize=100_000),
+                "rec": t.subscribe(keys.RECOGNITION, Recognition, policy="fifo", maxsize=100_000),
+                "state": t.subscribe(keys.STATE, RobotState, policy="fifo", maxsize=200_000),
+                "cmd": t.subscribe(keys.COMMAND, ActionCommand, policy="fifo", maxsize=100_000),
+            }
+            robot_args = ["robot", *(["--speed-ratio", str(args.speed_ratio)] if args.speed_ratio else [])]
+            fleet.start("robot", robot_args)
+            rec_args = ["recognizer", "--k", str(args.k)]
+            if args.checkpoint:
+                rec_args += ["--checkpoint", args.checkpoint]
+            fleet.start("recognizer", rec_args)
+            deadline = time.monotonic() + args.startup_timeout
+            while {"robot", "recognizer"} - t.peers:
+                for name in ("robot", "recognizer"):
+                    if fleet.procs[name].poll() is not None:
+                        print(f"demo: the {name} exited with {fleet.procs[name].returncode} during start-up;"
+                              f" see {log_dir / (name + '.log')}", file=sys.stderr)
+                        return 1
+                if time.monotonic() > deadline:
+                    print(f"demo: services not up after {args.startup_timeout:.0f} s: missing "
+                          f"{sorted({'robot', 'recognizer'} - t.peers)}; logs in {log_dir}", file=sys.stderr)
+                    return 1
+                await asyncio.sleep(0.1)
+            await asyncio.sleep(0.5)  # let the recognizer's subscriptions propagate
+            op_args = ["operator", "--wait-for", "recognizer,robot", "--linger-s", "0"]
+            if args.session:
+                op_args += ["--source", "session", "--input", args.session]
+            else:
+                op_args += ["--source", "synthetic", "--script", args.script, "--seed", str(args.seed)]
+            if args.console:
+                op_args += ["--console", "--console-port", str(args.console_port)]
+            operator = fleet.start("operator", op_args)
+            if args.console:
+                print(f"operator console: http://127.0.0.1:{args.console_port}/", flush=True)
+            print(f"demo: router {endpoint}, session {session}, logs in {log_dir}", flush=True)
+            last = {"rec": None, "state": None}
+            t_start = time.monotonic()
+            next_line = t_start + 1.0
+            done_at: float | None = None
+            while True:
+                for key, into in (("obs", observations), ("rec", recognitions), ("state", states),
+                                  ("cmd", commands)):
+                    items = subs[key].drain()
+                    into.extend(items)
+                    if items and key in last:
+                        last[key] = items[-1]
+                now = time.monotonic()
+                if now >= next_line and not args.json:
+                    truth = "-"
+                    if observations and observations[-1].truth is not None:
+                        lab = observations[-1].truth
+                        truth = ACTION_CLASSES[lab] if lab >= 0 else "idle"
+                    print(_live_line(now - t_start, last["rec"], last["state"], truth), flush=True)
+                    next_line += 1.0
+                if done_at is None and operator.poll() is not None and not args.console:
+                    done_at = now
+                if done_at is not None and now - done_at > args.tail_s:
+                    break
+                if now - t_start > args.max_duration:
+                    log.warning("demo stopped after --max-duration %.0f s", args.max_duration)
+                    break
+                for name in ("robot", "recognizer", "router"):
+                    if fleet.procs[name].poll() is not None:
+                        print(f"demo: the {name} died (exit {fleet.procs[name].returncode}); see "
+                              f"{log_dir / (name + '.log')}", file=sys.stderr)
+                        return 1
+                await asyncio.sleep(0.05)
+            for sub in subs.values():
+                sub.close()
+    except KeyboardInterrupt:
+        return 130
+    finally:
+        fleet.stop_all()
+
+    report = score(observations, states)
+    timeline = Path(args.timeline) if args.timeline else log_dir / "timeline.png"
+    try:
+        plot_timeline(str(timeline), observations, recognitions, states, report,
+                      title=f"teleop demo ({args.session or 'synthetic ' + args.script})")
+    except Exception as exc:  # the figure is a by-product; never lose the verdict over it
+        log.warning("could not draw the timeline: %s", exc)
+    summary = report.to_json()
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        print()
+        print(report.table())
+        n_cmd = len(commands)
+        print(f"messages seen: {len(observations)} observations, {len(recognitions)} recognitions, "
+              f"{len(states)} robot states, {n_cmd} commands; timeline figure {timeline}")
+    (log_dir / "summary.json").write_text(json.dumps(summary, indent=2))
+    return 0 if report.ok else 1
+
+
+def _cmd(args: argparse.Namespace) -> int:
+    return asyncio.run(_run(args))
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("demo", help="run router, robot, recognizer and a scripted operator; score the run",
+                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--session", default=None, metavar="FILE.npz",
+                   help="a recorded keypoint session as the operator (labels from the file)")
+    p.add_argument("--script", default="demo", help="synthetic script: demo or 'idle:3,stab:5,...' (default: demo)")
+    p.add_argument("--seed", type=int, default=0, help="synthetic operator seed (default: 0)")
+    p.add_argument("--json", action="store_true", help="print only the summary as one JSON object")
+    p.add_argument("--impair", default="", help="impairment spec passed to every service (see docs/protocol.md)")
+    p.add_argument("--k", type=int, default=5, help="FSM consecutive recognitions (default: 5)")
+    p.add_argument("--checkpoint", default=None, help="S-ST-GCN checkpoint (default: the shipped one)")
+    p.add_argument("--speed-ratio", type=float, default=None, help="robot joint speed ratio")
+    p.add_argument("--port", type=int, default=0, help="router port (default: a free one)")
+    p.add_argument("--session-id", default="demo", help="network session id (default: demo)")
+    p.add_argument("--console", action="store_true", help="serve the operator console during the run")
+    p.add_argument("--console-port", type=int, default=8080, help="console port (default: 8080)")
+    p.add_argument("--log-dir", default="runs/demo", help="service logs, timeline and summary (default: runs/demo)")
+    p.add_argument("--timeline", default=None, help="timeline PNG path (default: LOG_DIR/timeline.png)")
+    p.add_argument("--startup-timeout", type=float, default=120.0, help="seconds to wait for the services")
+    p.add_argument("--tail-s", type=float, default=1.5, help="seconds to keep recording after the operator ends")
+    p.add_argument("--max-duration", type=float, default=600.0, help="stop the run after this many seconds")
+    p.set_defaults(func=_cmd)

@@ -1,0 +1,184 @@
+"""Scoring and plotting of a teleoperation run: which action the robot executed for each scripted
+segment, how long after the segment's onset, and whether anything moved during idle stretches.
+
+Pure functions over recorded messages, so the demo, the system tests and bench/e2e.py share them.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+from shared.schemas import ACTION_CLASSES, Observation, Recognition, RobotState
+
+#: A robot start up to this long before an action segment's onset counts for that segment: the
+#: synthetic operator labels the transition into an action as idle, yet its motion is already there.
+LEAD_TOLERANCE_S = 1.0
+
+
+@dataclass
+class Segment:
+    expected: str | None
+    onset_s: float
+    end_s: float
+    executed: list[str] = field(default_factory=list)
+    delay_s: float | None = None
+
+
+@dataclass
+class Start:
+    action: str
+    time_s: float
+
+
+@dataclass
+class Report:
+    segments: list[Segment]
+    starts: list[Start]
+    false_commands: int
+    ok: bool
+    t0: float
+
+    def to_json(self) -> dict:
+        return {
+            "segments": [
+                {"expected": s.expected, "executed": s.executed, "onset_s": round(s.onset_s, 3),
+                 "delay_s": None if s.delay_s is None else round(s.delay_s, 3)}
+                for s in self.segments
+            ],
+            "false_commands": self.false_commands,
+            "ok": self.ok,
+        }
+
+    def table(self) -> str:
+        lines = ["segment  expected  onset_s  executed            delay_s",
+                 "-------  --------  -------  ------------------  -------"]
+        for i, s in enumerate(self.segments):
+            exp = s.expected or "(idle)"
+            ex = ",".join(s.executed) or "-"
+            delay = f"{s.delay_s:7.2f}" if s.delay_s is not None else "      -"
+            lines.append(f"{i:7d}  {exp:8s}  {s.onset_s:7.2f}  {ex:18s}  {delay}")
+        lines.append(f"false commands: {self.false_commands}   result: {'OK' if self.ok else 'FAILED'}")
+        return "\n".join(lines)
+
+
+def segments_from_observations(observations: list[Observation]) -> tuple[list[Segment], float]:
+    """Contiguous runs of the ground-truth label (idle = -1 or None); times relative to the first frame."""
+    obs = sorted((o for o in observations if o.truth is not None), key=lambda o: o.seq)
+    if not obs:
+        return [], 0.0
+    t0 = obs[0].frame_time
+    segments: list[Segment] = []
+    current: int | None = None
+    for o in obs:
+        label = o.truth if o.truth is not None and o.truth >= 0 else -1
+        if not segments or label != current:
+            name = ACTION_CLASSES[label] if label >= 0 else None
+            if segments:
+                segments[-1].end_s = o.frame_time - t0
+            segments.append(Segment(name, o.frame_time - t0, o.frame_time - t0))
+            current = label
+    segments[-1].end_s = obs[-1].frame_time - t0
+    return segments, t0
+
+
+def robot_starts(states: list[RobotState], t0: float) -> list[Start]:
+    """Each time the robot began a trajectory of a different action than the one before."""
+    starts: list[Start] = []
+    previous: str | None = None
+    for s in sorted(states, key=lambda s: s.time):
+        action = s.executing if s.mode == "executing" else None
+        if action is not None and action != previous and action in ACTION_CLASSES:
+            when = s.started_time if s.started_time is not None else s.time
+            starts.append(Start(action, when - t0))
+        previous = action
+    return starts
+
+
+def score(observations: list[Observation], states: list[RobotState]) -> Report:
+    segments, t0 = segments_from_observations(observations)
+    starts = robot_starts(states, t0)
+    false_commands = 0
+    for st in starts:
+        target = None
+        for i, seg in enumerate(segments):
+            if seg.onset_s <= st.time_s < (segments[i + 1].onset_s if i + 1 < len(segments) else float("inf")):
+                target = i
+                break
+        if target is None:
+            target = 0
+        seg = segments[target]
+        nxt = segments[target + 1] if target + 1 < len(segments) else None
+        if seg.expected is None and nxt is not None and nxt.expected == st.action \
+                and nxt.onset_s - st.time_s <= LEAD_TOLERANCE_S:
+            seg = nxt
+        if seg.expected is None:
+            false_commands += 1
+            seg.executed.append(st.action)
+            continue
+        seg.executed.append(st.action)
+        if st.action != seg.expected:
+            false_commands += 1
+        elif seg.delay_s is None:
+            seg.delay_s = st.time_s - seg.onset_s
+    action_segments = [s for s in segments if s.expected is not None]
+    ok = bool(action_segments) and false_commands == 0 and all(
+        s.executed and all(a == s.expected for a in s.executed) for s in action_segments
+    )
+    return Report(segments, starts, false_commands, ok, t0)
+
+
+def plot_timeline(path: str, observations: list[Observation], recognitions: list[Recognition],
+                  states: list[RobotState], report: Report, title: str = "teleoperation run") -> None:
+    """The paper's teleoperation figure: finger/object coordinates, recognised vs executed, endpoint."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    t0 = report.t0
+    fig, axes = plt.subplots(3, 1, figsize=(11, 7.5), sharex=True, gridspec_kw={"height_ratios": [2, 1.4, 2]})
+    obs = sorted(observations, key=lambda o: o.seq)
+    if obs:
+        t = np.array([o.frame_time - t0 for o in obs])
+        nodes = np.stack([o.nodes for o in obs])
+        for node, name, style in ((5, "pos20", "-"), (7, "obj", "--")):
+            axes[0].plot(t, nodes[:, node, 0], style, label=f"$x_{{{name}}}$", lw=1)
+            axes[0].plot(t, nodes[:, node, 1], style, label=f"$y_{{{name}}}$", lw=1)
+    axes[0].set_ylabel("normalised\ncoordinates")
+    axes[0].legend(loc="upper right", ncol=4, fontsize=8)
+    names = ["idle", *ACTION_CLASSES]
+    ymap = {n: i for i, n in enumerate(names)}
+    recs = sorted(recognitions, key=lambda r: r.seq)
+    if recs:
+        axes[1].plot([r.frame_time - t0 for r in recs], [ymap.get(r.label or "idle", 0) for r in recs], ".",
+                     ms=2.5, label="recognised", color="tab:blue")
+    sts = sorted(states, key=lambda s: s.time)
+    if sts:
+        axes[1].step([s.time - t0 for s in sts],
+                     [ymap.get(s.executing if s.mode == "executing" and s.executing else "idle", 0) for s in sts],
+                     where="post", label="executed", color="tab:red", lw=1.5)
+        ep = np.stack([s.endpoint_position for s in sts])
+        ts = np.array([s.time - t0 for s in sts])
+        for i, n in enumerate("xyz"):
+            axes[2].plot(ts, ep[:, i], label=f"${n}_r$", lw=1)
+    for seg in report.segments:
+        if seg.expected is not None:
+            for ax in axes:
+                ax.axvspan(seg.onset_s, seg.end_s, color="0.92", zorder=0)
+            axes[1].text(seg.onset_s, len(names) - 0.4, seg.expected, fontsize=8, va="top")
+    axes[1].set_yticks(range(len(names)), names)
+    axes[1].set_ylim(-0.5, len(names) - 0.2)
+    axes[1].legend(loc="lower right", fontsize=8)
+    axes[2].set_ylabel("endpoint (m)")
+    axes[2].legend(loc="upper right", ncol=3, fontsize=8)
+    axes[2].set_xlabel("time since the first frame (s)")
+    axes[0].set_title(f"{title} — {'OK' if report.ok else 'FAILED'}, false commands {report.false_commands}")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+__all__ = ["Report", "Segment", "Start", "asdict", "plot_timeline", "robot_starts", "score",
+           "segments_from_observations"]
