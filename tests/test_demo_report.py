@@ -1,0 +1,74 @@
+"""Scoring of a run from recorded messages: segments, robot starts, false commands, delays."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from services.demo_report import plot_timeline, score
+from shared.schemas import Observation, RobotState
+
+FPS = 20.0
+
+
+def _obs(labels: list[int]) -> list[Observation]:
+    return [Observation(session="s", seq=i, frame_time=100.0 + i / FPS, nodes=np.zeros((8, 2), np.float32),
+                        source="synthetic", truth=lab) for i, lab in enumerate(labels)]
+
+
+def _states(timeline: list[tuple[float, str | None]], end: float) -> list[RobotState]:
+    """timeline: (relative time, executing action or None) change points, sampled at 50 Hz."""
+    out = []
+    t = 0.0
+    while t < end:
+        current = None
+        for when, action in timeline:
+            if when <= t:
+                current = action
+        started = max((w for w, a in timeline if w <= t and a == current), default=t) + 100.0
+        out.append(RobotState(session="s", time=100.0 + t, joint_names=["j"], positions=[0.0], velocities=[0.0],
+                              endpoint_position=[0, 0, 0], endpoint_orientation=[0, 0, 0, 1],
+                              executing=current, mode="executing" if current else "hold",
+                              started_time=started if current else None))
+        t += 0.02
+    return out
+
+
+LABELS = [-1] * 60 + [1] * 100 + [-1] * 60 + [0] * 100 + [-1] * 60  # idle, stab, idle, cut, idle (19 s)
+
+
+def test_correct_run_is_ok_with_delays() -> None:
+    states = _states([(4.2, "stab"), (9.0, None), (12.5, "cut"), (17.0, None)], 19.0)
+    rep = score(_obs(LABELS), states)
+    assert [s.expected for s in rep.segments] == [None, "stab", None, "cut", None]
+    assert rep.segments[1].executed == ["stab"] and abs(rep.segments[1].delay_s - 1.2) < 0.03
+    assert rep.segments[3].executed == ["cut"] and abs(rep.segments[3].delay_s - 1.5) < 0.03
+    assert rep.false_commands == 0 and rep.ok
+    assert rep.to_json()["segments"][1] == {"expected": "stab", "executed": ["stab"], "onset_s": 3.0,
+                                            "delay_s": 1.2}
+
+
+def test_command_during_idle_is_false() -> None:
+    states = _states([(1.0, "push"), (2.0, None), (4.2, "stab"), (12.5, "cut")], 19.0)
+    rep = score(_obs(LABELS), states)
+    assert rep.false_commands == 1 and not rep.ok
+
+
+def test_wrong_action_and_missed_segment_fail() -> None:
+    rep = score(_obs(LABELS), _states([(4.2, "flip"), (12.5, "cut")], 19.0))
+    assert rep.segments[1].executed == ["flip"] and rep.segments[1].delay_s is None and not rep.ok
+    rep = score(_obs(LABELS), _states([(12.5, "cut")], 19.0))
+    assert rep.segments[1].executed == [] and not rep.ok and rep.false_commands == 0
+
+
+def test_start_just_before_onset_counts_for_the_coming_action() -> None:
+    rep = score(_obs(LABELS), _states([(2.6, "stab"), (12.5, "cut")], 19.0))
+    assert rep.segments[1].executed == ["stab"] and rep.segments[1].delay_s < 0 and rep.ok
+
+
+def test_timeline_figure_is_written(tmp_path) -> None:
+    obs = _obs(LABELS)
+    states = _states([(4.2, "stab"), (12.5, "cut")], 19.0)
+    rep = score(obs, states)
+    out = tmp_path / "timeline.png"
+    plot_timeline(str(out), obs, [], states, rep)
+    assert out.stat().st_size > 10_000
