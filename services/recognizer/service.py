@@ -141,7 +141,16 @@ async def run_recognizer(
     observations = t.subscribe(keys.OBSERVATION, Observation, policy="latest", maxsize=s.observation_backlog)
     last_obs_time = [time.monotonic()]
 
+    last_seq = [-1]
+    last_source = [""]
+
     def handle(obs: Observation) -> None:
+        # A late observation (overtaken on the network) would scramble the window's frame order:
+        # drop it and count it. A restarted source (seq back to ~0, or another source) starts over.
+        if obs.seq <= last_seq[0] and obs.source == last_source[0] and last_seq[0] - obs.seq < 100:
+            ctx.counters["observations_out_of_order"] = ctx.counters.get("observations_out_of_order", 0) + 1
+            return
+        last_seq[0], last_source[0] = obs.seq, obs.source
         last_obs_time[0] = time.monotonic()
         rec = pipeline.push(obs)
         rec_pub.put(rec)

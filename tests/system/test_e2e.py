@@ -1,0 +1,208 @@
+"""The whole system as real processes on loopback: scripted operators end to end, impairment,
+killing and restarting the recognizer and the router, and the camera-frame path."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from shared import keys
+from shared.schemas import Recognition, RobotState
+from shared.settings import NetworkSettings
+from shared.transport import open_transport
+from tests.conftest import ROOT, RouterProc, spawn, stop_proc
+
+pytestmark = pytest.mark.slow
+
+SCRIPT = "idle:3,stab:5.5,idle:2.5,push:6,idle:3"
+IMPAIR = (
+    "robot/command=latency:150ms,jitter:30ms,loss:0.05;"
+    "operator/observation=latency:150ms,jitter:30ms,loss:0.05"
+)
+
+
+def _demo(tmp_path: Path, *extra: str) -> dict:
+    out = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "services.cli",
+            "-q",
+            "demo",
+            "--json",
+            "--script",
+            SCRIPT,
+            "--seed",
+            "11",
+            "--log-dir",
+            str(tmp_path),
+            *extra,
+        ],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    lines = out.stdout.strip().splitlines()
+    assert lines, f"demo printed nothing (exit {out.returncode}): {out.stderr[-3000:]}"
+    summary = json.loads(lines[-1])
+    assert set(summary) == {"segments", "false_commands", "ok"}
+    assert (out.returncode == 0) == summary["ok"]
+    return summary
+
+
+@pytest.fixture(scope="module")
+def clean_run(tmp_path_factory) -> dict:
+    return _demo(tmp_path_factory.mktemp("demo_clean"))
+
+
+def test_scripted_session_end_to_end(clean_run: dict) -> None:
+    s = clean_run
+    actions = [seg for seg in s["segments"] if seg["expected"]]
+    assert [seg["expected"] for seg in actions] == ["stab", "push"]
+    for seg in actions:
+        assert seg["executed"] == [seg["expected"]], s
+        assert seg["delay_s"] is not None and seg["delay_s"] < 3.0
+    assert s["false_commands"] == 0 and s["ok"], s
+
+
+def test_impaired_links_still_correct_and_delay_explained(clean_run: dict, tmp_path: Path) -> None:
+    s = _demo(tmp_path, "--impair", IMPAIR)
+    assert s["ok"] and s["false_commands"] == 0, s
+    clean = [seg["delay_s"] for seg in clean_run["segments"] if seg["expected"]]
+    impaired = [seg["delay_s"] for seg in s["segments"] if seg["expected"]]
+    added = float(np.mean(impaired) - np.mean(clean))
+    # observation link + command link each add ~150 ms; loss and late frames shift the window a little
+    assert -0.3 < added < 0.3 + 0.6, (clean, impaired)
+
+
+class _System:
+    def __init__(self, router: RouterProc, tmp: Path) -> None:
+        self.router = router
+        self.env = {"TELEOP_NET_CONNECT": router.endpoint, "TELEOP_NET_SESSION_ID": "sys"}
+        self.procs: dict[str, subprocess.Popen] = {}
+
+    def start(self, name: str, *args: str) -> None:
+        self.procs[name] = spawn(["-m", "services.cli", name, *args], env=self.env)
+
+    def stop_all(self) -> None:
+        for p in self.procs.values():
+            stop_proc(p)
+
+
+async def _wait(pred, timeout: float, what: str) -> float:
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout:
+        if pred():
+            return time.monotonic() - t0
+        await asyncio.sleep(0.02)
+    raise AssertionError(f"timed out after {timeout} s waiting for {what}")
+
+
+async def test_recognizer_loss_holds_robot_and_restart_resumes(router: RouterProc, tmp_path: Path) -> None:
+    sysm = _System(router, tmp_path)
+    try:
+        sysm.start("robot")
+        sysm.start("recognizer")
+        sysm.start(
+            "operator",
+            "--source",
+            "synthetic",
+            "--script",
+            "idle:2,stab:60",
+            "--wait-for",
+            "recognizer,robot",
+        )
+        net = NetworkSettings(connect=[router.endpoint], session_id="sys")
+        async with open_transport(net, "observer", alive=False) as t:
+            states = t.subscribe(keys.STATE, RobotState, policy="latest")
+            latest: dict[str, RobotState] = {}
+
+            async def follow():
+                async for st in states:
+                    latest["s"] = st
+
+            task = asyncio.create_task(follow())
+            await _wait(lambda: "s" in latest and latest["s"].executing == "stab", 90, "robot executing stab")
+            sysm.procs["recognizer"].kill()
+            held = await _wait(lambda: latest["s"].mode in ("hold", "watchdog"), 5, "robot to hold")
+            assert held < 1.0 + 0.8, held  # watchdog 1 s (+ state period and scheduling)
+            sysm.procs["recognizer"].wait()
+            sysm.start("recognizer")
+            await _wait(
+                lambda: latest["s"].mode == "executing" and latest["s"].executing == "stab",
+                60,
+                "robot resuming stab on the new recognizer's commands",
+            )
+            task.cancel()
+    finally:
+        sysm.stop_all()
+
+
+async def test_router_restart_all_services_carry_on(router: RouterProc, tmp_path: Path) -> None:
+    sysm = _System(router, tmp_path)
+    try:
+        sysm.start("robot")
+        sysm.start("recognizer")
+        sysm.start(
+            "operator", "--source", "synthetic", "--script", "idle:2,cut:90", "--wait-for", "recognizer,robot"
+        )
+        net = NetworkSettings(connect=[router.endpoint], session_id="sys")
+        async with open_transport(net, "observer", alive=False) as t:
+            recs = t.subscribe(keys.RECOGNITION, Recognition, policy="latest")
+            states = t.subscribe(keys.STATE, RobotState, policy="latest")
+            await states.get(timeout=60)
+            await recs.get(timeout=60)
+            router.stop()
+            await asyncio.sleep(1.5)
+            router.start()
+            recs.drain()
+            states.drain()
+            rec = await recs.get(timeout=20)
+            st = await states.get(timeout=20)
+            assert rec.window_size > 0 and len(st.joint_names) == 7
+            for name, p in sysm.procs.items():
+                assert p.poll() is None, f"{name} died when the router restarted"
+            later = await recs.get(timeout=10)
+            assert later.seq > rec.seq
+    finally:
+        sysm.stop_all()
+
+
+async def test_camera_frame_path_runs_perception_at_source_rate(router: RouterProc, tmp_path: Path) -> None:
+    import cv2
+
+    from services.recognizer.perception.photo_stream import operator_frame
+
+    video = tmp_path / "operator.avi"
+    writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 20.0, (640, 480))
+    for i in range(80):
+        writer.write(operator_frame(dx=4 * np.sin(i / 8), dy=0.0).image)
+    writer.release()
+    sysm = _System(router, tmp_path)
+    try:
+        sysm.start("recognizer")
+        net = NetworkSettings(connect=[router.endpoint], session_id="sys")
+        async with open_transport(net, "observer", alive=False) as t:
+            t.watch_peers()
+            recs = t.subscribe(keys.RECOGNITION, Recognition, policy="fifo", maxsize=1000)
+            await _wait(lambda: "recognizer" in t.peers, 60, "recognizer")
+            sysm.start("operator", "--source", "video", "--input", str(video), "--wait-for", "recognizer")
+            first = await recs.get(timeout=90)
+            t0 = time.monotonic()
+            await asyncio.sleep(3.0)
+            got = [first, *recs.drain()]
+            rate = (len(got) - 1) / (time.monotonic() - t0)
+            assert rate > 12, f"{rate:.1f} recognitions/s from a 20 fps source"
+            assert all(r.window_size == 40 for r in got)
+            assert "pose" in got[-1].timings_ms and "gcn" in got[-1].timings_ms
+            assert got[-1].window_fill > got[0].window_fill or got[-1].label is not None
+    finally:
+        sysm.stop_all()
