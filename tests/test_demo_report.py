@@ -11,8 +11,17 @@ FPS = 20.0
 
 
 def _obs(labels: list[int]) -> list[Observation]:
-    return [Observation(session="s", seq=i, frame_time=100.0 + i / FPS, nodes=np.zeros((8, 2), np.float32),
-                        source="synthetic", truth=lab) for i, lab in enumerate(labels)]
+    return [
+        Observation(
+            session="s",
+            seq=i,
+            frame_time=100.0 + i / FPS,
+            nodes=np.zeros((8, 2), np.float32),
+            source="synthetic",
+            truth=lab,
+        )
+        for i, lab in enumerate(labels)
+    ]
 
 
 def _states(timeline: list[tuple[float, str | None]], end: float) -> list[RobotState]:
@@ -25,10 +34,20 @@ def _states(timeline: list[tuple[float, str | None]], end: float) -> list[RobotS
             if when <= t:
                 current = action
         started = max((w for w, a in timeline if w <= t and a == current), default=t) + 100.0
-        out.append(RobotState(session="s", time=100.0 + t, joint_names=["j"], positions=[0.0], velocities=[0.0],
-                              endpoint_position=[0, 0, 0], endpoint_orientation=[0, 0, 0, 1],
-                              executing=current, mode="executing" if current else "hold",
-                              started_time=started if current else None))
+        out.append(
+            RobotState(
+                session="s",
+                time=100.0 + t,
+                joint_names=["j"],
+                positions=[0.0],
+                velocities=[0.0],
+                endpoint_position=[0, 0, 0],
+                endpoint_orientation=[0, 0, 0, 1],
+                executing=current,
+                mode="executing" if current else "hold",
+                started_time=started if current else None,
+            )
+        )
         t += 0.02
     return out
 
@@ -43,8 +62,12 @@ def test_correct_run_is_ok_with_delays() -> None:
     assert rep.segments[1].executed == ["stab"] and abs(rep.segments[1].delay_s - 1.2) < 0.03
     assert rep.segments[3].executed == ["cut"] and abs(rep.segments[3].delay_s - 1.5) < 0.03
     assert rep.false_commands == 0 and rep.ok
-    assert rep.to_json()["segments"][1] == {"expected": "stab", "executed": ["stab"], "onset_s": 3.0,
-                                            "delay_s": 1.2}
+    assert rep.to_json()["segments"][1] == {
+        "expected": "stab",
+        "executed": ["stab"],
+        "onset_s": 3.0,
+        "delay_s": 1.2,
+    }
 
 
 def test_command_during_idle_is_false() -> None:

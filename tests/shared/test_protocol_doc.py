@@ -37,7 +37,9 @@ def test_third_party_client_snippet_drives_the_robot(router: RouterProc) -> None
     robot = spawn(["-m", "services.cli", "robot", "--connect", router.endpoint, "--session-id", "default"])
     try:
         wait_for_line(robot, "robot ready", timeout=60)
-        out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=30)
+        out = subprocess.run(
+            [sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=30
+        )
         assert out.returncode == 0, out.stderr
         lines = out.stdout.splitlines()
         assert lines, "the snippet received no robot state"
