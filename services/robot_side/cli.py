@@ -1,0 +1,39 @@
+"""`teleop robot`: the simulated Sawyer executor service."""
+
+from __future__ import annotations
+
+import argparse
+
+from services.robot_side.settings import RobotSettings
+from shared.settings import NetworkSettings, add_config_argument, add_settings_arguments, load_settings
+
+
+def _cmd(args: argparse.Namespace) -> int:
+    from services.robot_side.service import run_robot
+    from shared.service import run_service
+
+    net = load_settings(NetworkSettings, args)
+    s = load_settings(RobotSettings, args)
+    return run_service("robot", net, lambda ctx: run_robot(ctx, s))
+
+
+DESCRIPTION = """The robot side: a simulated Sawyer (PyBullet, no display) that executes the recognizer's
+ActionCommands as preset trajectories, publishes RobotState (50 Hz) and its camera (10 Hz JPEG),
+and serves an Intera-style request/reply API on robot/api.
+
+    teleop robot
+    teleop robot --no-realtime --camera-hz 0     # as fast as possible, no camera
+    python -m services.robot_side --watchdog-s 2"""
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "robot",
+        help="run the simulated Sawyer executor service",
+        description=DESCRIPTION,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    add_config_argument(p)
+    add_settings_arguments(p, RobotSettings, "robot settings")
+    add_settings_arguments(p, NetworkSettings, "network settings")
+    p.set_defaults(func=_cmd)

@@ -1,0 +1,372 @@
+"""The executor: turns the recognizer's level-triggered ActionCommands into preset motions on the sim.
+
+No network here: feed it `ActionCommand`s, peer events and the time, call `tick()` to step the
+sim, read `RobotState`s from `state()`. `service.py` wires it to Zenoh.
+
+    ex = Executor(SawyerSim(realtime=False), ExecutorConfig(), clock=lambda: t0 + sim.sim_time)
+    ex.on_command(ActionCommand(session="s", command_id=1, action="cut", issued_time=now))
+    for _ in range(240): ex.tick()
+
+Rules:
+- Commands repeat the desired action with monotonic ids per recognizer run (`epoch`). A repeated id
+  is a duplicate and a lower one out of order: both are ignored. A higher epoch restarts the id
+  count (a new recognizer run); a lower epoch is ignored. A command older than its ttl_s is refused
+  as stale. Each verdict is counted in `counters`.
+- The commanded action's preset runs and repeats while that action stays commanded (re-solved
+  relative to the sponge's pose at each repeat). A different action preempts at once: the new plan
+  starts from the controller's current setpoint and velocity (no jump), lifts the fork to a safe
+  height if it is low, then enters the new preset. `hold` decelerates and holds in place; `stop`
+  decelerates, lifts the fork clear of the sponge and holds there. The operator's console
+  (origin "operator", stream operator/control) latches a `stop` that only its `resume` releases.
+- Watchdog: once armed by a first valid command, losing the recognizer for more than `watchdog_s`
+  (no valid command, liveliness token gone, or heartbeats silent) decelerates the arm and holds
+  it (mode "watchdog"); nothing new starts until a valid command arrives again.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from shared.logs import RateLimitedLog
+from shared.schemas import ActionCommand, RobotState
+
+from . import interp
+from .intera.limb import API_TAG
+from .kinematics import IKError, matrix_to_quat
+from .sim import FORK_TOOL, SawyerSim
+from .trajectories import ACTIONS, SAFE_HEIGHT, PresetLibrary, PresetUnreachable, sponge_frame
+
+log = logging.getLogger(__name__)
+
+PRESET_TAG = "preset"
+COUNTER_NAMES = (
+    "applied",
+    "duplicate",
+    "out_of_order",
+    "old_epoch",
+    "stale",
+    "preempted",
+    "cycles",
+    "watchdog",
+    "unreachable",
+    "control",
+)
+
+
+@dataclass
+class ExecutorConfig:
+    session: str = "default"
+    watchdog_s: float = 1.0
+    heartbeat_timeout_s: float = 1.5  # heartbeats at 2 Hz: three missed ones
+    speed_ratio: float = 0.6  # presets' joint speed ratio; each segment scales it by its own factor
+    transition_speed: float = 0.6  # factor for the moves between presets
+    retry_unreachable_s: float = 1.0
+
+
+@dataclass
+class _Plan:
+    action: str | None
+    motion: object
+    started_time: float  # unix
+    kind: str  # "preset" | "hold" | "stop" | "watchdog"
+
+
+@dataclass
+class Executor:
+    sim: SawyerSim
+    config: ExecutorConfig = field(default_factory=ExecutorConfig)
+    clock: Callable[[], float] = time.time
+
+    def __post_init__(self) -> None:
+        self.presets = PresetLibrary(self.sim.kin)
+        self.counters: dict[str, int] = dict.fromkeys(COUNTER_NAMES, 0)
+        self.mode = "idle"
+        self.desired: str | None = None
+        self.epoch = -1
+        self.last_id = -1
+        self.last_origin = ""
+        self._tracks: dict[str, list[int]] = {}
+        self.operator_stopped = False
+        self.armed = False
+        self.tripped = False
+        self.last_valid: float | None = None
+        self.peer_alive: bool | None = None
+        self.peer_lost_at: float | None = None
+        self.last_heartbeat: float | None = None
+        self.plan: _Plan | None = None
+        self._unreachable_at: tuple[str, float] | None = None
+        self._warn = RateLimitedLog(log, 5.0)
+
+    # ---------------------------------------------------------------- inputs
+
+    def _judge(self, cmd: ActionCommand, now: float) -> str:
+        """Dedup / ordering / TTL verdict for one command, per origin (recognizer, operator)."""
+        track = self._tracks.setdefault(cmd.origin, [-1, -1])  # [epoch, last id]
+        if cmd.epoch > track[0]:
+            if track[0] >= 0:
+                log.info("new %s epoch %d (was %d): ids restart", cmd.origin, cmd.epoch, track[0])
+            track[0], track[1] = cmd.epoch, -1
+        elif cmd.epoch < track[0]:
+            return self._count("old_epoch")
+        if cmd.command_id == track[1]:
+            return self._count("duplicate")
+        if cmd.command_id < track[1]:
+            return self._count("out_of_order")
+        if now - cmd.issued_time > cmd.ttl_s:
+            self._warn.warning(
+                "stale command %d (%s): %.3f s old, ttl %.3f s",
+                cmd.command_id,
+                cmd.action,
+                now - cmd.issued_time,
+                cmd.ttl_s,
+            )
+            return self._count("stale")
+        track[1] = cmd.command_id
+        self.last_origin = cmd.origin
+        return "applied"
+
+    def on_command(self, cmd: ActionCommand, now: float | None = None) -> str:
+        """Judge one recognizer command; returns its verdict ("applied" or the counter it went to)."""
+        now = self.clock() if now is None else now
+        if cmd.origin == "operator":
+            return self.on_control(cmd, now)
+        verdict = self._judge(cmd, now)
+        if verdict != "applied":
+            return verdict
+        self.epoch, self.last_id = cmd.epoch, cmd.command_id
+        self.last_valid = now
+        self.armed = True
+        if self.tripped:
+            log.info("commands are back (%s): watchdog released", cmd.action)
+            self.tripped = False
+        # A valid command is proof of life of its sender.
+        self.peer_alive, self.peer_lost_at = True, None
+        if self.last_heartbeat is not None:
+            self.last_heartbeat = max(self.last_heartbeat, now)
+        if cmd.action == "resume":
+            self.operator_stopped = False
+        else:
+            self.desired = cmd.action
+        return self._count("applied")
+
+    def on_control(self, cmd: ActionCommand, now: float | None = None) -> str:
+        """The operator's console: `stop` latches a stop that only `resume` releases."""
+        now = self.clock() if now is None else now
+        verdict = self._judge(cmd, now)
+        if verdict != "applied":
+            return verdict
+        if cmd.action == "stop":
+            if not self.operator_stopped:
+                log.warning("operator stop: halting until resume")
+            self.operator_stopped = True
+        elif cmd.action == "resume":
+            if self.operator_stopped:
+                log.info("operator resume")
+            self.operator_stopped = False
+            if self.mode == "stopped":
+                self.mode = "hold"  # the next recognizer command decides what comes next
+        return self._count("control")
+
+    def on_peer(self, alive: bool, now: float | None = None) -> None:
+        """The recognizer's liveliness token appeared (True) or went away (False)."""
+        now = self.clock() if now is None else now
+        if alive:
+            self.peer_alive, self.peer_lost_at = True, None
+        elif self.peer_alive is not False:
+            self.peer_alive, self.peer_lost_at = False, now
+
+    def on_heartbeat(self, now: float | None = None) -> None:
+        self.last_heartbeat = self.clock() if now is None else now
+
+    def _count(self, name: str) -> str:
+        self.counters[name] = self.counters.get(name, 0) + 1
+        return name
+
+    # ---------------------------------------------------------------- the loop
+
+    def lost(self, now: float) -> str:
+        """Why the recognizer counts as lost now ('' if it does not)."""
+        if not self.armed:
+            return ""
+        w = self.config.watchdog_s
+        if self.last_valid is not None and now - self.last_valid > w:
+            return "no valid command"
+        if self.peer_alive is False and self.peer_lost_at is not None and now - self.peer_lost_at > w:
+            return "liveliness lost"
+        if self.last_heartbeat is not None and now - self.last_heartbeat > max(
+            w, self.config.heartbeat_timeout_s
+        ):
+            return "heartbeats lost"
+        return ""
+
+    def tick(self, now: float | None = None, steps: int = 1) -> None:
+        """Decide what to do at `now`, then advance the simulation by `steps` physics steps."""
+        now = self.clock() if now is None else now
+        self.update(now)
+        self.sim.step(steps)
+
+    def update(self, now: float) -> None:
+        if not self.tripped:
+            why = self.lost(now)
+            if why:
+                self.tripped = True
+                self.desired = None
+                self._count("watchdog")
+                log.warning(
+                    "watchdog: %s for more than %.2f s: decelerating and holding", why, self.config.watchdog_s
+                )
+                self._halt(now, "watchdog")
+                return
+        if self.operator_stopped:
+            if self.mode != "stopped":
+                self._halt(now, "stop")
+            return
+        if self.tripped:
+            return
+        d = self.desired
+        if d in ACTIONS:
+            p = self.plan
+            own = p is not None and self.sim.motion is p.motion
+            if p is None or p.action != d or not own:
+                if p is not None and p.kind == PRESET_TAG and own and not p.motion.done:
+                    self._count("preempted")
+                self._start(d, now)
+            elif p.motion.done:
+                self._count("cycles")
+                self._start(d, now)
+        elif d == "hold" and self.mode != "hold":
+            self._halt(now, "hold")
+        elif d == "stop" and self.mode != "stopped":
+            self._halt(now, "stop")
+
+    # ---------------------------------------------------------------- planning
+
+    def _velocity(self, factor: float) -> np.ndarray:
+        return self.sim.kin.velocity * min(1.0, max(0.01, self.config.speed_ratio * factor))
+
+    def _lift_waypoint(self, q: np.ndarray, height: float) -> np.ndarray | None:
+        """Joint angles with the fork tip straight above where `q` puts it, at `height` (base z)."""
+        kin = self.sim.kin
+        tip = kin.fk_matrix(q, FORK_TOOL)
+        if tip[2, 3] >= height - 0.01:
+            return None
+        try:
+            return kin.ik([tip[0, 3], tip[1, 3], height], matrix_to_quat(tip[:3, :3]), seed=q, tool=FORK_TOOL)
+        except IKError:
+            return None
+
+    def _start(self, action: str, now: float) -> None:
+        if (
+            self._unreachable_at
+            and self._unreachable_at[0] == action
+            and now - self._unreachable_at[1] < self.config.retry_unreachable_s
+        ):
+            return
+        try:
+            preset = self.presets.for_sim(action, self.sim)
+        except PresetUnreachable as exc:
+            self._unreachable_at = (action, now)
+            self._count("unreachable")
+            self._warn.warning("%s is unreachable for the sponge where it is: %s", action, exc)
+            self._halt(now, "hold")
+            return
+        self._unreachable_at = None
+        kin = self.sim.kin
+        with self.sim.lock:
+            q0, v0 = self.sim.setpoint()
+            waypoints, speeds, blend, labels = [], [], [], []
+            lift = self._lift_waypoint(q0, preset.frame.origin[2] + SAFE_HEIGHT)
+            if lift is not None:
+                waypoints, speeds, blend, labels = [lift], [self.config.transition_speed], [False], ["lift"]
+            waypoints += preset.joints
+            speeds += [self.config.transition_speed] + preset.speeds[1:]
+            blend += preset.blend
+            labels += preset.labels
+            traj = interp.plan(
+                q0,
+                waypoints,
+                [self._velocity(s) for s in speeds],
+                kin.accel,
+                v_start=v0,
+                labels=labels,
+                blend=blend,
+                lower=kin.lower,
+                upper=kin.upper,
+            )
+            motion = self.sim.execute(traj, tag=(PRESET_TAG, action))
+        self.plan = _Plan(action, motion, now, PRESET_TAG)
+        self.mode = "executing"
+
+    def _halt(self, now: float, kind: str) -> None:
+        """Decelerate within the acceleration limits; for `stop` then lift the fork clear and hold."""
+        kin = self.sim.kin
+        with self.sim.lock:
+            q0, v0 = self.sim.setpoint()
+            traj = interp.plan_stop(q0, v0, kin.accel, kin.lower, kin.upper)
+            if kind == "stop":
+                height = sponge_frame(self.sim).origin[2] + SAFE_HEIGHT
+                lift = self._lift_waypoint(traj.end, height)
+                if lift is not None:
+                    traj = interp.concat(
+                        traj,
+                        interp.plan(
+                            traj.end, [lift], self._velocity(self.config.transition_speed), kin.accel
+                        ),
+                    )
+            motion = self.sim.execute(traj, tag=(kind, None))
+        self.plan = _Plan(None, motion, now, kind)
+        self.mode = {"hold": "hold", "stop": "stopped", "watchdog": "watchdog"}[kind]
+
+    # ---------------------------------------------------------------- API motions
+
+    def busy(self) -> bool:
+        """True while a commanded action runs (the request/reply API then refuses motions)."""
+        return self.mode == "executing" and self.plan is not None and self.sim.motion is self.plan.motion
+
+    # ---------------------------------------------------------------- output
+
+    def progress(self) -> float:
+        p = self.plan
+        if p is None or p.kind != PRESET_TAG or self.sim.motion is not p.motion:
+            return 0.0
+        m = p.motion
+        if m.done:
+            return 1.0
+        d = m.trajectory.duration
+        return 1.0 if d <= 0 else min(1.0, max(0.0, (self.sim.sim_time - m.start) / d))
+
+    def state(self, now: float | None = None) -> RobotState:
+        now = self.clock() if now is None else now
+        js = self.sim.joint_state()
+        p, q, _, _ = self.sim.hand_pose()
+        sponge, _ = self.sim.sponge_pose()
+        motion = self.sim.motion
+        api = isinstance(motion.tag, tuple) and motion.tag[0] == API_TAG and not motion.done
+        executing = self.plan.action if (self.plan is not None and self.mode == "executing") else None
+        mode = self.mode
+        if api:
+            executing, mode = "api:" + str(motion.tag[1]), "executing"
+        return RobotState(
+            session=self.config.session,
+            time=now,
+            sim_time=self.sim.sim_time,
+            joint_names=list(self.sim.joint_names),
+            positions=js.positions,
+            velocities=js.velocities,
+            efforts=js.efforts,
+            endpoint_position=p,
+            endpoint_orientation=q,
+            executing=executing,
+            progress=self.progress(),
+            started_time=self.plan.started_time if (self.plan is not None and executing) else None,
+            last_command_id=self.last_id,
+            last_command_origin=self.last_origin,
+            mode=mode,
+            sponge_position=sponge,
+            counters=dict(self.counters),
+        )

@@ -1,0 +1,340 @@
+"""The robot service: the executor on the simulated Sawyer, wired to Zenoh.
+
+    teleop robot                     # or: python -m services.robot_side
+
+Subscribes `robot/command` (the recognizer's ActionCommands, FIFO), `operator/control` (the
+console's stop/resume), the recognizer's heartbeat and liveliness; publishes `robot/state`
+(RobotState at state_hz of sim time) and `robot/camera` (JPEG CameraFrame at camera_hz); answers
+the Intera-style API on `robot/api` (see `RobotApi.METHODS` and `client.RobotClient`).
+
+One thread ("robot-sim") owns the simulation: it drains an inbox of events posted from the event
+loop, ticks the executor (one physics step), and publishes state and camera frames itself (zenoh
+publishers are thread-safe). Blocking API calls (`move_to_joint_positions`, `send_trajectory`
+with wait) run in worker threads and wait on the sim clock (`SawyerSim.wait_until`).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import functools
+import logging
+import queue
+import threading
+import time
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from shared import keys
+from shared.schemas import ActionCommand, CameraFrame, Heartbeat, Reply, Request, RobotState
+from shared.service import ServiceContext
+
+from .executor import Executor, ExecutorConfig
+from .intera import CommandRefused, Limb, MotionTrajectory
+from .settings import RobotSettings
+from .sim import CameraConfig, SawyerSim
+
+log = logging.getLogger(__name__)
+RECOGNIZER = "recognizer"
+
+
+class RobotRuntime:
+    """The sim thread: executor ticks, state and camera publishing, an inbox for outside events."""
+
+    def __init__(
+        self,
+        settings: RobotSettings,
+        session: str,
+        publish_state: Callable[[RobotState], None] | None = None,
+        publish_camera: Callable[[CameraFrame], None] | None = None,
+        clock: Callable[[], float] = time.time,
+        sim: SawyerSim | None = None,
+    ) -> None:
+        self.settings = settings
+        self.session = session
+        self.sim = sim or SawyerSim(
+            realtime=settings.realtime,
+            physics_hz=settings.physics_hz,
+            camera=CameraConfig(width=settings.camera_width, height=settings.camera_height),
+        )
+        self.executor = Executor(
+            self.sim,
+            ExecutorConfig(
+                session=session,
+                watchdog_s=settings.watchdog_s,
+                heartbeat_timeout_s=settings.heartbeat_timeout_s,
+                speed_ratio=settings.speed_ratio,
+            ),
+            clock=clock,
+        )
+        self.limb = Limb(self.sim)
+        self.publish_state = publish_state
+        self.publish_camera = publish_camera
+        self.inbox: queue.SimpleQueue[Callable[[], Any]] = queue.SimpleQueue()
+        self._stop = threading.Event()
+        self.camera_seq = 0
+        self.states_published = 0
+        self.camera_s = 0.0  # wall time spent rendering and encoding
+        self.latest_state: RobotState | None = None
+
+    def post(self, fn: Callable[[], Any]) -> None:
+        """Run `fn()` on the sim thread before its next tick."""
+        self.inbox.put(fn)
+
+    def stop(self) -> None:
+        self._stop.set()
+
+    def camera_frame(self) -> CameraFrame:
+        import cv2
+
+        s = self.settings
+        t0 = time.perf_counter()
+        w, h = s.camera_width, s.camera_height
+        if s.camera_render_scale < 1.0:
+            rw, rh = max(16, int(w * s.camera_render_scale)), max(16, int(h * s.camera_render_scale))
+            rgb = cv2.resize(self.sim.render(rw, rh), (w, h), interpolation=cv2.INTER_LINEAR)
+        else:
+            rgb = self.sim.render(w, h)
+        ok, buf = cv2.imencode(".jpg", rgb[:, :, ::-1], [cv2.IMWRITE_JPEG_QUALITY, s.camera_quality])
+        if not ok:
+            raise RuntimeError("JPEG encoding failed")
+        self.camera_s += time.perf_counter() - t0
+        frame = CameraFrame(
+            session=self.session,
+            seq=self.camera_seq,
+            time=self.executor.clock(),
+            width=w,
+            height=h,
+            data=buf.tobytes(),
+        )
+        self.camera_seq += 1
+        return frame
+
+    def run(self, duration_s: float | None = None) -> None:
+        """Loop until stop() (or `duration_s` of sim time): events, tick, publish."""
+        s = self.settings
+        sim = self.sim
+        state_every = max(1, round(s.physics_hz / s.state_hz))
+        camera_every = max(1, round(s.physics_hz / s.camera_hz)) if s.camera_hz > 0 else 0
+        end = None if duration_s is None else sim.sim_time + duration_s
+        step = 0
+        with sim.driving():
+            while not self._stop.is_set() and (end is None or sim.sim_time < end - 1e-9):
+                while True:
+                    try:
+                        fn = self.inbox.get_nowait()
+                    except queue.Empty:
+                        break
+                    try:
+                        fn()
+                    except Exception:
+                        log.exception("robot event failed")
+                self.executor.tick()
+                step += 1
+                if step % state_every == 0:
+                    self.latest_state = self.executor.state()
+                    self.states_published += 1
+                    if self.publish_state is not None:
+                        self.publish_state(self.latest_state)
+                if camera_every and step % camera_every == 0 and self.publish_camera is not None:
+                    self.publish_camera(self.camera_frame())
+
+    def close(self) -> None:
+        self.sim.close()
+
+
+def _pose_dict(p: dict[str, Any]) -> dict[str, list[float]]:
+    return {k: [float(x) for x in v] for k, v in p.items()}
+
+
+class RobotApi:
+    """Request -> Reply for the Intera-style API over Zenoh. Methods and their args:
+
+    joint_names; joint_angles; joint_velocities; joint_efforts; endpoint_pose; endpoint_velocity;
+    state (the latest RobotState as a dict); set_joint_position_speed(speed);
+    move_to_joint_positions(positions, timeout=15, threshold=0.0087); move_to_neutral(timeout, speed);
+    ik_request(pose, end_point='right_hand', joint_seed=None); fk_request(joint_angles, end_point);
+    send_trajectory(trajectory: MotionTrajectory.to_dict(), wait_for_result=True, timeout=None);
+    stop_trajectory(); reset_sponge(position=None).
+
+    Motions are refused while a commanded action executes (send hold first); a recognizer action
+    command in turn preempts an API motion.
+    """
+
+    MOTIONS = {"set_joint_positions", "move_to_joint_positions", "move_to_neutral", "send_trajectory"}
+
+    def __init__(self, runtime: RobotRuntime) -> None:
+        self.rt = runtime
+        self.limb = runtime.limb
+        self.requests = 0
+        self.refused = 0
+
+    def _reply(self, ok: bool, result: Any = None, error: str = "") -> Reply:
+        return Reply(session=self.rt.session, ok=ok, result=result, error=error)
+
+    async def handle(self, req: Request) -> Reply:
+        self.requests += 1
+        fn = getattr(self, f"m_{req.method}", None)
+        if fn is None:
+            methods = sorted(n[2:] for n in dir(self) if n.startswith("m_"))
+            return self._reply(False, error=f"unknown method {req.method!r}; methods: {methods}")
+        if req.method in self.MOTIONS and self.rt.executor.busy():
+            self.refused += 1
+            return self._reply(
+                False, error=f"busy: executing {self.rt.executor.plan.action!r} (send hold first)"
+            )
+        try:
+            result = await asyncio.to_thread(functools.partial(fn, **req.args))
+        except (CommandRefused, TypeError, ValueError) as exc:
+            self.refused += 1
+            return self._reply(False, error=f"{type(exc).__name__}: {exc}")
+        return self._reply(True, result)
+
+    # -- getters
+    def m_joint_names(self) -> list[str]:
+        return self.limb.joint_names()
+
+    def m_joint_angles(self) -> dict[str, float]:
+        return self.limb.joint_angles()
+
+    def m_joint_velocities(self) -> dict[str, float]:
+        return self.limb.joint_velocities()
+
+    def m_joint_efforts(self) -> dict[str, float]:
+        return self.limb.joint_efforts()
+
+    def m_endpoint_pose(self) -> dict[str, list[float]]:
+        return _pose_dict(self.limb.endpoint_pose())
+
+    def m_endpoint_velocity(self) -> dict[str, list[float]]:
+        return _pose_dict(self.limb.endpoint_velocity())
+
+    def m_state(self) -> dict[str, Any] | None:
+        st = self.rt.latest_state
+        if st is None:
+            return None
+        d = st.model_dump(mode="python")
+        for k, v in list(d.items()):
+            if isinstance(v, np.ndarray):
+                d[k] = v.tolist()
+        return d
+
+    # -- kinematics
+    def m_ik_request(
+        self, pose: dict[str, Any], end_point: str = "right_hand", joint_seed=None, nullspace_goal=None
+    ) -> Any:
+        return self.limb.ik_request(pose, end_point, joint_seed=joint_seed, nullspace_goal=nullspace_goal)
+
+    def m_fk_request(self, joint_angles, end_point: str = "right_hand") -> Any:
+        pose = self.limb.joint_angles_to_cartesian_pose(joint_angles, end_point)
+        if pose is None:
+            raise CommandRefused("invalid joint angles")
+        return {"position": list(pose.position), "orientation": list(pose.orientation)}
+
+    # -- motions
+    def m_set_joint_position_speed(self, speed: float = 0.3) -> float:
+        self.limb.set_joint_position_speed(speed)
+        return self.limb.speed_ratio
+
+    def m_set_joint_positions(self, positions: dict[str, float]) -> bool:
+        self.limb.set_joint_positions(positions)
+        return True
+
+    def m_move_to_joint_positions(
+        self, positions: dict[str, float], timeout: float = 15.0, threshold: float = 0.008726646
+    ) -> bool:
+        return self.limb.move_to_joint_positions(positions, timeout=timeout, threshold=threshold)
+
+    def m_move_to_neutral(self, timeout: float = 15.0, speed: float = 0.3) -> bool:
+        return self.limb.move_to_neutral(timeout=timeout, speed=speed)
+
+    def m_send_trajectory(
+        self, trajectory: dict[str, Any], wait_for_result: bool = True, timeout: float | None = None
+    ) -> dict[str, Any]:
+        traj = MotionTrajectory.from_dict(trajectory, self.limb)
+        result = traj.send_trajectory(wait_for_result=wait_for_result, timeout=timeout)
+        if result is True:
+            return {"result": True, "errorId": "", "last_successful_waypoint": -1, "message": "started"}
+        return result.to_dict()
+
+    def m_stop_trajectory(self) -> dict[str, Any]:
+        traj = MotionTrajectory(limb=self.limb)
+        return traj.stop_trajectory(wait_for_result=True, timeout=5.0).to_dict()
+
+    def m_reset_sponge(self, position: list[float] | None = None) -> bool:
+        done = threading.Event()
+
+        def reset() -> None:
+            self.rt.sim.reset_sponge(position)
+            done.set()
+
+        self.rt.post(reset)
+        if not done.wait(5.0):
+            raise CommandRefused("the simulation did not answer")
+        return True
+
+
+async def run_robot(ctx: ServiceContext, s: RobotSettings) -> None:
+    t = ctx.transport
+    state_pub = t.publisher(keys.STATE)
+    cam_pub = t.publisher(keys.CAMERA)
+    runtime = await asyncio.to_thread(RobotRuntime, s, t.session_id, state_pub.put, cam_pub.put)
+    ex = runtime.executor
+    commands = t.subscribe(keys.COMMAND, ActionCommand, policy="fifo")
+    control = t.subscribe(keys.OPERATOR_CONTROL, ActionCommand, policy="fifo")
+    heartbeats = t.subscribe(keys.HEARTBEAT.format(service=RECOGNIZER), Heartbeat, policy="latest")
+
+    def on_peer(service: str, alive: bool) -> None:
+        if service == RECOGNIZER:
+            runtime.post(functools.partial(ex.on_peer, alive))
+
+    t.watch_peers(on_peer)
+    if RECOGNIZER in t.peers:
+        on_peer(RECOGNIZER, True)
+    api = RobotApi(runtime)
+    if s.api:
+        t.queryable(keys.ROBOT_API, api.handle)
+
+    async def pump(sub, handler) -> None:
+        async for msg in sub:
+            runtime.post(functools.partial(handler, msg))
+
+    async def report() -> None:
+        while not await ctx.sleep(1.0):
+            ctx.counters.update(ex.counters)
+            ctx.counters["states_published"] = runtime.states_published
+            ctx.counters["camera_frames"] = runtime.camera_seq
+            ctx.counters["api_requests"] = api.requests
+            ctx.counters["api_refused"] = api.refused
+            ctx.status = ex.mode
+
+    thread = threading.Thread(target=runtime.run, name="robot-sim", daemon=True)
+    thread.start()
+    tasks = [
+        asyncio.create_task(pump(commands, ex.on_command)),
+        asyncio.create_task(pump(control, ex.on_control)),
+        asyncio.create_task(pump(heartbeats, lambda _hb: ex.on_heartbeat())),
+        asyncio.create_task(report()),
+    ]
+    log.info(
+        "robot ready: commands on %s, state on %s (%g Hz), camera on %s (%g Hz), api on %s",
+        t.key(keys.COMMAND),
+        t.key(keys.STATE),
+        s.state_hz,
+        t.key(keys.CAMERA),
+        s.camera_hz,
+        t.key(keys.ROBOT_API) if s.api else "-",
+    )
+    print("robot ready", flush=True)
+    try:
+        await ctx.stop.wait()
+    finally:
+        runtime.stop()
+        for task in tasks:
+            task.cancel()
+        with contextlib.suppress(BaseException):
+            await asyncio.gather(*tasks, return_exceptions=True)
+        await asyncio.to_thread(thread.join, 5.0)
+        runtime.close()

@@ -1,0 +1,476 @@
+"""The simulated Sawyer: PyBullet (DIRECT mode, no display) with the arm on its pedestal, a table,
+a cutting board, a sponge (the food proxy) and a fork fixed in the hand.
+
+    >>> from services.robot_side.sim import SawyerSim
+    >>> sim = SawyerSim(realtime=False)      # as fast as possible; the default paces to real time
+    >>> sim.run_for(0.5)                     # 0.5 s of simulated time
+    >>> sim.sim_time
+    0.5
+
+The simulation clock drives everything: physics steps at `physics_hz`, and at every step the joint
+controller samples its current trajectory (a `JointTrajectory` of `interp.py`) and sends position
+and velocity targets to PyBullet's joint motors. With `realtime=True` each step sleeps until the
+wall clock catches up with the sim clock, so the arm moves at real speed.
+
+Threads: one thread at a time steps the simulation. A script at a prompt steps it from its own
+thread through the blocking calls of `intera.Limb`; a service that owns the loop wraps it in
+`with sim.driving():`, after which blocking calls from other threads wait on the sim clock instead
+of stepping (see `wait_until`). Every PyBullet call goes through `self.lock`.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import os
+import tempfile
+import threading
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pybullet as pb
+
+from .interp import JointTrajectory, hold_trajectory
+from .kinematics import JOINT_NAMES, NEUTRAL, URDF_PATH, default_kinematics, quat_to_matrix, transform
+
+FLOOR_Z = -0.93  # the base frame sits 0.93 m above the floor, on the pedestal (sawyer_world.launch)
+
+# The fork, fixed in the hand along the hand's z axis (straight down at the neutral pose).
+FORK_HANDLE_LEN = 0.10
+FORK_HEAD_LEN = 0.05
+FORK_LENGTH = FORK_HANDLE_LEN + FORK_HEAD_LEN  # right_hand origin -> tine tips, m
+FORK_TOOL = transform((0.0, 0.0, FORK_LENGTH))  # right_hand -> utensil_tip
+
+_FORK_URDF = f"""
+  <joint name="utensil_mount" type="fixed">
+    <parent link="right_hand"/>
+    <child link="utensil"/>
+    <origin xyz="0 0 0" rpy="0 0 0"/>
+  </joint>
+  <link name="utensil">
+    <inertial><origin xyz="0 0 0.08" rpy="0 0 0"/><mass value="0.04"/>
+      <inertia ixx="4e-05" ixy="0" ixz="0" iyy="4e-05" iyz="0" izz="1e-06"/></inertial>
+    <visual><origin xyz="0 0 {FORK_HANDLE_LEN / 2}" rpy="0 0 0"/><geometry><box size="0.012 0.005 {FORK_HANDLE_LEN}"/></geometry>
+      <material name="silver"><color rgba="0.75 0.75 0.78 1"/></material></visual>
+    <collision><origin xyz="0 0 {FORK_HANDLE_LEN / 2}" rpy="0 0 0"/><geometry><box size="0.012 0.005 {FORK_HANDLE_LEN}"/></geometry></collision>
+    <visual><origin xyz="0 0 {FORK_HANDLE_LEN + FORK_HEAD_LEN / 2}" rpy="0 0 0"/><geometry><box size="0.026 0.003 {FORK_HEAD_LEN}"/></geometry>
+      <material name="silver"><color rgba="0.75 0.75 0.78 1"/></material></visual>
+    <collision><origin xyz="0 0 {FORK_HANDLE_LEN + FORK_HEAD_LEN / 2}" rpy="0 0 0"/><geometry><box size="0.026 0.003 {FORK_HEAD_LEN}"/></geometry></collision>
+  </link>
+  <joint name="utensil_tip_fixed" type="fixed">
+    <parent link="utensil"/>
+    <child link="utensil_tip"/>
+    <origin xyz="0 0 {FORK_LENGTH}" rpy="0 0 0"/>
+  </joint>
+  <link name="utensil_tip">
+    <inertial><origin xyz="0 0 0" rpy="0 0 0"/><mass value="1e-08"/>
+      <inertia ixx="1e-08" ixy="0" ixz="0" iyy="1e-08" iyz="0" izz="1e-08"/></inertial>
+  </link>
+"""
+
+
+@dataclass(frozen=True)
+class SceneConfig:
+    """Where things are, in the robot's base frame (m)."""
+
+    table_center: tuple[float, float] = (0.68, 0.10)
+    table_size: tuple[float, float] = (0.70, 1.10)
+    table_top_z: float = -0.18
+    board_center: tuple[float, float] = (0.65, 0.10)
+    board_size: tuple[float, float, float] = (0.30, 0.40, 0.015)
+    sponge_size: tuple[float, float, float] = (0.09, 0.06, 0.04)
+    sponge_mass: float = 0.08
+    sponge_friction: float = 0.6
+    board_friction: float = 0.5
+
+    @property
+    def board_top_z(self) -> float:
+        return self.table_top_z + self.board_size[2]
+
+    @property
+    def sponge_home(self) -> tuple[float, float, float]:
+        return (self.board_center[0], self.board_center[1], self.board_top_z + self.sponge_size[2] / 2)
+
+
+@dataclass(frozen=True)
+class CameraConfig:
+    """The robot-side camera: looks at the arm and the board from the front-left."""
+
+    width: int = 320
+    height: int = 240
+    eye: tuple[float, float, float] = (1.55, -0.75, 0.45)
+    target: tuple[float, float, float] = (0.45, 0.12, -0.05)
+    fov_deg: float = 50.0
+
+
+@dataclass
+class JointState:
+    """One reading of the arm's joints (arrays in JOINT_NAMES order)."""
+
+    positions: np.ndarray
+    velocities: np.ndarray
+    efforts: np.ndarray
+
+
+@dataclass
+class Motion:
+    trajectory: JointTrajectory
+    start: float  # sim time
+    on_done: Callable[[], None] | None = None
+    done: bool = False
+    tag: object = field(default=None)
+    interrupted: str = ""  # "preempted" or "stopped" when replaced before it finished
+
+
+class SawyerSim:
+    """One PyBullet world (its own DIRECT client) with the Sawyer scene and a joint controller."""
+
+    def __init__(
+        self,
+        *,
+        realtime: bool = True,
+        physics_hz: float = 240.0,
+        initial_positions=NEUTRAL,
+        scene: SceneConfig | None = None,
+        camera: CameraConfig | None = None,
+        force_scale: float = 4.0,
+    ) -> None:
+        self.realtime = realtime
+        self.dt = 1.0 / physics_hz
+        self.scene = scene or SceneConfig()
+        self.camera = camera or CameraConfig()
+        self.kin = default_kinematics()
+        self.joint_names = JOINT_NAMES
+        self.lock = threading.RLock()
+        self._tick = threading.Condition(self.lock)
+        self._driver: int | None = None
+        self._steps = 0
+        self._wall_origin: float | None = None
+        self._step_hooks: list[Callable[[], None]] = []
+        self._closed = False
+
+        self.client = pb.connect(pb.DIRECT)
+        c = self.client
+        pb.setTimeStep(self.dt, physicsClientId=c)
+        pb.setGravity(0, 0, -9.81, physicsClientId=c)
+        pb.setPhysicsEngineParameter(numSolverIterations=50, physicsClientId=c)
+        self._build_scene()
+        self.robot = self._load_robot()
+        info = {
+            pb.getJointInfo(self.robot, i, physicsClientId=c)[1].decode(): i
+            for i in range(pb.getNumJoints(self.robot, physicsClientId=c))
+        }
+        links = {
+            pb.getJointInfo(self.robot, i, physicsClientId=c)[12].decode(): i
+            for i in range(pb.getNumJoints(self.robot, physicsClientId=c))
+        }
+        self.joint_index = [info[n] for n in JOINT_NAMES]
+        self.head_index = info["head_pan"]
+        self.hand_link = links["right_hand"]
+        self.tip_link = links["utensil_tip"]
+        self._tool_links = {links["utensil"], links["utensil_tip"]}
+        # Motors: the real arm compensates gravity inside its controller; the position motors here
+        # get `force_scale` times the effort limits so that they can hold the arm against gravity.
+        self._forces = list(self.kin.effort * force_scale)
+        self._kp = [0.6] * 7
+        self._kd = [1.0] * 7
+        q0 = np.clip(np.asarray(initial_positions, dtype=float), self.kin.lower, self.kin.upper)
+        for j, v in zip(self.joint_index, q0, strict=True):
+            pb.resetJointState(self.robot, j, float(v), 0.0, physicsClientId=c)
+        self._setpoint_q = q0.copy()
+        self._setpoint_qd = np.zeros(7)
+        self._motion = Motion(hold_trajectory(q0), 0.0)
+        self._motion.done = True
+        self._state = self._read_joints()
+        self._apply_setpoint()
+
+    # ---------------------------------------------------------------- construction
+
+    def _body(self, half_extents, center, rgba, mass=0.0, friction=0.5) -> int:
+        c = self.client
+        col = pb.createCollisionShape(pb.GEOM_BOX, halfExtents=half_extents, physicsClientId=c)
+        vis = pb.createVisualShape(pb.GEOM_BOX, halfExtents=half_extents, rgbaColor=rgba, physicsClientId=c)
+        body = pb.createMultiBody(mass, col, vis, basePosition=center, physicsClientId=c)
+        pb.changeDynamics(body, -1, lateralFriction=friction, physicsClientId=c)
+        return body
+
+    def _build_scene(self) -> None:
+        s = self.scene
+        self.floor = self._body([3, 3, 0.01], [0, 0, FLOOR_Z - 0.01], [0.55, 0.55, 0.52, 1])
+        tx, ty = s.table_center
+        hx, hy = s.table_size[0] / 2, s.table_size[1] / 2
+        self.table = self._body([hx, hy, 0.02], [tx, ty, s.table_top_z - 0.02], [0.62, 0.45, 0.28, 1])
+        leg_h = (s.table_top_z - 0.04 - FLOOR_Z) / 2
+        for dx in (-hx + 0.04, hx - 0.04):
+            for dy in (-hy + 0.04, hy - 0.04):
+                self._body([0.025, 0.025, leg_h], [tx + dx, ty + dy, FLOOR_Z + leg_h], [0.45, 0.32, 0.2, 1])
+        bx, by = s.board_center
+        bsx, bsy, bsz = s.board_size
+        self.board = self._body(
+            [bsx / 2, bsy / 2, bsz / 2],
+            [bx, by, s.table_top_z + bsz / 2],
+            [0.86, 0.72, 0.5, 1],
+            friction=s.board_friction,
+        )
+        half = [v / 2 for v in s.sponge_size]
+        self.sponge = self._body(
+            half, list(s.sponge_home), [0.98, 0.85, 0.15, 1], mass=s.sponge_mass, friction=s.sponge_friction
+        )
+        pb.changeDynamics(
+            self.sponge, -1, rollingFriction=0.001, spinningFriction=0.001, physicsClientId=self.client
+        )
+
+    def _load_robot(self) -> int:
+        text = Path(URDF_PATH).read_text().replace("</robot>", _FORK_URDF + "</robot>")
+        fd, path = tempfile.mkstemp(suffix=".urdf", prefix="sawyer_fork_")
+        try:
+            with os.fdopen(fd, "w") as f:
+                f.write(text)
+            return pb.loadURDF(
+                path,
+                basePosition=[0, 0, 0],
+                useFixedBase=True,
+                flags=pb.URDF_USE_INERTIA_FROM_FILE,
+                physicsClientId=self.client,
+            )
+        finally:
+            os.unlink(path)
+
+    # ---------------------------------------------------------------- clock and stepping
+
+    @property
+    def sim_time(self) -> float:
+        return round(self._steps * self.dt, 9)
+
+    @contextlib.contextmanager
+    def driving(self) -> Iterator[None]:
+        """Mark the calling thread as the one that steps the sim (a service loop)."""
+        with self.lock:
+            self._driver = threading.get_ident()
+        try:
+            yield
+        finally:
+            with self.lock:
+                self._driver = None
+                self._tick.notify_all()
+
+    def add_step_hook(self, fn: Callable[[], None]) -> None:
+        """Call `fn()` after every physics step (under the lock); used by the API's watchers."""
+        self._step_hooks.append(fn)
+
+    def step(self, n: int = 1) -> None:
+        """Advance the simulation by `n` physics steps (pacing to the wall clock when realtime)."""
+        for _ in range(n):
+            with self.lock:
+                if self._closed:
+                    raise RuntimeError("simulation is closed")
+                self._control()
+                pb.stepSimulation(physicsClientId=self.client)
+                self._steps += 1
+                self._state = self._read_joints()
+                for hook in self._step_hooks:
+                    hook()
+                self._tick.notify_all()
+            if self.realtime:
+                self._pace()
+
+    def _pace(self) -> None:
+        now = time.monotonic()
+        if self._wall_origin is None:
+            self._wall_origin = now - self.sim_time
+        ahead = self._wall_origin + self.sim_time - now
+        if ahead > 0:
+            time.sleep(ahead)
+        elif ahead < -0.25:  # fell far behind (a stall): re-anchor instead of racing to catch up
+            self._wall_origin = now - self.sim_time
+
+    def run_for(self, seconds: float) -> None:
+        self.step(max(0, int(round(seconds / self.dt))))
+
+    def wait_until(self, predicate: Callable[[], bool], timeout: float | None) -> bool:
+        """Block until `predicate()` holds or `timeout` sim seconds pass (None: no limit).
+
+        Steps the simulation itself unless another thread drives it, in which case it waits for
+        that thread's steps. Returns whether the predicate held.
+        """
+        with self.lock:
+            deadline = None if timeout is None else self.sim_time + timeout
+            driven = self._driver is not None and self._driver != threading.get_ident()
+        while True:
+            with self.lock:
+                if predicate():
+                    return True
+                if deadline is not None and self.sim_time >= deadline - 1e-9:
+                    return False
+                driven = self._driver is not None and self._driver != threading.get_ident()
+                if driven:
+                    self._tick.wait(timeout=0.5)
+                    continue
+            self.step()
+
+    # ---------------------------------------------------------------- joint control
+
+    def _control(self) -> None:
+        m = self._motion
+        t = self.sim_time + self.dt - m.start  # the target for the end of this step
+        q, qd = m.trajectory.sample(t)
+        self._setpoint_q = np.clip(q, self.kin.lower, self.kin.upper)
+        self._setpoint_qd = qd
+        self._apply_setpoint()
+        if not m.done and t >= m.trajectory.duration:
+            m.done = True
+            if m.on_done is not None:
+                m.on_done()
+
+    def _apply_setpoint(self) -> None:
+        pb.setJointMotorControlArray(
+            self.robot,
+            self.joint_index,
+            pb.POSITION_CONTROL,
+            targetPositions=list(self._setpoint_q),
+            targetVelocities=list(self._setpoint_qd),
+            forces=self._forces,
+            positionGains=self._kp,
+            velocityGains=self._kd,
+            physicsClientId=self.client,
+        )
+        pb.setJointMotorControl2(
+            self.robot,
+            self.head_index,
+            pb.POSITION_CONTROL,
+            targetPosition=0.0,
+            force=8.0,
+            physicsClientId=self.client,
+        )
+
+    def execute(
+        self, trajectory: JointTrajectory, on_done: Callable[[], None] | None = None, tag: object = None
+    ) -> Motion:
+        """Replace the current motion by `trajectory`, starting now. It must start at the setpoint."""
+        with self.lock:
+            old = self._motion
+            if not old.done and not old.interrupted:
+                old.interrupted = "preempted"
+            motion = Motion(trajectory, self.sim_time, on_done, tag=tag)
+            self._motion = motion
+            return motion
+
+    @property
+    def motion(self) -> Motion:
+        return self._motion
+
+    def setpoint(self) -> tuple[np.ndarray, np.ndarray]:
+        """The controller's current target (position, velocity): where a new plan must start."""
+        with self.lock:
+            return self._setpoint_q.copy(), self._setpoint_qd.copy()
+
+    def _read_joints(self) -> JointState:
+        states = pb.getJointStates(self.robot, self.joint_index, physicsClientId=self.client)
+        return JointState(
+            np.array([s[0] for s in states]),
+            np.array([s[1] for s in states]),
+            np.array([s[3] for s in states]),
+        )
+
+    def joint_state(self) -> JointState:
+        with self.lock:
+            s = self._state
+            return JointState(s.positions.copy(), s.velocities.copy(), s.efforts.copy())
+
+    # ---------------------------------------------------------------- frames and objects
+
+    def link_pose(self, link: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(position, quaternion xyzw, linear velocity, angular velocity) of a robot link in base."""
+        with self.lock:
+            s = pb.getLinkState(
+                self.robot,
+                link,
+                computeLinkVelocity=1,
+                computeForwardKinematics=1,
+                physicsClientId=self.client,
+            )
+        return np.array(s[4]), np.array(s[5]), np.array(s[6]), np.array(s[7])
+
+    def hand_pose(self):
+        return self.link_pose(self.hand_link)
+
+    def tip_position(self) -> np.ndarray:
+        return self.link_pose(self.tip_link)[0]
+
+    def sponge_pose(self) -> tuple[np.ndarray, np.ndarray]:
+        with self.lock:
+            p, q = pb.getBasePositionAndOrientation(self.sponge, physicsClientId=self.client)
+        return np.array(p), np.array(q)
+
+    def sponge_yaw(self) -> float:
+        m = quat_to_matrix(self.sponge_pose()[1])
+        return math.atan2(m[1, 0], m[0, 0])
+
+    def reset_sponge(self, position=None, yaw: float = 0.0) -> None:
+        """Put the sponge back (default: the board's centre), at rest."""
+        pos = list(self.scene.sponge_home if position is None else position)
+        quat = pb.getQuaternionFromEuler([0, 0, yaw])
+        with self.lock:
+            pb.resetBasePositionAndOrientation(self.sponge, pos, quat, physicsClientId=self.client)
+            pb.resetBaseVelocity(self.sponge, [0, 0, 0], [0, 0, 0], physicsClientId=self.client)
+
+    def arm_in_contact(self) -> bool:
+        """Whether a link of the arm other than the fork touches anything."""
+        with self.lock:
+            contacts = pb.getContactPoints(bodyA=self.robot, physicsClientId=self.client)
+        return any(c[3] not in self._tool_links for c in contacts)
+
+    def contact_with_sponge(self) -> bool:
+        with self.lock:
+            return bool(pb.getContactPoints(self.robot, self.sponge, physicsClientId=self.client))
+
+    # ---------------------------------------------------------------- camera
+
+    def render(self, width: int | None = None, height: int | None = None) -> np.ndarray:
+        """An RGB image (H, W, 3) uint8 of the arm and board from the robot-side camera (CPU renderer)."""
+        cam = self.camera
+        w, h = width or cam.width, height or cam.height
+        if not hasattr(self, "_view"):
+            self._view = pb.computeViewMatrix(cam.eye, cam.target, [0, 0, 1], physicsClientId=self.client)
+        proj = pb.computeProjectionMatrixFOV(cam.fov_deg, w / h, 0.05, 5.0, physicsClientId=self.client)
+        with self.lock:
+            _, _, rgba, _, _ = pb.getCameraImage(
+                w,
+                h,
+                self._view,
+                proj,
+                renderer=pb.ER_TINY_RENDERER,
+                flags=pb.ER_NO_SEGMENTATION_MASK,
+                physicsClientId=self.client,
+            )
+        return np.asarray(rgba, dtype=np.uint8).reshape(h, w, 4)[:, :, :3]
+
+    def render_jpeg(self, width: int | None = None, height: int | None = None, quality: int = 80) -> bytes:
+        import cv2
+
+        rgb = self.render(width, height)
+        ok, buf = cv2.imencode(".jpg", rgb[:, :, ::-1], [cv2.IMWRITE_JPEG_QUALITY, quality])
+        if not ok:
+            raise RuntimeError("JPEG encoding failed")
+        return buf.tobytes()
+
+    # ---------------------------------------------------------------- life cycle
+
+    def close(self) -> None:
+        with self.lock:
+            if not self._closed:
+                self._closed = True
+                pb.disconnect(physicsClientId=self.client)
+                self._tick.notify_all()
+
+    def __enter__(self) -> SawyerSim:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def __repr__(self) -> str:
+        return f"SawyerSim(sim_time={self.sim_time:.3f}, realtime={self.realtime})"
