@@ -115,8 +115,12 @@ async def serve(name: str, net: NetworkSettings, body: Body) -> int:
             done, _ = await asyncio.wait([tasks[0], stopper], return_when=asyncio.FIRST_COMPLETED)
             stop.set()
             rc = 0
-            if tasks[0] in done and tasks[0].exception() is not None:
-                log.error("%s failed", name, exc_info=tasks[0].exception())
+            exc = tasks[0].exception() if tasks[0] in done else None
+            if isinstance(exc, ValueError):  # bad input (a file, a setting): its message says what
+                log.error("%s: %s", name, exc)
+                rc = 2
+            elif exc is not None:
+                log.error("%s failed", name, exc_info=exc)
                 rc = 1
             # Give the body a moment to finish its own clean-up, then cancel what is left.
             pending = [t for t in tasks if not t.done()]

@@ -1,0 +1,84 @@
+"""Operator sources: scripts, keypoint sessions, image folders and videos, and their errors."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+
+from services.operator_side.settings import OperatorSettings
+from services.operator_side.sources import (
+    ImageItem,
+    KeypointItem,
+    SourceError,
+    open_source,
+    parse_script,
+)
+from shared.sessions import SessionData, SessionFileError, save_session
+
+
+def test_parse_script() -> None:
+    segs = parse_script("idle:3,stab:5.5,idle:2")
+    assert [(s.action, s.duration_s) for s in segs] == [(None, 3.0), ("stab", 5.5), (None, 2.0)]
+    assert len(parse_script("demo")) >= 5
+    for bad, needle in (("stab", "ACTION:SECONDS"), ("dance:3", "unknown action"), ("", "empty")):
+        with pytest.raises(SourceError, match=needle):
+            parse_script(bad)
+
+
+def test_synthetic_source_yields_labelled_keypoints() -> None:
+    src = open_source(OperatorSettings(source="synthetic", script="idle:1,cut:1"), False)
+    items = list(src.items())
+    assert len(items) == 40 and all(isinstance(i, KeypointItem) for i in items)
+    assert items[0].nodes.shape == (8, 2) and items[0].nodes.dtype == np.float32
+    assert items[0].label == -1 and items[-1].label == 0
+
+
+def test_session_source_replays_file(tmp_path) -> None:
+    nodes = np.random.default_rng(0).random((30, 8, 2)).astype(np.float32)
+    labels = np.array([-1] * 10 + [2] * 20, np.int16)
+    path = save_session(tmp_path / "s.npz", SessionData(nodes=nodes, labels=labels, fps=15.0))
+    src = open_source(OperatorSettings(source="session", input=str(path)), False)
+    assert src.fps == 15.0
+    items = list(src.items())
+    assert len(items) == 30 and items[-1].label == 2
+    np.testing.assert_array_equal(items[5].nodes, nodes[5])
+
+
+def test_session_source_errors_name_the_file(tmp_path) -> None:
+    bad = tmp_path / "bad.npz"
+    np.savez(bad, nodes=np.zeros((5, 7, 2), np.float32))
+    with pytest.raises(SessionFileError, match="bad.npz"):
+        open_source(OperatorSettings(source="session", input=str(bad)), False)
+    with pytest.raises(SourceError, match="--input"):
+        open_source(OperatorSettings(source="session"), False)
+
+
+def test_image_folder_and_video(tmp_path) -> None:
+    folder = tmp_path / "imgs"
+    folder.mkdir()
+    for i in range(3):
+        cv2.imwrite(str(folder / f"{i}.png"), np.full((48, 64, 3), i * 40, np.uint8))
+    src = open_source(OperatorSettings(source="images", input=str(folder)), False)
+    items = list(src.items())
+    assert len(items) == 3 and isinstance(items[0], ImageItem) and items[2].image[0, 0, 0] == 80
+    video = tmp_path / "v.avi"
+    w = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 10.0, (64, 48))
+    for i in range(5):
+        w.write(np.full((48, 64, 3), i * 50, np.uint8))
+    w.release()
+    src = open_source(OperatorSettings(source="video", input=str(video)), False)
+    assert src.fps == 10.0 and len(list(src.items())) == 5
+    src.close()
+
+
+def test_missing_inputs_are_clear(tmp_path) -> None:
+    with pytest.raises(SourceError, match="does not exist"):
+        open_source(OperatorSettings(source="video", input=str(tmp_path / "nope.mp4")), False)
+    with pytest.raises(SourceError, match="does not exist"):
+        open_source(OperatorSettings(source="images", input=str(tmp_path / "nope")), False)
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(SourceError, match="holds no"):
+        open_source(OperatorSettings(source="images", input=str(tmp_path / "empty")), False)
+    with pytest.raises(SourceError, match="camera index"):
+        open_source(OperatorSettings(source="camera", input="front"), False)
