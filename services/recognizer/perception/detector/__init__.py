@@ -1,0 +1,1 @@
+"""The object node's detector: synthetic data, ultralytics training, and the two run-time backends."""

@@ -1,0 +1,274 @@
+"""The object detector at run time: YOLO through onnxruntime or torch, or a colour threshold.
+
+Every backend answers `detect(image_bgr) -> list[Box]` (boxes normalised to the image, best
+first, after NMS) so that the perceiver and the evaluator treat them alike. The object node is
+the centre of the first (most confident) box of the target class.
+
+- `OnnxYolo`: the shipped detector. A static-shape ONNX export of YOLO11n run by onnxruntime on
+  one thread; pre-processing is ultralytics' letterbox (resize keeping aspect, pad with grey 114,
+  centred) so it sees what it saw in training. About twice as fast as the torch path on CPU.
+- `TorchYolo`: the ultralytics `.pt` path (what training produces), for checking an export or
+  running a model that has not been exported.
+- `ColorDetector`: HSV threshold + largest blob. Needs no weights and costs ~2 ms, but fails on
+  yellowish tables and when a hand splits the sponge (environment.md).
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Protocol
+
+import cv2
+import numpy as np
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class Box:
+    x1: float
+    y1: float
+    x2: float
+    y2: float
+    score: float
+    cls: int = 0
+
+    @property
+    def center(self) -> tuple[float, float]:
+        return (self.x1 + self.x2) / 2, (self.y1 + self.y2) / 2
+
+    def as_tuple(self) -> tuple[float, float, float, float]:
+        return (self.x1, self.y1, self.x2, self.y2)
+
+
+class Detector(Protocol):
+    name: str
+
+    def detect(self, image_bgr: np.ndarray) -> list[Box]: ...
+
+
+# --------------------------------------------------------------------------- YOLO
+
+
+def letterbox(image: np.ndarray, shape: tuple[int, int]) -> tuple[np.ndarray, float, tuple[float, float]]:
+    """ultralytics' LetterBox(auto=False, center=True): (padded image, scale, (pad_x, pad_y))."""
+    h, w = image.shape[:2]
+    th, tw = shape
+    r = min(th / h, tw / w)
+    nw, nh = int(round(w * r)), int(round(h * r))
+    dw, dh = (tw - nw) / 2, (th - nh) / 2
+    if (w, h) != (nw, nh):
+        image = cv2.resize(image, (nw, nh), interpolation=cv2.INTER_LINEAR)
+    top, bottom = int(round(dh - 0.1)), int(round(dh + 0.1))
+    left, right = int(round(dw - 0.1)), int(round(dw + 0.1))
+    out = cv2.copyMakeBorder(image, top, bottom, left, right, cv2.BORDER_CONSTANT, value=(114, 114, 114))
+    return out, r, (left, top)
+
+
+def run_shape(width: int, height: int, imgsz: int, stride: int = 32) -> tuple[int, int]:
+    """Input (h, w) of a width x height frame at long side `imgsz`, padded to the stride (640x480 -> 256x320)."""
+    r = imgsz / max(width, height)
+    h, w = round(height * r), round(width * r)
+    return int(np.ceil(h / stride) * stride), int(np.ceil(w / stride) * stride)
+
+
+def decode_yolo(
+    pred: np.ndarray,
+    scale: float,
+    pad: tuple[float, float],
+    size: tuple[int, int],
+    conf: float,
+    iou: float = 0.7,
+    max_det: int = 100,
+) -> list[Box]:
+    """YOLO head output [4 + nc, N] (cx, cy, w, h in input pixels, class scores) -> boxes, best first."""
+    scores_all = pred[4:]
+    cls = scores_all.argmax(0)
+    scores = scores_all[cls, np.arange(pred.shape[1])]
+    keep = scores >= conf
+    if not keep.any():
+        return []
+    cxcywh = pred[:4, keep].T
+    scores, cls = scores[keep], cls[keep]
+    w, h = size
+    x1 = (cxcywh[:, 0] - cxcywh[:, 2] / 2 - pad[0]) / scale
+    y1 = (cxcywh[:, 1] - cxcywh[:, 3] / 2 - pad[1]) / scale
+    x2 = (cxcywh[:, 0] + cxcywh[:, 2] / 2 - pad[0]) / scale
+    y2 = (cxcywh[:, 1] + cxcywh[:, 3] / 2 - pad[1]) / scale
+    xyxy = np.stack([np.clip(x1, 0, w), np.clip(y1, 0, h), np.clip(x2, 0, w), np.clip(y2, 0, h)], 1)
+    order = np.argsort(-scores)
+    if len(order) > 1:
+        rects = [(float(a), float(b), float(c - a), float(d - b)) for a, b, c, d in xyxy]
+        # class-aware NMS by offsetting boxes of different classes apart, as ultralytics does
+        offset = cls.astype(np.float32) * 4096
+        rects = [(r[0] + o, r[1] + o, r[2], r[3]) for r, o in zip(rects, offset, strict=True)]
+        order = np.asarray(cv2.dnn.NMSBoxes(rects, scores.tolist(), conf, iou), dtype=np.int64).reshape(-1)
+        order = order[np.argsort(-scores[order])][:max_det]
+    return [
+        Box(
+            float(xyxy[i, 0] / w),
+            float(xyxy[i, 1] / h),
+            float(xyxy[i, 2] / w),
+            float(xyxy[i, 3] / h),
+            float(scores[i]),
+            int(cls[i]),
+        )
+        for i in order
+    ]
+
+
+class OnnxYolo:
+    """YOLO11 from a static-shape ONNX file, on onnxruntime's CPU provider."""
+
+    name = "yolo-onnx"
+
+    def __init__(self, path: Path, conf: float = 0.25, threads: int = 1) -> None:
+        import onnxruntime as ort
+
+        path = Path(path)
+        if not path.is_file():
+            raise FileNotFoundError(f"detector weights {path} not found")
+        opts = ort.SessionOptions()
+        opts.intra_op_num_threads = threads
+        opts.inter_op_num_threads = 1
+        opts.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+        opts.log_severity_level = 3
+        self._session = ort.InferenceSession(str(path), opts, providers=["CPUExecutionProvider"])
+        inp = self._session.get_inputs()[0]
+        self._input = inp.name
+        if not all(isinstance(d, int) for d in inp.shape[2:]):
+            raise ValueError(f"{path}: expected a static-shape export, input shape is {inp.shape}")
+        self.shape: tuple[int, int] = (int(inp.shape[2]), int(inp.shape[3]))
+        self.conf = conf
+
+    def detect(self, image_bgr: np.ndarray) -> list[Box]:
+        h, w = image_bgr.shape[:2]
+        padded, scale, pad = letterbox(image_bgr, self.shape)
+        blob = cv2.dnn.blobFromImage(padded, 1 / 255.0, swapRB=True)  # NCHW float32 RGB
+        pred = self._session.run(None, {self._input: blob})[0][0]
+        return decode_yolo(pred, scale, pad, (w, h), self.conf)
+
+
+class TorchYolo:
+    """YOLO11 through ultralytics (a .pt file from training)."""
+
+    name = "yolo-torch"
+
+    def __init__(self, path: Path, conf: float = 0.25, imgsz: int = 320, threads: int = 1) -> None:
+        from services.recognizer.perception.detector.offline import prepare_offline
+
+        prepare_offline()
+        import torch
+        from ultralytics import YOLO
+
+        torch.set_num_threads(threads)
+        path = Path(path)
+        if not path.is_file():
+            raise FileNotFoundError(f"detector weights {path} not found")
+        self._model = YOLO(str(path))
+        self.conf, self.imgsz = conf, imgsz
+
+    def detect(self, image_bgr: np.ndarray) -> list[Box]:
+        h, w = image_bgr.shape[:2]
+        result = self._model.predict(
+            image_bgr, imgsz=self.imgsz, conf=self.conf, device="cpu", verbose=False
+        )[0]
+        b = result.boxes
+        xyxy, scores, cls = b.xyxy.numpy(), b.conf.numpy(), b.cls.numpy().astype(int)
+        order = np.argsort(-scores)
+        return [
+            Box(
+                float(xyxy[i, 0] / w),
+                float(xyxy[i, 1] / h),
+                float(xyxy[i, 2] / w),
+                float(xyxy[i, 3] / h),
+                float(scores[i]),
+                int(cls[i]),
+            )
+            for i in order
+        ]
+
+
+# --------------------------------------------------------------------------- colour
+
+
+class ColorDetector:
+    """The sponge as the largest blob inside an HSV range; score = how box-filling the blob is."""
+
+    name = "color"
+
+    def __init__(
+        self,
+        low: list[int] | tuple[int, ...] = (20, 110, 120),
+        high: list[int] | tuple[int, ...] = (36, 255, 255),
+        min_area: float = 0.0006,
+    ) -> None:
+        if len(low) != 3 or len(high) != 3 or any(a > b for a, b in zip(low, high, strict=True)):
+            raise ValueError(f"colour bounds must be three HSV values with low <= high, got {low} and {high}")
+        self.low = np.array(low, np.uint8)
+        self.high = np.array(high, np.uint8)
+        self.min_area = min_area
+        self._kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (5, 5))
+
+    def detect(self, image_bgr: np.ndarray) -> list[Box]:
+        h, w = image_bgr.shape[:2]
+        small = (
+            cv2.resize(image_bgr, (w // 2, h // 2), interpolation=cv2.INTER_AREA) if w >= 320 else image_bgr
+        )
+        sh, sw = small.shape[:2]
+        hsv = cv2.cvtColor(small, cv2.COLOR_BGR2HSV)
+        mask = cv2.inRange(hsv, self.low, self.high)
+        mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, self._kernel)
+        mask = cv2.morphologyEx(mask, cv2.MORPH_CLOSE, self._kernel)
+        n, _, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
+        boxes = []
+        for i in range(1, n):
+            x, y, bw, bh, area = stats[i]
+            if area < self.min_area * sh * sw:
+                continue
+            fill = area / float(bw * bh)
+            boxes.append(
+                Box(
+                    x / sw,
+                    y / sh,
+                    (x + bw) / sw,
+                    (y + bh) / sh,
+                    float(min(1.0, fill)) * min(1.0, area / (0.002 * sh * sw)),
+                )
+            )
+        boxes.sort(key=lambda b: -b.score * (b.x2 - b.x1) * (b.y2 - b.y1))
+        return boxes
+
+
+# --------------------------------------------------------------------------- selection
+
+
+def make_detector(
+    backend: str,
+    weights: Path,
+    conf: float = 0.25,
+    imgsz: int = 320,
+    threads: int = 1,
+    color_low: list[int] | None = None,
+    color_high: list[int] | None = None,
+    color_min_area: float = 0.0006,
+) -> Detector:
+    """The detector a setting asks for; "auto" is YOLO when `weights` exists, else the colour backend."""
+    weights = Path(weights)
+    if backend == "auto":
+        backend = "yolo" if weights.is_file() else "color"
+        if backend == "color":
+            log.warning("no detector weights at %s: using the colour-threshold backend", weights)
+    if backend == "color":
+        return ColorDetector(color_low or (20, 110, 120), color_high or (36, 255, 255), color_min_area)
+    if backend != "yolo":
+        raise ValueError(f"unknown detector backend {backend!r} (auto, yolo or color)")
+    if not weights.is_file():
+        raise FileNotFoundError(f"detector backend 'yolo' needs weights, and {weights} does not exist")
+    if weights.suffix == ".onnx":
+        return OnnxYolo(weights, conf, threads)
+    if weights.suffix == ".pt":
+        return TorchYolo(weights, conf, imgsz, threads)
+    raise ValueError(f"detector weights must be .onnx or .pt, got {weights}")

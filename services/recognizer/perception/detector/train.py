@@ -1,0 +1,182 @@
+"""Train YOLO11 Nano from `yolo11n.yaml` with ultralytics, offline, then test and export it.
+
+    teleop detector train --data runs/detector/synth/data.yaml --out runs/detector/train
+    teleop detector train --data my_sponges.yaml          # a Roboflow "YOLOv11" export works too
+
+The defaults are the paper's (Section III.B): 100 epochs, lr0 0.001, batch 16, AdamW. There are
+no COCO weights to start from here, so the model is trained from scratch. It trains at the input
+size the recognizer runs at (`imgsz`, 320 by default: a 640x480 frame becomes 320x240), reports
+mAP50 and mAP50-95 on the val and test splits with ultralytics' own validator, exports a static
+ONNX model for onnxruntime (the fast run-time path) and writes everything to OUT/metrics.json.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import shutil
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+from services.recognizer.perception.detector.offline import disable_ultralytics_sync, prepare_offline
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class TrainConfig:
+    data: Path
+    out: Path = Path("runs/detector/train")
+    epochs: int = 100
+    lr0: float = 0.001
+    batch: int = 16
+    optimizer: str = "AdamW"
+    imgsz: int = 320
+    seed: int = 0
+    workers: int = 2
+    patience: int = 100
+    time_hours: float | None = None  # ultralytics' `time`: a wall-clock budget that overrides epochs
+    cache: bool = True
+    export_onnx: bool = True
+    onnx_shape: tuple[int, int] = (256, 320)  # (h, w) of the run-time letterboxed 640x480 frame
+    plots: bool = False
+
+
+@dataclass
+class TrainResult:
+    weights: Path
+    onnx: Path | None
+    metrics: dict[str, Any] = field(default_factory=dict)
+
+
+def _split_present(data_yaml: Path, split: str) -> bool:
+    import yaml
+
+    cfg = yaml.safe_load(Path(data_yaml).read_text()) or {}
+    return bool(cfg.get(split))
+
+
+def validate_split(weights: Path, data: Path, split: str, imgsz: int, batch: int = 16) -> dict[str, float]:
+    """ultralytics' validator on one split of `data`: precision, recall, mAP50, mAP50-95."""
+    from ultralytics import YOLO
+
+    metrics = YOLO(str(weights)).val(
+        data=str(data),
+        split=split,
+        imgsz=imgsz,
+        batch=batch,
+        device="cpu",
+        plots=False,
+        verbose=False,
+        workers=0,
+        half=False,
+    )
+    box = metrics.box
+    return {
+        "precision": float(box.mp),
+        "recall": float(box.mr),
+        "map50": float(box.map50),
+        "map50_95": float(box.map),
+    }
+
+
+def export_onnx(weights: Path, shape: tuple[int, int]) -> Path:
+    """Static-shape ONNX export (no onnxslim: it is not installed and would be fetched)."""
+    from ultralytics import YOLO
+
+    path = YOLO(str(weights)).export(
+        format="onnx", imgsz=list(shape), dynamic=False, simplify=False, half=False, device="cpu"
+    )
+    return Path(path)
+
+
+def train(cfg: TrainConfig) -> TrainResult:
+    data = Path(cfg.data)
+    if not data.is_file():
+        raise FileNotFoundError(f"dataset file {data} not found (make one with `teleop detector synth`)")
+    prepare_offline()
+    from ultralytics import YOLO
+
+    disable_ultralytics_sync()
+    out = Path(cfg.out).resolve()
+    out.mkdir(parents=True, exist_ok=True)
+    model = YOLO("yolo11n.yaml")
+    log.info(
+        "training YOLO11n from scratch on %s: %d epochs, lr0 %g, batch %d, %s, imgsz %d",
+        data,
+        cfg.epochs,
+        cfg.lr0,
+        cfg.batch,
+        cfg.optimizer,
+        cfg.imgsz,
+    )
+    started = time.time()
+    kwargs: dict[str, Any] = dict(
+        data=str(data.resolve()),
+        epochs=cfg.epochs,
+        lr0=cfg.lr0,
+        batch=cfg.batch,
+        optimizer=cfg.optimizer,
+        imgsz=cfg.imgsz,
+        seed=cfg.seed,
+        workers=cfg.workers,
+        patience=cfg.patience,
+        device="cpu",
+        amp=False,
+        project=str(out),
+        name="run",
+        exist_ok=True,
+        plots=cfg.plots,
+        cache="ram" if cfg.cache else False,
+        pretrained=False,
+        verbose=False,
+        deterministic=False,
+    )
+    if cfg.time_hours:
+        kwargs["time"] = cfg.time_hours
+    model.train(**kwargs)
+    train_s = time.time() - started
+    run_dir = out / "run"
+    best = run_dir / "weights" / "best.pt"
+    if not best.is_file():
+        best = run_dir / "weights" / "last.pt"
+    metrics: dict[str, Any] = {
+        "config": {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(cfg).items()},
+        "train_seconds": round(train_s, 1),
+        "epochs_run": _epochs_run(run_dir),
+        "weights": str(best),
+    }
+    for split in ("val", "test"):
+        if _split_present(data, split):
+            metrics[split] = validate_split(best, data.resolve(), split, cfg.imgsz)
+            log.info(
+                "%s: mAP50 %.3f, mAP50-95 %.3f", split, metrics[split]["map50"], metrics[split]["map50_95"]
+            )
+    onnx = None
+    if cfg.export_onnx:
+        onnx = export_onnx(best, cfg.onnx_shape)
+        metrics["onnx"] = str(onnx)
+        metrics["onnx_shape"] = list(cfg.onnx_shape)
+    (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
+    log.info("trained in %.0f s; weights %s; metrics in %s", train_s, best, out / "metrics.json")
+    return TrainResult(best, onnx, metrics)
+
+
+def _epochs_run(run_dir: Path) -> int | None:
+    results = run_dir / "results.csv"
+    if not results.is_file():
+        return None
+    return max(0, len(results.read_text().strip().splitlines()) - 1)
+
+
+def install(result: TrainResult, target_dir: Path, stem: str = "sponge_yolo11n") -> Path:
+    """Copy the trained detector (ONNX if exported, else .pt) and its metrics into `target_dir`."""
+    target_dir.mkdir(parents=True, exist_ok=True)
+    src = result.onnx or result.weights
+    dst = target_dir / f"{stem}{src.suffix}"
+    shutil.copyfile(src, dst)
+    (target_dir / f"{stem}.json").write_text(json.dumps(result.metrics, indent=2) + "\n")
+    log.info("installed %s (%.1f MB)", dst, dst.stat().st_size / 1e6)
+    return dst

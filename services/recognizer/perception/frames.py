@@ -1,0 +1,87 @@
+"""Turn a `shared.schemas.Frame` into a BGR image, or say exactly why it cannot be used.
+
+Perception must never crash on a bad frame: an empty payload, a corrupt JPEG, a buffer that does
+not match its header's size or one of the wrong size for this camera is a `FrameError` (a
+ValueError) whose message names the frame and the reason, and `RejectionCounter` counts and logs
+them (rate-limited) so a service can report them in its heartbeat.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections import Counter
+
+import cv2
+import numpy as np
+
+from shared.logs import RateLimitedLog
+from shared.schemas import Frame
+
+log = logging.getLogger(__name__)
+
+
+class FrameError(ValueError):
+    """A frame that cannot be turned into an image; `reason` is a short key for counting."""
+
+    def __init__(self, message: str, reason: str) -> None:
+        super().__init__(message)
+        self.reason = reason
+
+
+def check_image(image: np.ndarray, what: str = "image") -> np.ndarray:
+    """An HxWx3 uint8 BGR image, or FrameError."""
+    if not isinstance(image, np.ndarray):
+        raise FrameError(f"{what} is a {type(image).__name__}, not a numpy array", "not_array")
+    if image.ndim != 3 or image.shape[2] != 3 or image.shape[0] == 0 or image.shape[1] == 0:
+        raise FrameError(f"{what} has shape {image.shape}, expected (H, W, 3)", "bad_shape")
+    if image.dtype != np.uint8:
+        raise FrameError(f"{what} has dtype {image.dtype}, expected uint8", "bad_dtype")
+    return image
+
+
+def decode_frame(frame: Frame, expect_size: tuple[int, int] | None = None) -> np.ndarray:
+    """The frame's image as HxWx3 uint8 BGR; `expect_size` is (width, height) if the camera's is known."""
+    name = f"frame {frame.seq}"
+    if not frame.data:
+        raise FrameError(f"{name}: empty image data", "empty")
+    if frame.encoding == "bgr8":
+        need = frame.width * frame.height * 3
+        if len(frame.data) != need:
+            raise FrameError(
+                f"{name}: bgr8 data is {len(frame.data)} bytes, {frame.width}x{frame.height} needs {need}",
+                "size_mismatch",
+            )
+        image = np.frombuffer(frame.data, np.uint8).reshape(frame.height, frame.width, 3)
+    else:
+        image = cv2.imdecode(np.frombuffer(frame.data, np.uint8), cv2.IMREAD_COLOR)
+        if image is None:
+            raise FrameError(
+                f"{name}: corrupt {frame.encoding} ({len(frame.data)} bytes do not decode)", "corrupt"
+            )
+        if image.shape[1] != frame.width or image.shape[0] != frame.height:
+            raise FrameError(
+                f"{name}: decoded {image.shape[1]}x{image.shape[0]} but the header says {frame.width}x{frame.height}",
+                "size_mismatch",
+            )
+    if expect_size is not None and (image.shape[1], image.shape[0]) != tuple(expect_size):
+        raise FrameError(
+            f"{name}: {image.shape[1]}x{image.shape[0]} image, this camera sends {expect_size[0]}x{expect_size[1]}",
+            "wrong_size",
+        )
+    return image
+
+
+class RejectionCounter:
+    """Counts rejected frames by reason and logs them, at most once per `interval_s`."""
+
+    def __init__(self, logger: logging.Logger | None = None, interval_s: float = 5.0) -> None:
+        self.by_reason: Counter[str] = Counter()
+        self._log = RateLimitedLog(logger or log, interval_s)
+
+    def reject(self, error: FrameError) -> None:
+        self.by_reason[error.reason] += 1
+        self._log.warning("rejected %s", error)
+
+    @property
+    def total(self) -> int:
+        return sum(self.by_reason.values())

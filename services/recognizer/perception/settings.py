@@ -1,0 +1,99 @@
+"""Settings of perception (pose + object detector) and of the detector's dataset and training jobs.
+
+`PerceptionSettings` is what the recognizer service runs with ([perception] table, env
+TELEOP_PERCEPTION_*). The detector jobs have their own table ([detector], env TELEOP_DETECTOR_*)
+so a config file's run-time settings never collide with training options of the same name.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import ClassVar, Literal
+
+from pydantic import Field
+from pydantic_settings import SettingsConfigDict
+
+from shared.settings import TeleopSettings
+
+WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
+DEFAULT_WEIGHTS = WEIGHTS_DIR / "sponge_yolo11n.onnx"
+
+
+class PerceptionSettings(TeleopSettings):
+    """Pose (MediaPipe) and object-detector options of the recognizer's perception stage."""
+
+    model_config = SettingsConfigDict(env_prefix="TELEOP_PERCEPTION_")
+    toml_table: ClassVar[str] = "perception"
+
+    backend: Literal["auto", "yolo", "color"] = Field(
+        "auto",
+        description="object detector: yolo (weights), color (HSV threshold), auto = yolo if weights exist",
+    )
+    weights: Path = Field(
+        DEFAULT_WEIGHTS, description="YOLO detector file (.onnx for onnxruntime, .pt for torch)"
+    )
+    imgsz: int = Field(320, ge=32, le=1280, description="detector input size (long side), as trained")
+    conf: float = Field(0.25, ge=0.0, le=1.0, description="minimum detector score for the object node")
+    target_class: int = Field(0, ge=0, description="detector class index of the target object")
+    detect_every: int = Field(
+        1, ge=1, description="run the detector every k-th frame and carry its box between"
+    )
+    visibility_floor: float = Field(
+        0.05,
+        ge=0.0,
+        le=1.0,
+        description="landmarks whose MediaPipe visibility is below this become NaN (0 keeps every reported landmark)",
+    )
+    drop_outside: bool = Field(True, description="landmarks MediaPipe places outside the image become NaN")
+    pose_detection_confidence: float = Field(
+        0.5, ge=0.0, le=1.0, description="MediaPipe min_detection_confidence"
+    )
+    pose_tracking_confidence: float = Field(
+        0.5, ge=0.0, le=1.0, description="MediaPipe min_tracking_confidence"
+    )
+    threads: int = Field(
+        1, ge=1, le=16, description="torch / onnxruntime threads per stage (2 cores: keep 1)"
+    )
+    color_low: list[int] = Field(
+        default_factory=lambda: [20, 110, 120], description="colour backend: lower HSV bound (OpenCV H 0-179)"
+    )
+    color_high: list[int] = Field(
+        default_factory=lambda: [36, 255, 255], description="colour backend: upper HSV bound"
+    )
+    color_min_area: float = Field(
+        0.0006, ge=0.0, le=1.0, description="colour backend: smallest blob, fraction of image"
+    )
+
+
+class SynthSettings(TeleopSettings):
+    """`teleop detector synth`: the synthetic sponge dataset."""
+
+    model_config = SettingsConfigDict(env_prefix="TELEOP_DETECTOR_")
+    toml_table: ClassVar[str] = "detector"
+
+    out: Path = Field(Path("runs/detector/synth"), description="dataset folder (data.yaml goes there)")
+    count: int = Field(500, ge=3, description="number of images, split 70/20/10 train/val/test")
+    seed: int = Field(0, description="seed of the generator and of the split")
+    width: int = Field(640, ge=32, le=4096, description="image width, px (the camera's)")
+    height: int = Field(480, ge=32, le=4096, description="image height, px")
+
+
+class TrainSettings(TeleopSettings):
+    """`teleop detector train`: ultralytics training of YOLO11n (defaults: the paper's settings)."""
+
+    model_config = SettingsConfigDict(env_prefix="TELEOP_DETECTOR_")
+    toml_table: ClassVar[str] = "detector"
+
+    data: Path = Field(Path("runs/detector/synth/data.yaml"), description="YOLO dataset yaml")
+    out: Path = Field(Path("runs/detector/train"), description="training folder")
+    epochs: int = Field(100, ge=1, description="epochs (paper: 100)")
+    lr0: float = Field(0.001, gt=0, description="initial learning rate (paper: 0.001)")
+    batch: int = Field(16, ge=1, description="batch size (paper: 16)")
+    optimizer: str = Field("AdamW", description="optimizer (paper: AdamW)")
+    imgsz: int = Field(320, ge=32, le=1280, description="training input size: the run-time one")
+    seed: int = Field(0, description="training seed")
+    workers: int = Field(2, ge=0, description="dataloader worker processes")
+    patience: int = Field(100, ge=1, description="early-stopping patience, epochs")
+    time_hours: float | None = Field(None, gt=0, description="wall-clock budget in hours; overrides epochs")
+    export_onnx: bool = Field(True, description="export a static ONNX model after training")
+    install: bool = Field(False, description="copy the detector into the package's weights/ folder")

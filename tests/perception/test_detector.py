@@ -1,0 +1,148 @@
+"""Detector pieces without trained weights: the sponge drawing, the dataset, the colour backend, YOLO decoding, mAP."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from services.recognizer.perception.detector.backends import (
+    Box,
+    ColorDetector,
+    decode_yolo,
+    letterbox,
+    make_detector,
+    run_shape,
+)
+from services.recognizer.perception.detector.dataset import render, split_counts, split_plan, synthesize
+from services.recognizer.perception.detector.evaluate import average_precision, evaluate, read_yolo_label
+from services.recognizer.perception.detector.sponge import draw_sponge, mask_box
+from services.recognizer.perception.photo_stream import operator_frame
+
+
+def test_drawn_sponge_mask_and_box() -> None:
+    img = np.full((480, 640, 3), 60, np.uint8)
+    mask = draw_sponge(img, (320, 240), 100, aspect=2.0, angle_deg=0)
+    x1, y1, x2, y2 = mask_box(mask)
+    assert abs((x2 - x1) - 100) <= 4 and abs((y2 - y1) - 50) <= 12  # 50 tall + the side face
+    assert img[240, 320, 1] > 150  # yellow: strong green and red, little blue
+    assert img[240, 320, 0] < img[240, 320, 2]
+    rotated = draw_sponge(img.copy(), (320, 240), 100, aspect=2.0, angle_deg=90)
+    rx1, ry1, rx2, ry2 = mask_box(rotated)
+    assert ry2 - ry1 > rx2 - rx1  # turned on end
+    with pytest.raises(ValueError, match="uint8"):
+        draw_sponge(np.zeros((10, 10), np.uint8), (5, 5), 5)
+
+
+def test_dataset_layout_split_and_reproducibility(tmp_path: Path) -> None:
+    yaml_path = synthesize(tmp_path / "ds", 20, seed=3, progress=False)
+    text = yaml_path.read_text()
+    assert "train: images/train" in text and "test: images/test" in text and "0: sponge" in text
+    counts = {s: len(list((tmp_path / "ds" / "images" / s).glob("*.jpg"))) for s in ("train", "val", "test")}
+    assert counts == {"train": 14, "val": 4, "test": 2}
+    plan = split_plan(20, 3)
+    for index, split in enumerate(plan):
+        jpeg, box = render(index, 3)
+        assert (tmp_path / "ds" / "images" / split / f"{index:05d}.jpg").read_bytes() == jpeg
+        labels = read_yolo_label(tmp_path / "ds" / "labels" / split / f"{index:05d}.txt", 640, 480)
+        if box is None:
+            assert labels == []
+        else:
+            ((x1, y1, x2, y2),) = labels
+            assert np.allclose([x1 * 640, y1 * 480, x2 * 640, y2 * 480], box, atol=0.01)
+    assert split_counts(230) == split_counts(230)
+    assert (split_counts(230).train, split_counts(230).val, split_counts(230).test) == (
+        161,
+        46,
+        23,
+    )  # the paper's
+    with pytest.raises(ValueError, match="at least 3"):
+        split_counts(2)
+
+
+def test_color_backend_finds_drawn_sponge() -> None:
+    frame = operator_frame(sponge=(0.3, 0.8), sponge_angle=35)
+    boxes = ColorDetector().detect(frame.image)
+    assert boxes
+    cx, cy = boxes[0].center
+    tx, ty = (frame.sponge_box[0] + frame.sponge_box[2]) / 2, (frame.sponge_box[1] + frame.sponge_box[3]) / 2
+    assert abs(cx - tx) * 640 < 6 and abs(cy - ty) * 480 < 6
+    assert (
+        ColorDetector().detect(operator_frame(sponge=None).image) == []
+    )  # her hair and the flag are not sponges
+
+
+def test_color_backend_rejects_bad_bounds() -> None:
+    with pytest.raises(ValueError, match="low <= high"):
+        ColorDetector((40, 0, 0), (20, 255, 255))
+
+
+def test_letterbox_matches_run_shape() -> None:
+    img = np.zeros((480, 640, 3), np.uint8)
+    assert run_shape(640, 480, 320) == (256, 320)
+    padded, scale, pad = letterbox(img, (256, 320))
+    assert padded.shape == (256, 320, 3) and scale == 0.5 and pad == (0, 8)
+    assert padded[0, 0, 0] == 114 and padded[100, 100, 0] == 0
+
+
+def test_decode_yolo_maps_boxes_back_and_suppresses_duplicates() -> None:
+    # two overlapping candidates for one object and one weak elsewhere, in 320x256 input pixels
+    pred = np.array(
+        [
+            [160.0, 162.0, 40.0],  # cx
+            [128.0, 130.0, 40.0],  # cy
+            [40.0, 40.0, 10.0],  # w
+            [20.0, 20.0, 10.0],  # h
+            [0.9, 0.6, 0.1],
+        ],  # score of class 0
+        np.float32,
+    )
+    boxes = decode_yolo(pred, scale=0.5, pad=(0, 8), size=(640, 480), conf=0.25)
+    assert len(boxes) == 1  # NMS merged the two, the weak one is below conf
+    b = boxes[0]
+    assert b.score == pytest.approx(0.9)
+    assert np.allclose(
+        b.as_tuple(),
+        ((160 - 20) / 320, (128 - 10 - 8) / 240, (160 + 20) / 320, (128 + 10 - 8) / 240),
+        atol=1e-6,
+    )
+    assert decode_yolo(pred, 0.5, (0, 8), (640, 480), conf=0.95) == []
+
+
+def test_average_precision_known_cases() -> None:
+    assert average_precision(np.array([0.9]), np.array([True]), 1) == pytest.approx(1.0)
+    assert average_precision(np.array([]), np.array([], bool), 3) == 0.0
+    # one hit ranked below one false positive, one object: precision 0.5 at full recall
+    assert average_precision(np.array([0.9, 0.8]), np.array([False, True]), 1) == pytest.approx(0.5)
+
+
+class _Fixed:
+    name = "fixed"
+
+    def __init__(self, boxes: list[Box]) -> None:
+        self.boxes = boxes
+
+    def detect(self, image: np.ndarray) -> list[Box]:
+        return list(self.boxes)
+
+
+def test_evaluate_perfect_shifted_and_empty() -> None:
+    img = np.zeros((480, 640, 3), np.uint8)
+    truth = (0.2, 0.2, 0.4, 0.4)
+    perfect = evaluate(_Fixed([Box(*truth, 0.9)]), [(img, [truth])] * 3)
+    assert perfect.map50 == pytest.approx(1.0) and perfect.map50_95 == pytest.approx(1.0)
+    assert perfect.hit_rate == 1.0 and perfect.mean_center_error_px == pytest.approx(0.0)
+    # shifted by 10% of the box: IoU 0.82, counted at 0.50..0.80 only
+    shifted = evaluate(_Fixed([Box(0.22, 0.2, 0.42, 0.4, 0.9)]), [(img, [truth])])
+    assert shifted.map50 == pytest.approx(1.0) and shifted.map50_95 == pytest.approx(0.7)
+    empty = evaluate(_Fixed([Box(*truth, 0.9)]), [(img, [])])
+    assert empty.false_node_rate == 1.0
+
+
+def test_auto_backend_without_weights_is_color(tmp_path: Path) -> None:
+    assert make_detector("auto", tmp_path / "missing.onnx").name == "color"
+    with pytest.raises(FileNotFoundError, match="missing.onnx"):
+        make_detector("yolo", tmp_path / "missing.onnx")
+    with pytest.raises(ValueError, match="unknown detector backend"):
+        make_detector("sift", tmp_path / "missing.onnx")

@@ -1,0 +1,123 @@
+"""`teleop extract` on a video made from the real photo, moved and scaled frame by frame: the nodes follow."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from services.recognizer.perception.cli import main as perception_main
+from services.recognizer.perception.photo_stream import operator_frame
+from shared.sessions import load_session
+
+N_FRAMES = 14
+
+
+def moves(i: int) -> dict:
+    return {"dx": -30 + 5.0 * i, "dy": -1.0 * i, "scale": 0.9 - 0.004 * i, "sponge": (0.62 + 0.006 * i, 0.84)}
+
+
+@pytest.fixture(scope="module")
+def clip(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, list]:
+    folder = tmp_path_factory.mktemp("clip")
+    path = folder / "astronaut_moves.mp4"
+    frames = [operator_frame(**moves(i)) for i in range(N_FRAMES)]
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), 20.0, (640, 480))
+    assert writer.isOpened()
+    for f in frames:
+        writer.write(f.image)
+    writer.release()
+    return path, frames
+
+
+def test_extract_follows_known_shifts(clip: tuple[Path, list], tmp_path: Path) -> None:
+    path, frames = clip
+    preview = tmp_path / "preview.mp4"
+    rc = perception_main(
+        [
+            "extract",
+            str(path),
+            "--out",
+            str(tmp_path / "out"),
+            "--label",
+            "push",
+            "--preview",
+            str(preview),
+            "--no-progress",
+        ]
+    )
+    assert rc == 0
+    data = load_session(tmp_path / "out" / "astronaut_moves.npz")
+    assert data.nodes.shape == (N_FRAMES, 8, 2) and data.fps == pytest.approx(20.0)
+    assert (data.labels == 3).all() and data.classes == ["cut", "stab", "flip", "push"]
+    assert data.meta["source"].endswith("astronaut_moves.mp4")
+    # shoulders: where frame 0 puts them in photo coordinates, carried through each frame's shift and scale.
+    # MediaPipe smooths over frames (a frame or two of lag at 100 px/s) and its shoulder height is not rigid
+    # on this spacesuit (seen: ~15 px of drift as the photo rises and shrinks), hence the tolerances.
+    f0, f_last = frames[0], frames[-1]
+    for node in (0, 1):
+        u = (data.nodes[0, node] * (640, 480) - f0.photo_origin) / f0.photo_scale
+        for i, f in enumerate(frames):
+            expect = (np.asarray(f.photo_origin) + f.photo_scale * u) / (640, 480)
+            err_px = np.abs(data.nodes[i, node] - expect) * (640, 480)
+            assert err_px[0] < 14 and err_px[1] < 22, f"frame {i} node {node}: off by {err_px} px"
+        expect_dx = (f_last.photo_origin[0] + f_last.photo_scale * u[0]) - (
+            f0.photo_origin[0] + f0.photo_scale * u[0]
+        )
+        seen_dx = (data.nodes[-1, node, 0] - data.nodes[0, node, 0]) * 640
+        assert abs(seen_dx - expect_dx) < 0.2 * abs(expect_dx), (
+            f"node {node} moved {seen_dx} px, expected {expect_dx}"
+        )
+    # the object node is the drawn sponge's centre in every frame
+    for i, f in enumerate(frames):
+        box = f.sponge_box
+        centre = ((box[0] + box[2]) / 2, (box[1] + box[3]) / 2)
+        err = np.abs(data.nodes[i, 7] - centre) * (640, 480)
+        assert (err < 8).all(), f"frame {i}: object node {data.nodes[i, 7]} vs sponge {centre}"
+    # the preview is the same clip with the graph drawn on it
+    cap = cv2.VideoCapture(str(preview))
+    assert int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) == N_FRAMES
+    ok, first = cap.read()
+    cap.release()
+    assert ok and first.shape == (480, 640, 3)
+    x, y = (data.nodes[0, 0] * (640, 480)).astype(int)
+    patch = first[y - 2 : y + 3, x - 2 : x + 3].reshape(-1, 3).mean(0)
+    assert patch[0] > 180 and patch[1] > 150 and patch[2] < 120  # the node's cyan dot is drawn there
+
+
+def test_extract_image_folder_with_a_corrupt_image(tmp_path: Path) -> None:
+    folder = tmp_path / "frames"
+    folder.mkdir()
+    for i in range(3):
+        cv2.imwrite(str(folder / f"{i:03d}.jpg"), operator_frame(dx=4.0 * i).image)
+    (folder / "003.jpg").write_bytes(b"\xff\xd8 this is not a jpeg")
+    cv2.imwrite(str(folder / "004.png"), np.zeros((480, 640, 3), np.uint8))  # nobody there
+    rc = perception_main(
+        ["extract", str(folder), "--out", str(tmp_path / "out"), "--fps", "15", "--no-progress"]
+    )
+    assert rc == 0
+    data = load_session(tmp_path / "out" / "frames.npz")
+    assert data.nodes.shape == (5, 8, 2) and data.fps == 15.0
+    assert (data.labels == -1).all()
+    assert np.isfinite(data.nodes[:3, :2]).all()
+    assert np.isnan(data.nodes[3]).all()  # the corrupt image: a frame of NaN, indices stay aligned
+    assert np.isnan(data.nodes[4, :7]).all()
+    assert json.loads(json.dumps(data.meta))["perception"]["visibility_floor"] == pytest.approx(0.05)
+
+
+def test_extract_errors_are_clear(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert perception_main(["extract", str(tmp_path / "missing.mp4"), "--out", str(tmp_path)]) == 2
+    assert "missing.mp4: no such file" in capsys.readouterr().err
+    (tmp_path / "empty").mkdir()
+    assert perception_main(["extract", str(tmp_path / "empty"), "--out", str(tmp_path)]) == 2
+    assert "holds no images" in capsys.readouterr().err
+    assert (
+        perception_main(["extract", str(tmp_path / "empty"), "--out", str(tmp_path), "--label", "wave"]) == 2
+    )
+    assert "unknown label 'wave'" in capsys.readouterr().err
+    (tmp_path / "notavideo.mp4").write_bytes(b"nothing")
+    assert perception_main(["extract", str(tmp_path / "notavideo.mp4"), "--out", str(tmp_path)]) == 2
+    assert "not a video" in capsys.readouterr().err

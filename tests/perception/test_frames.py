@@ -1,0 +1,115 @@
+"""Bad frames give a clear outcome: a FrameError naming the reason, counted by the perceiver, never a crash."""
+
+from __future__ import annotations
+
+import time
+
+import cv2
+import numpy as np
+import pytest
+
+from services.recognizer.perception.frames import FrameError, check_image, decode_frame
+from services.recognizer.perception.perceiver import Perceiver, to_observation
+from services.recognizer.perception.photo_stream import PhotoFrame
+from shared.schemas import Frame
+
+
+def jpeg_frame(image: np.ndarray, seq: int = 0, **over: object) -> Frame:
+    ok, buf = cv2.imencode(".jpg", image)
+    assert ok
+    fields = dict(
+        session="t",
+        seq=seq,
+        capture_time=time.time(),
+        width=image.shape[1],
+        height=image.shape[0],
+        encoding="jpeg",
+        data=buf.tobytes(),
+    )
+    fields.update(over)
+    return Frame(**fields)
+
+
+def test_decodes_jpeg_png_and_bgr8(photo: PhotoFrame) -> None:
+    img = photo.image
+    assert np.abs(decode_frame(jpeg_frame(img)).astype(int) - img).mean() < 3
+    ok, png = cv2.imencode(".png", img)
+    assert np.array_equal(decode_frame(jpeg_frame(img, encoding="png", data=png.tobytes())), img)
+    raw = Frame(
+        session="t", seq=1, capture_time=0.0, width=640, height=480, encoding="bgr8", data=img.tobytes()
+    )
+    assert np.array_equal(decode_frame(raw, expect_size=(640, 480)), img)
+
+
+@pytest.mark.parametrize(
+    ("over", "reason", "words"),
+    [
+        ({"data": b""}, "empty", "empty"),
+        ({"data": b"\xff\xd8\xff\xe0 not really a jpeg"}, "corrupt", "corrupt jpeg"),
+        ({"width": 320}, "size_mismatch", "header says 320x480"),
+        ({"encoding": "bgr8", "data": b"\x00" * 100}, "size_mismatch", "bgr8 data is 100 bytes"),
+    ],
+)
+def test_bad_frames_are_named(photo: PhotoFrame, over: dict, reason: str, words: str) -> None:
+    with pytest.raises(FrameError, match=words) as info:
+        decode_frame(jpeg_frame(photo.image, seq=9, **over))
+    assert info.value.reason == reason
+    assert "frame 9" in str(info.value)
+    assert isinstance(info.value, ValueError)
+
+
+def test_truncated_jpeg_is_corrupt_or_decodes(photo: PhotoFrame) -> None:
+    frame = jpeg_frame(photo.image)
+    cut = frame.model_copy(update={"data": frame.data[:200]})
+    with pytest.raises(FrameError, match="corrupt"):
+        decode_frame(cut)
+
+
+def test_wrong_size_for_this_camera(photo: PhotoFrame) -> None:
+    small = cv2.resize(photo.image, (320, 240))
+    with pytest.raises(FrameError, match="this camera sends 640x480") as info:
+        decode_frame(jpeg_frame(small), expect_size=(640, 480))
+    assert info.value.reason == "wrong_size"
+
+
+@pytest.mark.parametrize(
+    "image",
+    [
+        np.zeros((0, 640, 3), np.uint8),
+        np.zeros((480, 640), np.uint8),
+        np.zeros((480, 640, 3), np.float32),
+        "x",
+    ],
+)
+def test_check_image_rejects_non_images(image: object) -> None:
+    with pytest.raises(FrameError):
+        check_image(image)  # type: ignore[arg-type]
+
+
+def test_perceiver_counts_rejections_and_survives(color_perceiver: Perceiver, photo: PhotoFrame) -> None:
+    good = jpeg_frame(photo.image, seq=1)
+    bad = [
+        jpeg_frame(photo.image, seq=2, data=b""),
+        jpeg_frame(photo.image, seq=3, data=b"garbage"),
+        jpeg_frame(cv2.resize(photo.image, (320, 240)), seq=4),
+    ]
+    for frame in bad:
+        assert color_perceiver.process_frame(frame, expect_size=(640, 480)) is None
+    assert dict(color_perceiver.rejections.by_reason) == {"empty": 1, "corrupt": 1, "wrong_size": 1}
+    result = color_perceiver.process_frame(good, expect_size=(640, 480))
+    assert result is not None and result.seq == 1
+    assert color_perceiver.rejections.total == 3
+
+
+def test_no_person_and_empty_frames_give_all_nan_pose(color_perceiver: Perceiver) -> None:
+    for image in (
+        np.zeros((480, 640, 3), np.uint8),
+        np.full((480, 640, 3), 255, np.uint8),
+        np.random.default_rng(0).integers(0, 255, (480, 640, 3), dtype=np.uint8),
+    ):
+        result = color_perceiver.process(image, 5, 12.5)
+        assert np.isnan(result.nodes[:7]).all()
+        assert not result.person
+        obs = to_observation(result, "default", dropped=3)
+        assert obs.seq == 5 and obs.frame_time == 12.5 and obs.dropped_frames == 3
+        assert np.isnan(obs.nodes[:7]).all()
