@@ -194,14 +194,13 @@ class Executor:
         if not self.armed:
             return ""
         w = self.config.watchdog_s
-        if self.last_valid is not None and now - self.last_valid > w:
-            return "no valid command"
         if self.peer_alive is False and self.peer_lost_at is not None and now - self.peer_lost_at > w:
             return "liveliness lost"
-        if self.last_heartbeat is not None and now - self.last_heartbeat > max(
-            w, self.config.heartbeat_timeout_s
-        ):
+        hb_timeout = max(w, self.config.heartbeat_timeout_s)
+        if self.last_heartbeat is not None and now - self.last_heartbeat > hb_timeout:
             return "heartbeats lost"
+        if self.last_valid is not None and now - self.last_valid > w:
+            return "no valid command"
         return ""
 
     def tick(self, now: float | None = None, steps: int = 1) -> None:

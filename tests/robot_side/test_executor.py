@@ -1,0 +1,187 @@
+"""The executor as a plain class fed a scripted command stream (no network)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from services.robot_side.executor import Executor, ExecutorConfig
+from shared.schemas import ActionCommand
+
+T0 = 1_700_000_000.0
+
+
+class Script:
+    """An executor on a fast sim, its clock = T0 + sim time, and a command factory."""
+
+    def __init__(self, sim, **cfg) -> None:
+        self.sim = sim
+        self.ex = Executor(sim, ExecutorConfig(session="t", **cfg), clock=lambda: T0 + sim.sim_time)
+        self.next_id = 0
+
+    def cmd(
+        self,
+        action: str,
+        *,
+        cid: int | None = None,
+        age: float = 0.0,
+        ttl: float = 0.5,
+        epoch: int = 1,
+        origin: str = "recognizer",
+    ) -> ActionCommand:
+        if cid is None:
+            cid = self.next_id
+            self.next_id += 1
+        return ActionCommand(
+            session="t",
+            command_id=cid,
+            action=action,
+            issued_time=self.ex.clock() - age,
+            ttl_s=ttl,
+            epoch=epoch,
+            origin=origin,
+        )
+
+    def send(self, action: str, **kw) -> str:
+        return self.ex.on_command(self.cmd(action, **kw))
+
+    def run(self, seconds: float, action: str | None = None, hz: float = 10.0, watch=None) -> None:
+        """Tick for `seconds` of sim time, re-sending `action` at `hz` (level-triggered)."""
+        every = max(1, round(1 / (hz * self.sim.dt)))
+        for i in range(round(seconds / self.sim.dt)):
+            if action is not None and i % every == 0:
+                self.send(action)
+            self.ex.tick()
+            if watch is not None:
+                watch()
+
+
+@pytest.fixture
+def script(sim) -> Script:
+    return Script(sim)
+
+
+def test_duplicates_out_of_order_and_stale_are_ignored_and_counted(script) -> None:
+    assert script.send("cut", cid=5) == "applied"
+    assert script.send("stab", cid=5) == "duplicate"
+    assert script.send("stab", cid=3) == "out_of_order"
+    assert script.send("stab", cid=6, age=0.8) == "stale"
+    assert script.ex.desired == "cut" and script.ex.last_id == 5
+    assert script.send("stab", cid=7, age=0.2) == "applied"
+    c = script.ex.counters
+    assert (c["applied"], c["duplicate"], c["out_of_order"], c["stale"]) == (2, 1, 1, 1)
+    # A new recognizer run (higher epoch) restarts the ids; an older epoch is ignored.
+    assert script.send("push", cid=0, epoch=2) == "applied"
+    assert script.send("cut", cid=9, epoch=1) == "old_epoch"
+    assert script.ex.desired == "push" and script.ex.last_id == 0
+    state = script.ex.state()
+    assert state.last_command_id == 0 and state.counters["old_epoch"] == 1
+
+
+def test_executes_and_repeats_while_commanded(script) -> None:
+    script.run(0.3, "stab")
+    st = script.ex.state()
+    assert (
+        st.mode == "executing" and st.executing == "stab" and st.started_time == pytest.approx(T0, abs=0.05)
+    )
+    assert 0.0 < st.progress < 1.0
+    script.run(6.0, "stab")
+    assert script.ex.counters["cycles"] >= 2 and script.ex.state().executing == "stab"
+
+
+def test_preemption_is_smooth_and_replans_from_the_current_state(script) -> None:
+    sim = script.sim
+    vmax = sim.kin.velocity
+    worst_cmd = worst_meas = 0.0
+    prev_cmd, prev_meas = sim.setpoint()[0], sim.joint_state().positions
+
+    def watch() -> None:
+        nonlocal worst_cmd, worst_meas, prev_cmd, prev_meas
+        q, m = sim.setpoint()[0], sim.joint_state().positions
+        worst_cmd = max(worst_cmd, float(np.max(np.abs(q - prev_cmd) / vmax)))
+        worst_meas = max(worst_meas, float(np.max(np.abs(m - prev_meas) / vmax)))
+        prev_cmd, prev_meas = q, m
+
+    script.run(1.5, "cut", watch=watch)
+    moving = np.linalg.norm(sim.setpoint()[1])
+    assert moving > 0.05  # preempt while the arm moves
+    script.run(0.05, "push", watch=watch)
+    assert script.ex.state().executing == "push" and script.ex.counters["preempted"] == 1
+    script.run(2.0, "flip", watch=watch)
+    script.run(1.0, "stab", watch=watch)
+    dt = sim.dt
+    assert worst_cmd <= dt * 1.001  # no joint's setpoint moves faster than its limit, ever
+    assert worst_meas <= dt * 1.5
+    assert script.ex.counters["preempted"] == 3
+
+
+def test_hold_decelerates_and_holds_in_place(script) -> None:
+    script.run(1.2, "cut")
+    script.run(1.0, "hold")
+    st = script.ex.state()
+    assert st.mode == "hold" and st.executing is None
+    assert np.max(np.abs(st.velocities)) < 0.02
+    q = st.positions.copy()
+    script.run(1.0, "hold")
+    assert np.max(np.abs(script.ex.state().positions - q)) < 1e-3
+
+
+def test_stop_lifts_the_fork_clear_and_holds(script) -> None:
+    script.run(1.6, "stab")
+    script.run(3.0, "stop")
+    st = script.ex.state()
+    assert st.mode == "stopped" and np.max(np.abs(st.velocities)) < 0.02
+    top = script.sim.sponge_pose()[0][2] + script.sim.scene.sponge_size[2] / 2
+    assert script.sim.tip_position()[2] > top + 0.05
+
+
+def test_operator_stop_latches_until_resume(script) -> None:
+    script.run(0.5, "cut")
+    assert script.ex.on_control(script.cmd("stop", cid=0, epoch=7, origin="operator")) == "control"
+    script.run(2.0, "cut")  # the recognizer still asks for cut
+    assert script.ex.state().mode == "stopped"
+    script.ex.on_control(script.cmd("resume", cid=1, epoch=7, origin="operator"))
+    script.run(0.3, "cut")
+    assert script.ex.state().executing == "cut"
+
+
+def test_watchdog_when_commands_stop_then_resume(script) -> None:
+    script.run(1.0, "push")
+    script.run(0.9)  # silence shorter than watchdog_s: keeps going
+    assert script.ex.state().mode == "executing"
+    script.run(0.4)
+    st = script.ex.state()
+    assert st.mode == "watchdog" and st.executing is None and st.counters["watchdog"] == 1
+    script.run(1.0)
+    assert np.max(np.abs(script.ex.state().velocities)) < 0.02  # decelerated and holding
+    script.run(0.3, "push")  # commands return
+    st = script.ex.state()
+    assert st.mode == "executing" and st.executing == "push"
+
+
+def test_watchdog_on_lost_liveliness_or_heartbeat(sim) -> None:
+    s = Script(sim, heartbeat_timeout_s=1.0)
+    s.ex.on_peer(True)
+    s.ex.on_heartbeat()
+    s.run(0.5, "cut")
+    s.ex.on_peer(False)  # the recognizer's token is gone (and its commands with it)
+    s.run(0.9)
+    assert s.ex.state().mode == "executing"  # not yet longer than watchdog_s
+    s.run(0.2)
+    assert s.ex.state().mode == "watchdog" and s.ex.lost(s.ex.clock()) == "liveliness lost"
+    s.ex.on_peer(True)
+    s.run(0.2, "cut")
+    assert s.ex.state().mode == "executing"
+    # Commands flowing count as signs of life; heartbeats silent *and* no commands trip it.
+    s.run(1.5, "cut")
+    assert s.ex.state().mode == "executing"
+    s.run(1.05)
+    assert s.ex.state().mode == "watchdog" and s.ex.lost(s.ex.clock()) == "heartbeats lost"
+
+
+def test_nothing_moves_before_the_first_command(script) -> None:
+    q = script.sim.setpoint()[0]
+    script.run(3.0)
+    st = script.ex.state()
+    assert st.mode == "idle" and st.counters["watchdog"] == 0
+    assert np.allclose(script.sim.setpoint()[0], q)

@@ -1,0 +1,201 @@
+"""The Intera-style API on the sim: names, units, return shapes, fixed quirks, refusals."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from services.robot_side.intera import (
+    CommandRefused,
+    InvalidValueError,
+    JointLimitError,
+    Limb,
+    MotionTrajectory,
+    MotionWaypoint,
+    MotionWaypointOptions,
+    Point,
+    Quaternion,
+    TrajectoryOptions,
+    UnknownJointError,
+)
+from services.robot_side.kinematics import MOTION_DEFAULT, NEUTRAL
+
+
+@pytest.fixture
+def limb(sim) -> Limb:
+    return Limb(sim)
+
+
+def _snapshot(sim):
+    q, qd = sim.setpoint()
+    return q, qd, sim.motion, sim.sim_time
+
+
+def _unchanged(sim, snap) -> bool:
+    q, qd, motion, t = snap
+    q2, qd2 = sim.setpoint()
+    return np.array_equal(q, q2) and np.array_equal(qd, qd2) and sim.motion is motion and sim.sim_time == t
+
+
+def test_getters_have_intera_names_and_shapes(limb) -> None:
+    assert limb.joint_names() == [f"right_j{i}" for i in range(7)]
+    angles = limb.joint_angles()
+    assert list(angles) == limb.joint_names()
+    assert angles["right_j3"] == pytest.approx(NEUTRAL[3], abs=1e-4)
+    assert limb.joint_angle("right_j6") == pytest.approx(NEUTRAL[6], abs=1e-4)
+    assert set(limb.joint_velocities()) == set(angles) == set(limb.joint_efforts())
+    pose = limb.endpoint_pose()
+    assert isinstance(pose["position"], Point) and isinstance(pose["orientation"], Quaternion)
+    assert np.allclose(pose["position"], (0.4496, 0.1603, 0.2158), atol=2e-3)
+    vel = limb.endpoint_velocity()
+    assert set(vel) == {"linear", "angular"} and np.linalg.norm(vel["linear"]) < 1e-2
+    with pytest.raises(KeyError):
+        limb.joint_angle("left_j0")
+    names = limb.joint_names()
+    names.append("x")
+    assert "x" not in limb.joint_names()  # a copy, not the internal list
+
+
+def test_move_to_joint_positions_tells_success_from_timeout(limb, sim) -> None:
+    assert limb.move_to_joint_positions({"right_j0": 0.4, "right_j3": 2.0}, timeout=10) is True
+    assert limb.joint_angle("right_j0") == pytest.approx(0.4, abs=0.009)
+    assert limb.move_to_joint_positions({"right_j0": -0.6}, timeout=0.1) is False
+    assert limb.move_to_neutral(timeout=15) is True
+
+
+def test_integer_speed_ratio_works_and_scales_time(sim) -> None:
+    limb = Limb(sim)
+    limb.set_joint_position_speed(1)  # an int: the SDK's options reject these
+    assert limb.speed_ratio == 1.0
+    t0 = sim.sim_time
+    assert limb.move_to_joint_positions({"right_j0": 0.8}, timeout=10)
+    fast = sim.sim_time - t0
+    limb.set_joint_position_speed(0.25)
+    t0 = sim.sim_time
+    assert limb.move_to_joint_positions({"right_j0": 0.0}, timeout=20)
+    assert sim.sim_time - t0 > 2.5 * fast
+
+
+def test_velocity_limit_times_speed_ratio_is_respected(limb, sim) -> None:
+    limb.set_joint_position_speed(0.5)
+    limb.set_joint_positions({"right_j0": 1.5, "right_j5": -0.5})
+    peak = np.zeros(7)
+    prev = sim.setpoint()[0]
+    for _ in range(int(3 / sim.dt)):
+        sim.step()
+        q = sim.setpoint()[0]
+        peak = np.maximum(peak, np.abs(q - prev) / sim.dt)
+        prev = q
+    assert np.all(peak <= sim.kin.velocity * 0.5 * 1.01)
+    assert peak[0] > 0.4 * sim.kin.velocity[0]
+
+
+@pytest.mark.parametrize(
+    "bad,err",
+    [
+        ({"right_j9": 0.1}, UnknownJointError),
+        ({"right_j0": math.nan}, InvalidValueError),
+        ({"right_j0": math.inf}, InvalidValueError),
+        ({"right_j0": "fast"}, InvalidValueError),
+        ({"right_j6": 5.0}, JointLimitError),
+        ({"right_j1": -4.0}, JointLimitError),
+    ],
+)
+def test_refusals_leave_the_state_unchanged(limb, sim, bad, err) -> None:
+    sim.run_for(0.1)
+    snap = _snapshot(sim)
+    with pytest.raises(err):
+        limb.set_joint_positions(bad)
+    with pytest.raises(err):
+        limb.move_to_joint_positions(bad, timeout=1)
+    assert _unchanged(sim, snap)
+    traj = MotionTrajectory(limb=limb)
+    wp = MotionWaypoint(joint_angles={**limb.joint_angles(), **bad}, limb=limb)
+    traj.append_waypoint(wp)
+    result = traj.send_trajectory(timeout=5)
+    assert not result and result.errorId == "INVALID_TRAJECTORY_MESSAGE" and result.message
+    assert _unchanged(sim, snap)
+
+
+def test_unreachable_cartesian_pose_is_refused_before_moving(limb, sim) -> None:
+    snap = _snapshot(sim)
+    wp = MotionWaypoint(limb=limb)
+    wp.set_cartesian_pose({"position": [1.6, 0.0, 0.2], "orientation": [1, 0, 0, 0]})
+    traj = MotionTrajectory(limb=limb)
+    traj.append_waypoint(wp)
+    result = traj.send_trajectory()
+    assert not result and result.errorId == "CARTESIAN_INTERPOLATION_FAILED"
+    assert "unreachable" in result.message
+    assert _unchanged(sim, snap)
+    assert limb.ik_request({"position": [1.6, 0.0, 0.2], "orientation": [1, 0, 0, 0]}) is False
+
+
+def test_joint_trajectory_result_is_truthy_with_error_id(limb, sim) -> None:
+    opts = MotionWaypointOptions(max_joint_speed_ratio=1, max_joint_accel=0.5, joint_tolerances=[0.02] * 7)
+    assert opts.max_joint_speed_ratio == 1.0 and opts.joint_tolerances == [0.02] * 7
+    assert opts.max_joint_accel == pytest.approx([5, 4, 5, 5, 6, 6, 6])  # all seven scaled
+    traj = MotionTrajectory(limb=limb)
+    for q in (MOTION_DEFAULT, NEUTRAL):
+        assert traj.append_waypoint(MotionWaypoint(joint_angles=list(q), options=opts, limb=limb))
+    result = traj.send_trajectory(wait_for_result=True, timeout=30)
+    assert result and result.result is True and result.errorId == "" and result.last_successful_waypoint == 1
+    assert np.allclose(limb.joint_ordered_angles(), NEUTRAL, atol=0.02)
+    assert traj.get_state() == "done"
+    assert not MotionTrajectory(limb=limb).send_trajectory()  # no waypoints: a failed result, not None
+
+
+def test_wait_timeout_then_stop(limb, sim) -> None:
+    traj = MotionTrajectory(limb=limb)
+    traj.append_waypoint(MotionWaypoint(joint_angles=[1.0, -0.9, 0, 1.8, 0, -0.9, 0], limb=limb))
+    partial = traj.send_trajectory(timeout=0.2)
+    assert not partial and partial.errorId == "TIMEOUT"
+    assert MotionTrajectory(limb=limb).stop_trajectory(timeout=5)
+    final = traj.wait_for_result(1)
+    assert not final and final.errorId == "STOPPED"
+    assert np.linalg.norm(limb.joint_velocities()["right_j0"]) < 0.05
+
+
+def test_cartesian_trajectory_follows_a_straight_line(limb, sim) -> None:
+    start = limb.endpoint_pose()
+    goal = np.array(start["position"]) + [0.15, -0.1, -0.12]
+    wp = MotionWaypoint(limb=limb, options=MotionWaypointOptions(max_joint_speed_ratio=0.5))
+    wp.set_cartesian_pose({"position": goal, "orientation": start["orientation"]})
+    traj = MotionTrajectory(limb=limb, trajectory_options=TrajectoryOptions("CARTESIAN"))
+    traj.append_waypoint(wp)
+    assert traj.send_trajectory(wait_for_result=False) is True
+    p0 = np.array(start["position"])
+    worst = 0.0
+    while sim.motion.done is False:
+        sim.step()
+        p = np.array(limb.endpoint_pose()["position"])
+        d = goal - p0
+        off = (p - p0) - np.dot(p - p0, d) / np.dot(d, d) * d
+        worst = max(worst, float(np.linalg.norm(off)))
+    assert traj.wait_for_result(5)
+    assert np.linalg.norm(np.array(limb.endpoint_pose()["position"]) - goal) < 3e-3
+    assert worst < 0.01
+
+
+def test_fk_and_ik_requests(limb) -> None:
+    resp = limb.fk_request(dict(zip(limb.joint_names(), [0.0] * 7, strict=True)))
+    assert resp.isValid == [True]
+    assert np.allclose(resp.pose_stamp[0].pose.position, (1.0155, 0.1603, 0.3170), atol=1e-3)
+    sol = limb.ik_request(resp.pose_stamp[0].pose)
+    assert sol and set(sol) == set(limb.joint_names())
+    back = limb.joint_angles_to_cartesian_pose(sol)
+    assert np.allclose(back.position, resp.pose_stamp[0].pose.position, atol=1e-3)
+    tip = limb.fk_request(limb.joint_angles(), end_point="utensil_tip").pose_stamp[0].pose.position
+    assert tip.z == pytest.approx(limb.endpoint_pose()["position"].z - 0.15, abs=2e-3)
+    assert limb.fk_request(limb.joint_angles(), end_point="left_hand") is False
+
+
+def test_bad_option_values_are_refused() -> None:
+    with pytest.raises(CommandRefused):
+        MotionWaypointOptions(joint_tolerances=[0.1, 0.1])
+    with pytest.raises(CommandRefused):
+        MotionWaypointOptions(max_joint_accel="ludicrous")
+    with pytest.raises(InvalidValueError):
+        MotionWaypointOptions(max_joint_speed_ratio=math.nan)
+    assert MotionWaypointOptions(max_joint_speed_ratio=7).max_joint_speed_ratio == 1.0

@@ -1,0 +1,56 @@
+"""Quintic interpolation: limits, continuity from a moving start, smooth stops."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from services.robot_side import interp
+
+V = np.array([1.0, 2.0])
+A = np.array([5.0, 8.0])
+
+
+def _sampled(tr, dt=1e-3):
+    ts = np.arange(0, tr.duration + dt, dt)
+    q = np.array([tr.sample(t)[0] for t in ts])
+    return ts, q
+
+
+def test_rest_to_rest_respects_velocity_and_accel() -> None:
+    tr = interp.plan([0, 0], [[1.0, -0.5], [0.2, 0.3]], V, A)
+    v, a = tr.peaks()
+    assert np.all(v <= V * 1.001) and np.all(a <= A * 1.001)
+    assert np.allclose(tr.sample(tr.duration)[0], [0.2, 0.3])
+    # one joint is the bottleneck of each segment: it reaches its limit
+    assert max(v / V) > 0.95 or max(a / A) > 0.95
+    # all joints arrive together; the arm passes each waypoint at rest
+    t1 = tr.waypoint_times[0]
+    assert np.allclose(tr.sample(t1)[0], [1.0, -0.5]) and np.allclose(tr.sample(t1)[1], 0, atol=1e-9)
+
+
+def test_moving_start_is_continuous() -> None:
+    v0 = np.array([0.9, -1.5])
+    tr = interp.plan([0.1, 0.2], [[0.5, 0.5]], V, A, v_start=v0)
+    q, qd = tr.sample(0.0)
+    assert np.allclose(q, [0.1, 0.2]) and np.allclose(qd, v0)
+    v, a = tr.peaks()
+    assert np.all(v <= V * 1.001) and np.all(a <= A * 1.001)
+    assert interp.max_step(tr, 1 / 240) <= float(np.max(V)) / 240 * 1.01
+
+
+def test_blended_waypoints_keep_moving_within_limits() -> None:
+    wps = [[0.1 * k, 0.05 * k] for k in range(1, 8)]
+    tr = interp.plan([0, 0], wps, V, A, blend=[True] * 6 + [False])
+    v, a = tr.peaks()
+    assert np.all(v <= V * 1.001) and np.all(a <= A * 1.001)
+    mid = tr.waypoint_times[2]
+    assert np.linalg.norm(tr.sample(mid)[1]) > 0.1  # passes through, does not stop
+    assert np.allclose(tr.sample(tr.duration)[1], 0)
+
+
+def test_stop_decelerates_within_accel() -> None:
+    tr = interp.plan_stop([0, 0], [0.9, -1.8], A)
+    _, a = tr.peaks()
+    assert np.all(a <= A * 1.001)
+    assert np.allclose(tr.sample(tr.duration)[1], 0)
+    assert np.allclose(tr.sample(0)[1], [0.9, -1.8])

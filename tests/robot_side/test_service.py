@@ -1,0 +1,82 @@
+"""The robot service as a real process on loopback: the request/reply API from another process,
+commands in, RobotState (50 Hz) and camera frames out, watchdog on silence."""
+
+from __future__ import annotations
+
+import asyncio
+import time
+
+import cv2
+import numpy as np
+import pytest
+
+from services.robot_side.client import RemoteError, RobotClient
+from shared import keys
+from shared.schemas import ActionCommand, CameraFrame, RobotState
+from shared.settings import NetworkSettings
+from shared.transport import open_transport
+from tests.conftest import RouterProc, spawn, stop_proc, wait_for_line
+
+pytestmark = pytest.mark.slow
+SESSION = "rt"
+
+
+@pytest.fixture
+def robot(router: RouterProc):
+    proc = spawn(["-m", "services.robot_side", "--connect", router.endpoint, "--session-id", SESSION])
+    try:
+        wait_for_line(proc, "robot ready", timeout=60)
+        yield proc
+    finally:
+        stop_proc(proc)
+
+
+def test_request_reply_api_from_another_process(router: RouterProc, robot) -> None:
+    with RobotClient(SESSION, router.endpoint) as c:
+        assert c.joint_names() == [f"right_j{i}" for i in range(7)]
+        assert np.allclose(c.endpoint_pose()["position"], (0.4496, 0.1603, 0.2158), atol=2e-3)
+        assert c.set_joint_position_speed(1) == 1.0
+        assert c.move_to_joint_positions({"right_j0": 0.3}, timeout=10) is True
+        assert c.joint_angle("right_j0") == pytest.approx(0.3, abs=0.01)
+        result = c.send_trajectory(
+            [{"joint_angles": [0, -0.9, 0, 1.8, 0, -0.9, 0]}], speed_ratio=1.0, timeout=20
+        )
+        assert result and result.errorId == ""
+        refused = c.send_trajectory([{"joint_angles": [0, -0.9, 0, 1.8, 0, -0.9, 9.0]}])
+        assert not refused and refused.errorId == "INVALID_TRAJECTORY_MESSAGE"
+        with pytest.raises(RemoteError, match="unknown joint"):
+            c.move_to_joint_positions({"right_j9": 0.1})
+        sol = c.ik_request(c.endpoint_pose())
+        assert sol and set(sol) == set(c.joint_names())
+        assert np.allclose(c.fk_request(sol)["position"], c.endpoint_pose()["position"], atol=2e-3)
+        st = c.state()
+        assert st["mode"] in ("idle", "executing") and st["joint_names"][0] == "right_j0"
+
+
+async def test_commands_state_camera_and_watchdog(router: RouterProc, robot) -> None:
+    net = NetworkSettings(connect=[router.endpoint], session_id=SESSION)
+    async with open_transport(net, "recognizer") as t:
+        states = t.subscribe(keys.STATE, RobotState, policy="latest", maxsize=1000)
+        frames = t.subscribe(keys.CAMERA, CameraFrame, policy="latest", maxsize=100)
+        pub = t.publisher(keys.COMMAND, reliable=True)
+        epoch = int(time.time() * 1000)
+        t_start = time.monotonic()
+        for i in range(20):  # 2 s of "stab" at 10 Hz
+            pub.put(
+                ActionCommand(
+                    session=SESSION, command_id=i, action="stab", issued_time=time.time(), epoch=epoch
+                )
+            )
+            await asyncio.sleep(0.1)
+        got = states.drain()
+        elapsed = time.monotonic() - t_start
+        assert got[-1].executing == "stab" and got[-1].mode == "executing"
+        assert got[-1].last_command_id == 19 and got[-1].counters["applied"] == 20
+        assert 30 <= len(got) / elapsed <= 70  # ~50 Hz
+        cams = frames.drain()
+        assert len(cams) >= 10
+        img = cv2.imdecode(np.frombuffer(cams[-1].data, np.uint8), cv2.IMREAD_COLOR)
+        assert img.shape == (240, 320, 3) and img.std() > 5
+        await asyncio.sleep(1.6)  # silence > watchdog_s
+        last = states.drain()[-1]
+        assert last.mode == "watchdog" and last.counters["watchdog"] == 1
