@@ -1,0 +1,314 @@
+"""What the operator console shows, computed from the latest messages: no network, no web server.
+
+The console server feeds this model every Observation, Recognition, RobotState, CameraFrame and
+Heartbeat it receives and every liveliness change, and asks it for a `snapshot()` (a JSON-ready
+dict) at the page's refresh rate. Keeping the decisions here (which cue to show, the FSM's text,
+what counts as offline, which latencies are measured and how) makes them testable with
+hand-built messages and keeps the page's JavaScript a plain renderer.
+
+    model = ConsoleModel(node_names=NODE_NAMES, edges=FRAME_LAYOUT.edges)
+    model.on_recognition(rec)
+    model.snapshot()["cue"]   # {"phase": "get_ready", "seconds_left": 1.2, "text": "get ready ...", ...}
+
+The recognition cue answers the paper's open problem ("the operator is unaware of when action
+recognition begins"): `offline` (nothing counts: no recognizer or no fresh output), `get_ready`
+(the moving window is filling; seconds left = (1 - fill) * window_size / fps), `recognising`
+(the window is full: what the operator does now is classified).
+
+Latencies, each labelled with what it measures:
+- capture -> recognition: Recognition.time - Recognition.frame_time (same clock on loopback).
+- recognition -> robot start: from the Recognition in which the FSM first reports "executing X"
+  to RobotState.started_time of the trajectory X that follows it.
+- round trip: console -> robot API query -> reply, timed by the console (`on_round_trip`).
+- stop/resume applied: publish -> first RobotState received whose mode shows it ("stopped" after
+  stop, anything else after resume; only the operator's stop latches "stopped"). RobotState does
+  not carry the operator's command id (last_command_id is the recognizer's), so the mode is the
+  acknowledgement.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from shared.schemas import CameraFrame, Heartbeat, Observation, Recognition, RobotState
+
+# A stream older than this is shown as stale; a service silent for this long counts as offline
+# even if its liveliness token has not been withdrawn yet (a hung process keeps its token).
+STALE_S = 1.0
+HEARTBEAT_OFFLINE_S = 3.0
+SERVICES: tuple[str, ...] = ("router", "recognizer", "robot")
+
+
+def _finite_or_none(x: float) -> float | None:
+    return None if x is None or not math.isfinite(x) else float(x)
+
+
+def _ms(seconds: float | None) -> float | None:
+    return None if seconds is None else round(seconds * 1e3, 1)
+
+
+def fsm_text(rec: Recognition) -> str:
+    """The FSM state in words: idle, confirming X (n/K), executing X, hold: why."""
+    state = rec.fsm_state
+    if state == "confirming":
+        return f"confirming {rec.fsm_action} ({rec.fsm_count}/{rec.fsm_needed})"
+    if state == "executing":
+        return f"executing {rec.fsm_action}"
+    if state == "hold":
+        return f"hold: {rec.fsm_reason}" if rec.fsm_reason else "hold"
+    return state
+
+
+def cue_of(rec: Recognition | None, recognizer_online: bool, age_s: float | None) -> dict[str, object]:
+    """The recognition cue: does what the operator does now count?"""
+    if rec is None or not recognizer_online or age_s is None or age_s > STALE_S:
+        why = "recognizer offline" if not recognizer_online else "no recognition yet"
+        if rec is not None and recognizer_online:
+            why = f"no recognition for {age_s:.0f} s"
+        return {"phase": "offline", "fill": 0.0, "seconds_left": None, "text": f"{why}: nothing counts yet"}
+    if rec.label is None:
+        left = max(0.0, (1.0 - rec.window_fill) * rec.window_size / rec.fps)
+        reason = f" ({rec.fsm_reason})" if rec.fsm_reason else ""
+        return {
+            "phase": "get_ready",
+            "fill": round(rec.window_fill, 3),
+            "seconds_left": round(left, 2),
+            "text": f"get ready: recognition starts in {left:.1f} s{reason}",
+        }
+    return {
+        "phase": "recognising",
+        "fill": 1.0,
+        "seconds_left": 0.0,
+        "text": "recognising: your actions count",
+    }
+
+
+@dataclass
+class ControlRecord:
+    """A stop/resume the console sent, and when the robot state first showed it applied."""
+
+    action: str
+    command_id: int
+    sent_time: float
+    ack_time: float | None = None
+
+
+@dataclass
+class ConsoleModel:
+    node_names: Sequence[str]
+    edges: Sequence[tuple[int, int]]
+    clock: Callable[[], float] = time.time
+    observation: Observation | None = None
+    recognition: Recognition | None = None
+    state: RobotState | None = None
+    camera_seq: int = -1
+    camera_frames: int = 0
+    frames: int = 0
+    peers: set[str] = field(default_factory=set)
+    heartbeats: dict[str, Heartbeat] = field(default_factory=dict)
+    heartbeat_seen: dict[str, float] = field(default_factory=dict)
+    control: ControlRecord | None = None
+    round_trip_s: float | None = None
+    round_trip_time: float | None = None
+    _received: dict[str, float] = field(default_factory=dict)
+    _pending_start: tuple[str, float] | None = None
+    _last_fsm: tuple[str, str | None] = ("idle", None)
+    _rec_to_start_s: float | None = None
+    _rec_to_start_action: str | None = None
+
+    def now(self) -> float:
+        return self.clock()
+
+    # ingest ---------------------------------------------------------------------------------
+    def on_observation(self, obs: Observation) -> None:
+        self.observation = obs
+        self._received["observation"] = self.now()
+
+    def on_frame(self) -> None:
+        self.frames += 1
+        self._received["frame"] = self.now()
+
+    def on_recognition(self, rec: Recognition) -> None:
+        fsm = (rec.fsm_state, rec.fsm_action)
+        if rec.fsm_state == "executing" and fsm != self._last_fsm and rec.fsm_action:
+            self._pending_start = (rec.fsm_action, rec.time)
+        self._last_fsm = fsm
+        self.recognition = rec
+        self._received["recognition"] = self.now()
+
+    def on_state(self, st: RobotState) -> None:
+        self.state = st
+        self._received["state"] = self.now()
+        pending = self._pending_start
+        if (
+            pending is not None
+            and st.executing == pending[0]
+            and st.started_time is not None
+            and st.started_time >= pending[1] - 0.05  # the trajectory this decision started
+        ):
+            self._rec_to_start_s = max(0.0, st.started_time - pending[1])
+            self._rec_to_start_action = pending[0]
+            self._pending_start = None
+        c = self.control
+        if c is not None and c.ack_time is None and (st.mode == "stopped") == (c.action == "stop"):
+            c.ack_time = self.now()
+
+    def on_camera(self, cam: CameraFrame) -> None:
+        self.camera_seq = cam.seq
+        self.camera_frames += 1
+        self._received["camera"] = self.now()
+
+    def on_heartbeat(self, hb: Heartbeat) -> None:
+        self.heartbeats[hb.service] = hb
+        self.heartbeat_seen[hb.service] = self.now()
+
+    def on_peer(self, service: str, alive: bool) -> None:
+        if alive:
+            self.peers.add(service)
+        else:
+            self.peers.discard(service)
+
+    def on_control_sent(self, action: str, command_id: int, sent_time: float) -> None:
+        self.control = ControlRecord(action, command_id, sent_time)
+
+    def on_round_trip(self, seconds: float | None) -> None:
+        self.round_trip_s = seconds
+        self.round_trip_time = self.now()
+
+    # derived --------------------------------------------------------------------------------
+    def age(self, what: str) -> float | None:
+        t = self._received.get(what)
+        return None if t is None else max(0.0, self.now() - t)
+
+    def online(self, service: str) -> bool:
+        """Liveliness token present and, once heartbeats were seen, not silent for long."""
+        if service not in self.peers:
+            return False
+        seen = self.heartbeat_seen.get(service)
+        return seen is None or self.now() - seen < HEARTBEAT_OFFLINE_S
+
+    def _services(self) -> dict[str, dict[str, object]]:
+        out: dict[str, dict[str, object]] = {}
+        for name in SERVICES:
+            seen = self.heartbeat_seen.get(name)
+            out[name] = {
+                "online": self.online(name),
+                "heartbeat_age_s": None if seen is None else round(self.now() - seen, 2),
+            }
+        return out
+
+    def _skeleton(self) -> dict[str, object] | None:
+        obs = self.observation
+        if obs is None:
+            return None
+        nodes = [
+            None if not (np.isfinite(x) and np.isfinite(y)) else [round(float(x), 4), round(float(y), 4)]
+            for x, y in np.asarray(obs.nodes, dtype=np.float64)
+        ]
+        return {
+            "seq": obs.seq,
+            "source": obs.source,
+            "nodes": nodes,
+            "box": list(obs.object_box) if obs.object_box is not None else None,
+            "age_s": self.age("observation"),
+            "truth": obs.truth,
+        }
+
+    def _recognition(self) -> dict[str, object] | None:
+        rec = self.recognition
+        if rec is None:
+            return None
+        probs = None
+        if rec.probabilities is not None:
+            probs = [_finite_or_none(round(float(p), 4)) for p in rec.probabilities]
+        return {
+            "seq": rec.seq,
+            "label": rec.label,
+            "confidence": round(rec.confidence, 4),
+            "classes": list(rec.classes),
+            "probabilities": probs,
+            "age_s": self.age("recognition"),
+        }
+
+    def _fsm(self) -> dict[str, object] | None:
+        rec = self.recognition
+        if rec is None:
+            return None
+        return {
+            "state": rec.fsm_state,
+            "action": rec.fsm_action,
+            "count": rec.fsm_count,
+            "needed": rec.fsm_needed,
+            "reason": rec.fsm_reason,
+            "text": fsm_text(rec),
+        }
+
+    def _robot(self) -> dict[str, object] | None:
+        st = self.state
+        if st is None:
+            return None
+        return {
+            "mode": st.mode,
+            "executing": st.executing,
+            "progress": round(st.progress, 4),
+            "endpoint": [round(float(v), 4) for v in st.endpoint_position],
+            "time": st.time,
+            "last_command_id": st.last_command_id,
+            "last_command_origin": st.last_command_origin,
+            "stopped_by_operator": st.mode == "stopped",  # only the operator's stop latches "stopped"
+            "camera_frames": self.camera_frames,
+            "camera_seq": self.camera_seq,
+            "age_s": self.age("state"),
+        }
+
+    def _latency(self) -> dict[str, object]:
+        rec = self.recognition
+        cap = None if rec is None else max(0.0, rec.time - rec.frame_time)
+        c = self.control
+        ack = None if c is None or c.ack_time is None else c.ack_time - c.sent_time
+        return {
+            "capture_to_recognition_ms": _ms(cap),
+            "recognition_to_robot_start_ms": _ms(self._rec_to_start_s),
+            "recognition_to_robot_start_action": self._rec_to_start_action,
+            "robot_api_round_trip_ms": _ms(self.round_trip_s),
+            "control_ack_ms": _ms(ack),
+        }
+
+    def _control(self) -> dict[str, object] | None:
+        c = self.control
+        if c is None:
+            return None
+        return {"action": c.action, "command_id": c.command_id, "acked": c.ack_time is not None}
+
+    def snapshot(self) -> dict[str, object]:
+        """Everything the page shows, as one JSON-ready dict."""
+        rec_age = self.age("recognition")
+        return {
+            "type": "state",
+            "time": self.now(),
+            "services": self._services(),
+            "cue": cue_of(self.recognition, self.online("recognizer"), rec_age),
+            "skeleton": self._skeleton(),
+            "recognition": self._recognition(),
+            "fsm": self._fsm(),
+            "robot": self._robot(),
+            "latency": self._latency(),
+            "control": self._control(),
+            "operator_frames": self.frames,
+        }
+
+    def hello(self, session: str) -> dict[str, object]:
+        """Sent once per page connection: the graph layout the skeleton is drawn with."""
+        return {
+            "type": "hello",
+            "session": session,
+            "nodes": list(self.node_names),
+            "edges": [list(e) for e in self.edges],
+            "object_node": len(self.node_names) - 1,
+            "stale_s": STALE_S,
+        }

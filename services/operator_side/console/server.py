@@ -1,0 +1,267 @@
+"""The operator console's web server: one page, live data over a websocket, stop/resume to the robot.
+
+    teleop operator --source synthetic --script demo --console --console-port 8080
+    teleop demo --console --console-port 8080        # prints "operator console: http://127.0.0.1:8080/"
+
+Served by the operator-side service on 127.0.0.1 by default (aiohttp, no build step: the page is
+static/index.html + console.js + console.css). The server subscribes to what the page shows
+(observations, the operator's frames when the source is a video, recognitions, robot state and
+camera, heartbeats, liveliness) and feeds a `ConsoleModel`; each connected page gets:
+
+- one `hello` JSON message with the graph layout (nodes, edges) to draw the skeleton with;
+- a `state` JSON snapshot at `UI_HZ` (see model.py for its fields);
+- binary messages `[channel, encoding, jpeg/png bytes...]` with the newest robot camera image
+  (channel 1) and operator frame (channel 2) whenever a newer one exists; a slow page simply
+  gets fewer images, never a backlog.
+
+The page sends `{"type": "control", "action": "stop" | "resume"}`; the server publishes an
+ActionCommand with origin "operator" on `operator/control` (reliable) three times 50 ms apart
+(level-triggered, same id: the robot applies it once). `POST /api/control {"action": ...}` does
+the same without a browser, `GET /api/state` returns the current snapshot.
+
+A page outlives the services behind it: when the recognizer or robot restarts, the snapshot
+marks it offline (liveliness token gone or heartbeats silent) and its data stale, and shows it
+again when it comes back; when the operator service itself restarts, the page reconnects.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import itertools
+import json
+import logging
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from aiohttp import WSMsgType, web
+
+from services.operator_side.console.model import ConsoleModel
+from services.operator_side.settings import OperatorSettings
+from services.recognizer.layout import FRAME_LAYOUT
+from shared import keys
+from shared.schemas import (
+    ActionCommand,
+    CameraFrame,
+    Frame,
+    Heartbeat,
+    Observation,
+    Recognition,
+    Request,
+    RobotState,
+)
+from shared.service import ServiceContext
+from shared.transport import TransportError
+
+log = logging.getLogger("teleop.console")
+
+STATIC = Path(__file__).resolve().parent / "static"
+UI_HZ = 20.0
+CHANNEL_ROBOT_CAMERA = 1
+CHANNEL_OPERATOR_FRAME = 2
+ENCODINGS = {"jpeg": 0, "png": 1}
+CONTROL_REPEATS = 3
+CONTROL_GAP_S = 0.05
+CONTROL_TTL_S = 2.0
+PING_PERIOD_S = 2.0
+ROUTER_CHECK_S = 0.5
+PING_METHOD = "joint_names"  # the cheapest Intera Limb call: the reply's content is not used
+
+
+class Console:
+    """The console of one operator service: start() serves it, stop() closes pages and server."""
+
+    def __init__(self, ctx: ServiceContext, settings: OperatorSettings, feedback: object = None) -> None:
+        self.ctx = ctx
+        self.settings = settings
+        self.feedback = feedback  # the operator's status-line feedback; the console keeps its own
+        self.model = ConsoleModel(node_names=FRAME_LAYOUT.nodes, edges=FRAME_LAYOUT.edges)
+        self.url = ""
+        self._runner: web.AppRunner | None = None
+        self._tasks: list[asyncio.Task] = []
+        self._pages: set[web.WebSocketResponse] = set()
+        self._images: dict[int, tuple[int, int, bytes]] = {}  # channel -> (seq, encoding, data)
+        self._image_seq = itertools.count()
+        self._ids = itertools.count(1)
+        self._epoch = int(time.time() * 1000)
+        self._control_pub = ctx.transport.publisher(keys.OPERATOR_CONTROL, reliable=True)
+        self._control_lock = asyncio.Lock()
+
+    # lifecycle --------------------------------------------------------------------------------
+    async def start(self) -> None:
+        t = self.ctx.transport
+        for name in t.peers:
+            self.model.on_peer(name, True)
+        t.watch_peers(self.model.on_peer)
+        self._tasks = [
+            self._follow(keys.OBSERVATION, Observation, self.model.on_observation),
+            self._follow(keys.RECOGNITION, Recognition, self.model.on_recognition),
+            self._follow(keys.STATE, RobotState, self.model.on_state),
+            self._follow(keys.CAMERA, CameraFrame, self._on_camera),
+            self._follow(keys.FRAME, Frame, self._on_frame),
+            self._follow(keys.HEARTBEAT.format(service="*"), Heartbeat, self.model.on_heartbeat, maxsize=16),
+            asyncio.create_task(self._ping_robot(), name="console-ping"),
+            asyncio.create_task(self._watch_router(), name="console-router"),
+        ]
+        app = web.Application()
+        app.router.add_get("/", self._index)
+        app.router.add_get("/ws", self._websocket)
+        app.router.add_get("/api/state", self._api_state)
+        app.router.add_post("/api/control", self._api_control)
+        app.router.add_static("/static/", STATIC, show_index=False)
+        self._runner = web.AppRunner(app, access_log=None, handle_signals=False)
+        await self._runner.setup()
+        site = web.TCPSite(self._runner, self.settings.console_host, self.settings.console_port)
+        await site.start()
+        port = self._runner.addresses[0][1] if self._runner.addresses else self.settings.console_port
+        self.url = f"http://{self.settings.console_host}:{port}/"
+        log.info("operator console: %s", self.url)
+
+    async def stop(self) -> None:
+        for task in self._tasks:
+            task.cancel()
+        await asyncio.gather(*self._tasks, return_exceptions=True)
+        for ws in list(self._pages):
+            with contextlib.suppress(Exception):
+                await ws.close(code=1001, message=b"operator stopping")
+        if self._runner is not None:
+            await self._runner.cleanup()
+            self._runner = None
+        log.info("console stopped")
+
+    # data in ----------------------------------------------------------------------------------
+    def _follow(
+        self, stream: str, msg_type: type, handle: Callable[[Any], None], maxsize: int | None = None
+    ) -> asyncio.Task:
+        sub = self.ctx.transport.subscribe(stream, msg_type, policy="latest", maxsize=maxsize)
+
+        async def loop() -> None:
+            async for msg in sub:
+                handle(msg)
+
+        return asyncio.create_task(loop(), name=f"console-{stream}")
+
+    def _on_camera(self, cam: CameraFrame) -> None:
+        self.model.on_camera(cam)
+        self._images[CHANNEL_ROBOT_CAMERA] = (next(self._image_seq), ENCODINGS[cam.encoding], cam.data)
+
+    def _on_frame(self, frame: Frame) -> None:
+        if frame.encoding not in ENCODINGS:
+            return  # raw bgr8 frames are not for the browser
+        self.model.on_frame()
+        self._images[CHANNEL_OPERATOR_FRAME] = (next(self._image_seq), ENCODINGS[frame.encoding], frame.data)
+
+    async def _watch_router(self) -> None:
+        """The router has no liveliness token: it is online while our session has a link to one."""
+        info = self.ctx.transport.session.info
+        while True:
+            self.model.on_peer("router", bool(list(info.routers_zid())))
+            await asyncio.sleep(ROUTER_CHECK_S)
+
+    async def _ping_robot(self) -> None:
+        """Round trip console -> robot API queryable -> console; any answer (even an error) counts."""
+        t = self.ctx.transport
+        while True:
+            await asyncio.sleep(PING_PERIOD_S)
+            if "robot" not in t.peers:
+                self.model.on_round_trip(None)
+                continue
+            t0 = time.perf_counter()
+            try:
+                await t.request(
+                    keys.ROBOT_API, Request(session=t.session_id, method=PING_METHOD), timeout=1.0
+                )
+            except TransportError:
+                self.model.on_round_trip(None)
+                continue
+            self.model.on_round_trip(time.perf_counter() - t0)
+
+    # control out ------------------------------------------------------------------------------
+    async def send_control(self, action: str) -> int:
+        """Publish stop/resume to the robot now (three copies, one id); returns the command id."""
+        if action not in ("stop", "resume"):
+            raise ValueError(f"control action must be stop or resume, got {action!r}")
+        async with self._control_lock:
+            command_id = next(self._ids)
+            now = time.time()
+            cmd = ActionCommand(
+                session=self.ctx.transport.session_id,
+                command_id=command_id,
+                action=action,  # type: ignore[arg-type]
+                issued_time=now,
+                ttl_s=CONTROL_TTL_S,
+                origin="operator",
+                reason=f"console {action} button",
+                epoch=self._epoch,
+            )
+            self.model.on_control_sent(action, command_id, now)
+            log.info("console %s: command %d on %s", action, command_id, keys.OPERATOR_CONTROL)
+            for i in range(CONTROL_REPEATS):
+                if i:
+                    await asyncio.sleep(CONTROL_GAP_S)
+                self._control_pub.put(cmd)
+            return command_id
+
+    # http -------------------------------------------------------------------------------------
+    async def _index(self, request: web.Request) -> web.StreamResponse:
+        return web.FileResponse(STATIC / "index.html", headers={"Cache-Control": "no-cache"})
+
+    async def _api_state(self, request: web.Request) -> web.Response:
+        return web.json_response(self.model.snapshot())
+
+    async def _api_control(self, request: web.Request) -> web.Response:
+        try:
+            body = await request.json()
+            command_id = await self.send_control(str(body.get("action", "")))
+        except (ValueError, AttributeError) as exc:
+            return web.json_response({"error": str(exc)}, status=400)
+        return web.json_response({"command_id": command_id})
+
+    async def _websocket(self, request: web.Request) -> web.StreamResponse:
+        ws = web.WebSocketResponse(heartbeat=10.0)
+        await ws.prepare(request)
+        self._pages.add(ws)
+        log.info("console page connected (%d open)", len(self._pages))
+        await ws.send_str(json.dumps(self.model.hello(self.ctx.transport.session_id)))
+        sender = asyncio.create_task(self._feed(ws), name="console-feed")
+        try:
+            async for msg in ws:
+                if msg.type == WSMsgType.TEXT:
+                    await self._on_page_message(ws, msg.data)
+                elif msg.type == WSMsgType.ERROR:
+                    break
+        finally:
+            sender.cancel()
+            await asyncio.gather(sender, return_exceptions=True)
+            self._pages.discard(ws)
+            log.info("console page disconnected (%d open)", len(self._pages))
+        return ws
+
+    async def _on_page_message(self, ws: web.WebSocketResponse, data: str) -> None:
+        try:
+            msg = json.loads(data)
+            if msg.get("type") != "control":
+                raise ValueError(f"unknown message type {msg.get('type')!r}")
+            command_id = await self.send_control(str(msg.get("action")))
+        except (ValueError, AttributeError) as exc:
+            await ws.send_str(json.dumps({"type": "error", "error": str(exc)}))
+            return
+        await ws.send_str(
+            json.dumps({"type": "control_sent", "action": msg["action"], "command_id": command_id})
+        )
+
+    async def _feed(self, ws: web.WebSocketResponse) -> None:
+        """Snapshots at UI_HZ and each channel's newest image, never more than the page takes."""
+        sent: dict[int, int] = {}
+        period = 1.0 / UI_HZ
+        with contextlib.suppress(ConnectionResetError, RuntimeError):
+            while not ws.closed:
+                t0 = time.monotonic()
+                await ws.send_str(json.dumps(self.model.snapshot(), allow_nan=False))
+                for channel, (seq, enc, data) in list(self._images.items()):
+                    if sent.get(channel) != seq:
+                        await ws.send_bytes(bytes((channel, enc)) + data)
+                        sent[channel] = seq
+                await asyncio.sleep(max(0.0, period - (time.monotonic() - t0)))

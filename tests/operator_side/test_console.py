@@ -1,0 +1,379 @@
+"""The operator console: its view model on hand-built messages, and the real page in headless Chromium.
+
+The browser tests drive Debian's chromium (`/usr/bin/chromium`, installed by
+scripts/ensure_chromium.sh) with the playwright python package; without it they are skipped with
+that message and the model tests still run. Screenshots go to $TELEOP_TEST_ARTIFACTS/console
+(default runs/test-artifacts/console).
+
+- `test_console_during_demo`: `teleop demo --console` with a short script: the page loads without
+  console errors, the cue goes from "get ready" to "recognising", an action label appears, the
+  robot camera image changes, and the stop button puts the robot in "stopped", checked on the
+  robot's RobotState over Zenoh (and resume takes it out again).
+- `test_console_survives_robot_restart`: router, robot and operator only: the robot badge goes
+  offline when the robot process is killed and online again when it is restarted, and the page
+  keeps drawing the new robot's images.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import hashlib
+import os
+import time
+from collections.abc import AsyncIterator
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from services.operator_side.console.model import HEARTBEAT_OFFLINE_S, ConsoleModel, cue_of, fsm_text
+from services.recognizer.layout import FRAME_LAYOUT
+from shared import keys
+from shared.schemas import ACTION_CLASSES, Heartbeat, Observation, Recognition, RobotState
+from shared.settings import NetworkSettings
+from shared.transport import Subscription, open_transport
+from tests.conftest import ROOT, free_port, spawn, stop_proc, wait_for_line
+
+CHROMIUM = Path("/usr/bin/chromium")
+ARTIFACTS = Path(os.environ.get("TELEOP_TEST_ARTIFACTS", ROOT / "runs" / "test-artifacts")) / "console"
+CHROMIUM_ARGS = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+]
+
+
+# ------------------------------------------------------------------------------------ model
+
+
+class Clock:
+    def __init__(self, t: float = 1000.0) -> None:
+        self.t = t
+
+    def __call__(self) -> float:
+        return self.t
+
+
+def rec(**kw) -> Recognition:
+    base = dict(
+        session="s",
+        seq=0,
+        frame_time=999.99,
+        time=1000.0,
+        classes=list(ACTION_CLASSES),
+        window_fill=1.0,
+        window_size=40,
+        fps=20.0,
+    )
+    return Recognition(**{**base, **kw})
+
+
+def state(**kw) -> RobotState:
+    base = dict(
+        session="s",
+        time=1000.0,
+        joint_names=["j0"],
+        positions=np.zeros(1),
+        velocities=np.zeros(1),
+        endpoint_position=np.array([0.5, 0.1, 0.2]),
+        endpoint_orientation=np.array([0.0, 0.0, 0.0, 1.0]),
+    )
+    return RobotState(**{**base, **kw})
+
+
+def model(clock: Clock) -> ConsoleModel:
+    m = ConsoleModel(node_names=FRAME_LAYOUT.nodes, edges=FRAME_LAYOUT.edges, clock=clock)
+    m.on_peer("recognizer", True)
+    m.on_peer("robot", True)
+    return m
+
+
+def test_cue_phases_and_seconds_left() -> None:
+    filling = rec(label=None, window_fill=0.25)
+    cue = cue_of(filling, recognizer_online=True, age_s=0.1)
+    assert cue["phase"] == "get_ready"
+    assert cue["seconds_left"] == pytest.approx(0.75 * 40 / 20.0)
+    assert "1.5 s" in str(cue["text"])
+    assert cue_of(rec(label="cut", confidence=0.9), True, 0.1)["phase"] == "recognising"
+    assert cue_of(rec(label="idle", confidence=0.9), True, 0.1)["phase"] == "recognising"
+    # Nothing counts without a live recognizer or with stale output, whatever the last message said.
+    assert cue_of(rec(label="cut"), recognizer_online=False, age_s=0.1)["phase"] == "offline"
+    assert cue_of(rec(label="cut"), recognizer_online=True, age_s=5.0)["phase"] == "offline"
+    assert cue_of(None, True, None)["phase"] == "offline"
+
+
+def test_fsm_text() -> None:
+    assert fsm_text(rec(fsm_state="idle")) == "idle"
+    assert fsm_text(rec(fsm_state="confirming", fsm_action="stab", fsm_count=2, fsm_needed=5)) == (
+        "confirming stab (2/5)"
+    )
+    assert fsm_text(rec(fsm_state="executing", fsm_action="cut")) == "executing cut"
+    assert fsm_text(rec(fsm_state="hold", fsm_reason="idle x5")) == "hold: idle x5"
+
+
+def test_recognition_to_robot_start_latency_is_measured_once_per_decision() -> None:
+    clock = Clock()
+    m = model(clock)
+    m.on_recognition(rec(time=1000.0, label="stab", fsm_state="confirming", fsm_action="stab"))
+    m.on_state(state(executing="cut", started_time=990.0, mode="executing"))  # an older trajectory
+    assert m.snapshot()["latency"]["recognition_to_robot_start_ms"] is None
+    m.on_recognition(rec(time=1000.5, label="stab", fsm_state="executing", fsm_action="stab"))
+    m.on_recognition(rec(time=1000.55, label="stab", fsm_state="executing", fsm_action="stab"))
+    m.on_state(state(executing="stab", started_time=1000.62, mode="executing"))
+    lat = m.snapshot()["latency"]
+    assert lat["recognition_to_robot_start_ms"] == pytest.approx(120.0, abs=0.2)
+    assert lat["recognition_to_robot_start_action"] == "stab"
+    # The preset repeating (a new started_time) is not a new decision: the figure stays.
+    m.on_state(state(executing="stab", started_time=1004.0, mode="executing"))
+    assert m.snapshot()["latency"]["recognition_to_robot_start_ms"] == pytest.approx(120.0, abs=0.2)
+
+
+def test_control_ack_and_stopped_by_operator() -> None:
+    clock = Clock()
+    m = model(clock)
+    m.on_control_sent("stop", 7, sent_time=1000.0)
+    m.on_state(state(mode="executing", executing="cut", last_command_origin="operator"))
+    assert m.snapshot()["control"] == {"action": "stop", "command_id": 7, "acked": False}
+    assert m.snapshot()["robot"]["stopped_by_operator"] is False
+    clock.t = 1000.04
+    m.on_state(state(mode="stopped", last_command_origin="recognizer"))
+    snap = m.snapshot()
+    assert snap["control"]["acked"] is True
+    assert snap["latency"]["control_ack_ms"] == pytest.approx(40.0, abs=0.1)
+    assert snap["robot"]["stopped_by_operator"] is True
+    m.on_control_sent("resume", 8, sent_time=1001.0)
+    m.on_state(state(mode="stopped"))
+    assert m.snapshot()["control"]["acked"] is False
+    clock.t = 1001.1
+    m.on_state(state(mode="hold"))
+    assert m.snapshot()["latency"]["control_ack_ms"] == pytest.approx(100.0, abs=0.1)
+
+
+def test_offline_by_liveliness_or_silent_heartbeats_and_missing_nodes() -> None:
+    clock = Clock()
+    m = model(clock)
+    hb = Heartbeat(session="s", service="robot", pid=1, seq=0, time=1000.0, started_time=990.0)
+    m.on_heartbeat(hb)
+    assert m.snapshot()["services"]["robot"]["online"] is True
+    clock.t += HEARTBEAT_OFFLINE_S + 0.1  # token still there, but the process went silent
+    assert m.snapshot()["services"]["robot"]["online"] is False
+    m.on_heartbeat(hb)
+    assert m.snapshot()["services"]["robot"]["online"] is True
+    m.on_peer("robot", False)
+    assert m.snapshot()["services"]["robot"]["online"] is False
+    nodes = np.full((8, 2), 0.5, dtype=np.float32)
+    nodes[7] = np.nan
+    m.on_observation(Observation(session="s", seq=3, frame_time=1.0, nodes=nodes, source="synthetic"))
+    sk = m.snapshot()["skeleton"]
+    assert sk["nodes"][7] is None and sk["nodes"][0] == [0.5, 0.5]
+    assert m.hello("s")["edges"][-1] == [5, 7]  # index finger -> object, from the layout table
+
+
+# ------------------------------------------------------------------------------------ browser
+
+
+@pytest.fixture
+def chromium() -> Path:
+    if not CHROMIUM.exists():
+        pytest.skip(
+            "browser test skipped: /usr/bin/chromium is not installed "
+            "(run `bash scripts/ensure_chromium.sh` as root; `make test` does)"
+        )
+    return CHROMIUM
+
+
+class Page:
+    """A headless Chromium page on the console, collecting console errors and page exceptions."""
+
+    def __init__(self, page, errors: list[str]) -> None:
+        self.page = page
+        self.errors = errors
+
+    async def shot(self, name: str) -> Path:
+        ARTIFACTS.mkdir(parents=True, exist_ok=True)
+        path = ARTIFACTS / f"{name}.png"
+        await self.page.screenshot(path=str(path), full_page=True)
+        return path
+
+    async def stats(self) -> dict:
+        return await self.page.evaluate("window.consoleStats")
+
+    async def robot_image_digest(self) -> str:
+        data = await self.page.evaluate(
+            """() => { const c = document.getElementById('robot-camera');
+                       return Array.from(c.getContext('2d').getImageData(0, 0, c.width, c.height).data
+                                         .filter((_, i) => i % 97 === 0)); }"""
+        )
+        return hashlib.sha1(bytes(data)).hexdigest()
+
+    async def wait_for(self, js: str, timeout_s: float, what: str) -> None:
+        try:
+            await self.page.wait_for_function(js, timeout=timeout_s * 1000, polling=100)
+        except Exception as exc:
+            await self.shot(f"timeout-{what.replace(' ', '_')}")
+            stats = await self.stats()
+            raise AssertionError(f"page never showed {what} within {timeout_s} s; stats {stats}") from exc
+
+
+async def open_page(chromium: Path, url: str, pw) -> tuple[object, Page]:
+    browser = await pw.chromium.launch(executable_path=str(chromium), args=CHROMIUM_ARGS, headless=True)
+    ctx = await browser.new_context(viewport={"width": 1400, "height": 1000})
+    page = await ctx.new_page()
+    errors: list[str] = []
+    page.on("console", lambda m: errors.append(f"console.{m.type}: {m.text}") if m.type == "error" else None)
+    page.on("pageerror", lambda e: errors.append(f"pageerror: {e}"))
+    deadline = time.monotonic() + 30
+    while True:  # the operator binds the console a moment after it starts
+        try:
+            await page.goto(url, wait_until="load", timeout=5000)
+            break
+        except Exception:
+            if time.monotonic() > deadline:
+                raise
+            await asyncio.sleep(0.3)
+    return browser, Page(page, errors)
+
+
+async def wait_state(sub: Subscription, predicate, timeout_s: float, what: str) -> RobotState:
+    deadline = time.monotonic() + timeout_s
+    last = None
+    while time.monotonic() < deadline:
+        try:
+            last = await sub.get(timeout=max(0.01, deadline - time.monotonic()))
+        except TimeoutError:
+            break
+        if predicate(last):
+            return last
+    raise AssertionError(
+        f"no RobotState with {what} on Zenoh within {timeout_s} s; last: "
+        f"{None if last is None else (last.mode, last.last_command_id, last.last_command_origin)}"
+    )
+
+
+@pytest.fixture
+async def playwright_() -> AsyncIterator[object]:
+    from playwright.async_api import async_playwright
+
+    async with async_playwright() as pw:
+        yield pw
+
+
+async def press_stop_and_resume(page: Page, states: Subscription) -> None:
+    await asyncio.sleep(0.1)
+    before = states.drain()
+    assert before and before[-1].mode != "stopped", "the robot was stopped before the button was pressed"
+    t0 = time.monotonic()
+    await page.page.click("#stop")
+    await wait_state(states, lambda s: s.mode == "stopped", 3.0, "mode 'stopped'")
+    stop_s = time.monotonic() - t0
+    await page.wait_for(
+        "document.getElementById('robot-mode').dataset.mode === 'stopped'", 3, "robot stopped"
+    )
+    await page.wait_for(
+        "document.getElementById('control-status').textContent.includes('applied')", 3, "stop applied"
+    )
+    await page.shot("stopped")
+    print(f"stop button -> robot state 'stopped' on Zenoh: {stop_s * 1e3:.0f} ms")
+    await asyncio.sleep(0.5)
+    assert all(s.mode == "stopped" for s in states.drain()), "the stop did not latch"
+    await page.page.click("#resume")
+    await wait_state(states, lambda s: s.mode != "stopped", 3.0, "a mode other than 'stopped' after resume")
+
+
+@pytest.mark.slow
+async def test_console_during_demo(chromium: Path, playwright_, tmp_path: Path) -> None:
+    zport, cport, session = free_port(), free_port(), "consoletest"
+    demo = spawn(
+        [
+            "-m", "services.cli", "demo", "--console", "--console-port", str(cport), "--port", str(zport),
+            "--session-id", session, "--script", "idle:2,stab:10,idle:2", "--log-dir", str(tmp_path / "demo"),
+        ]
+    )  # fmt: skip
+    browser = None
+    try:
+        line = wait_for_line(demo, "operator console: http://", timeout=120)
+        url = line.split("operator console: ", 1)[1].strip()
+        net = NetworkSettings(connect=[f"tcp/127.0.0.1:{zport}"], session_id=session)
+        async with open_transport(net, "console-test", alive=False) as t:
+            states = t.subscribe(keys.STATE, RobotState, policy="fifo", maxsize=10_000)
+            browser, page = await open_page(chromium, url, playwright_)
+            await page.wait_for("window.consoleStats.phases.includes('get_ready')", 60, "the get-ready cue")
+            await page.shot("get_ready")
+            await page.wait_for(
+                "window.consoleStats.phases.includes('recognising')", 30, "the recognising cue"
+            )
+            phases = (await page.stats())["phases"]
+            assert phases.index("get_ready") < phases.index("recognising"), phases
+            await page.shot("recognising")
+            labels = "[" + ",".join(f"'{c}'" for c in ACTION_CLASSES) + "]"
+            await page.wait_for(
+                f"{labels}.includes(document.getElementById('label').textContent)", 30, "an action label"
+            )
+            await page.wait_for(
+                "document.getElementById('robot-mode').dataset.mode === 'executing'",
+                30,
+                "the robot executing",
+            )
+            digests = set()
+            for _ in range(8):
+                digests.add(await page.robot_image_digest())
+                await asyncio.sleep(0.3)
+            assert len(digests) >= 2, "the robot camera image did not change while the robot moved"
+            await page.shot("console")
+            await press_stop_and_resume(page, states)
+            stats = await page.stats()
+            assert stats["robotImages"] > 5 and stats["errors"] == 0, stats
+            assert page.errors == [], page.errors
+    finally:
+        if browser is not None:
+            await browser.close()
+        stop_proc(demo, timeout=15)
+
+
+@pytest.mark.slow
+async def test_console_survives_robot_restart(chromium: Path, playwright_, router) -> None:
+    cport = free_port()
+    net_args = ["--connect", router.endpoint]
+    robot = spawn(["-m", "services.cli", "robot", *net_args])
+    operator = spawn(
+        [
+            "-m", "services.cli", "operator", *net_args, "--console", "--console-port", str(cport),
+            "--script", "idle:120", "--wait-for", "robot",
+        ]
+    )  # fmt: skip
+    browser = None
+    try:
+        wait_for_line(robot, "robot ready", timeout=60)
+        wait_for_line(operator, "operator console: http://", timeout=30)
+        net = NetworkSettings(connect=[router.endpoint])
+        async with open_transport(net, "console-test", alive=False) as t:
+            states = t.subscribe(keys.STATE, RobotState, policy="fifo", maxsize=10_000)
+            browser, page = await open_page(chromium, f"http://127.0.0.1:{cport}/", playwright_)
+            robot_online = "document.getElementById('svc-robot').dataset.online === '{}'"
+            await page.wait_for(robot_online.format("true"), 20, "the robot online")
+            await page.wait_for("window.consoleStats.robotImages > 3", 20, "robot images")
+            # No recognizer in this run: the cue must say that nothing counts.
+            assert await page.page.get_attribute("#cue", "data-phase") == "offline"
+            assert await page.page.get_attribute("#svc-recognizer", "data-online") == "false"
+            await press_stop_and_resume(page, states)
+
+            stop_proc(robot)
+            await page.wait_for(robot_online.format("false"), 10, "the robot offline")
+            await page.shot("robot_offline")
+            before = (await page.stats())["robotImages"]
+            robot = spawn(["-m", "services.cli", "robot", *net_args])
+            await page.wait_for(robot_online.format("true"), 60, "the robot online again")
+            await page.wait_for(f"window.consoleStats.robotImages > {before + 3}", 20, "new robot images")
+            stats = await page.stats()
+            assert stats["connects"] == 1, "the page should not have needed to reconnect"
+            assert page.errors == [], page.errors
+    finally:
+        if browser is not None:
+            await browser.close()
+        stop_proc(operator)
+        stop_proc(robot)
