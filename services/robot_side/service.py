@@ -78,6 +78,8 @@ class RobotRuntime:
         self.states_published = 0
         self.camera_s = 0.0  # wall time spent rendering and encoding
         self.latest_state: RobotState | None = None
+        self._next_state = 0.0  # sim times of the next RobotState and camera frame
+        self._next_camera = 0.0
 
     def post(self, fn: Callable[[], Any]) -> None:
         """Run `fn()` on the sim thread before its next tick."""
@@ -116,10 +118,9 @@ class RobotRuntime:
         """Loop until stop() (or `duration_s` of sim time): events, tick, publish."""
         s = self.settings
         sim = self.sim
-        state_every = max(1, round(s.physics_hz / s.state_hz))
-        camera_every = max(1, round(s.physics_hz / s.camera_hz)) if s.camera_hz > 0 else 0
+        state_dt = 1.0 / s.state_hz
+        camera_dt = 1.0 / s.camera_hz if s.camera_hz > 0 else 0.0
         end = None if duration_s is None else sim.sim_time + duration_s
-        step = 0
         with sim.driving():
             while not self._stop.is_set() and (end is None or sim.sim_time < end - 1e-9):
                 while True:
@@ -132,13 +133,15 @@ class RobotRuntime:
                     except Exception:
                         log.exception("robot event failed")
                 self.executor.tick()
-                step += 1
-                if step % state_every == 0:
+                now = sim.sim_time
+                if now >= self._next_state - 1e-9:
+                    self._next_state = max(self._next_state + state_dt, now - state_dt)
                     self.latest_state = self.executor.state()
                     self.states_published += 1
                     if self.publish_state is not None:
                         self.publish_state(self.latest_state)
-                if camera_every and step % camera_every == 0 and self.publish_camera is not None:
+                if camera_dt and self.publish_camera is not None and now >= self._next_camera - 1e-9:
+                    self._next_camera = max(self._next_camera + camera_dt, now - camera_dt)
                     self.publish_camera(self.camera_frame())
 
     def close(self) -> None:

@@ -26,7 +26,10 @@ class RobotSettings(TeleopSettings):
     camera_height: int = Field(240, ge=16, le=1080, description="robot camera image height, px")
     camera_quality: int = Field(80, ge=10, le=100, description="robot camera JPEG quality")
     camera_render_scale: float = Field(
-        1.0, gt=0.1, le=1.0, description="render at this fraction of the camera size and upscale (cheaper)"
+        0.5,
+        gt=0.1,
+        le=1.0,
+        description="render at this fraction of the camera size and upscale: 0.5 costs ~1/5 of full size (bench/robot.py)",
     )
     watchdog_s: float = Field(
         1.0, gt=0, le=60, description="hold the arm after the recognizer is lost this long, s"

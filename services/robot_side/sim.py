@@ -101,9 +101,9 @@ class CameraConfig:
 
     width: int = 320
     height: int = 240
-    eye: tuple[float, float, float] = (1.55, -0.75, 0.45)
-    target: tuple[float, float, float] = (0.45, 0.12, -0.05)
-    fov_deg: float = 50.0
+    eye: tuple[float, float, float] = (1.45, -0.6, 0.5)
+    target: tuple[float, float, float] = (0.4, 0.1, 0.1)
+    fov_deg: float = 60.0
 
 
 @dataclass
@@ -199,7 +199,7 @@ class SawyerSim:
 
     def _build_scene(self) -> None:
         s = self.scene
-        self.floor = self._body([3, 3, 0.01], [0, 0, FLOOR_Z - 0.01], [0.55, 0.55, 0.52, 1])
+        self.floor = self._body([1.5, 1.5, 0.01], [0.2, 0, FLOOR_Z - 0.01], [0.55, 0.55, 0.52, 1])
         tx, ty = s.table_center
         hx, hy = s.table_size[0] / 2, s.table_size[1] / 2
         self.table = self._body([hx, hy, 0.02], [tx, ty, s.table_top_z - 0.02], [0.62, 0.45, 0.28, 1])
