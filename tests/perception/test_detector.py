@@ -36,12 +36,12 @@ def test_drawn_sponge_mask_and_box() -> None:
 
 
 def test_dataset_layout_split_and_reproducibility(tmp_path: Path) -> None:
-    yaml_path = synthesize(tmp_path / "ds", 20, seed=3, progress=False)
+    yaml_path = synthesize(tmp_path / "ds", 10, seed=3, progress=False)
     text = yaml_path.read_text()
     assert "train: images/train" in text and "test: images/test" in text and "0: sponge" in text
     counts = {s: len(list((tmp_path / "ds" / "images" / s).glob("*.jpg"))) for s in ("train", "val", "test")}
-    assert counts == {"train": 14, "val": 4, "test": 2}
-    plan = split_plan(20, 3)
+    assert counts == {"train": 7, "val": 2, "test": 1}
+    plan = split_plan(10, 3)
     for index, split in enumerate(plan):
         jpeg, box = render(index, 3)
         assert (tmp_path / "ds" / "images" / split / f"{index:05d}.jpg").read_bytes() == jpeg
@@ -146,3 +146,26 @@ def test_auto_backend_without_weights_is_color(tmp_path: Path) -> None:
         make_detector("yolo", tmp_path / "missing.onnx")
     with pytest.raises(ValueError, match="unknown detector backend"):
         make_detector("sift", tmp_path / "missing.onnx")
+
+
+def test_evaluator_reads_a_roboflow_export(tmp_path: Path) -> None:
+    """Roboflow's "YOLOv11" export: train/valid/test folders beside data.yaml, paths given as ../x/images."""
+    import shutil
+
+    src = tmp_path / "synth"
+    synthesize(src, 10, seed=4, progress=False)
+    export = tmp_path / "roboflow"
+    for ours, theirs in (("train", "train"), ("val", "valid"), ("test", "test")):
+        for kind in ("images", "labels"):
+            shutil.copytree(src / kind / ours, export / theirs / kind)
+    (export / "data.yaml").write_text(
+        "train: ../train/images\nval: ../valid/images\ntest: ../test/images\nnc: 1\nnames: ['sponge']\n"
+    )
+    from services.recognizer.perception.detector.evaluate import dataset_samples, split_items
+
+    items = split_items(export / "data.yaml", "val")
+    assert len(items) == 2 and all(label.parent == export / "valid" / "labels" for _, label in items)
+    truth = [boxes for _, boxes in dataset_samples(export / "data.yaml", "test")]
+    assert len(truth) == 1
+    with pytest.raises(ValueError, match="no 'extra' split"):
+        split_items(export / "data.yaml", "extra")

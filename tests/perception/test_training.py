@@ -75,6 +75,14 @@ def test_tiny_training_offline_then_onnx_runs(
         assert 0.0 <= metrics[split]["map50_95"] <= 1.0
     onnx = Path(metrics["onnx"])
     assert onnx.is_file()
+    assert (
+        perception_main(["detector", "install", "--run", str(out), "--target", str(tmp_path / "weights")])
+        == 0
+    )
+    installed = json.loads((tmp_path / "weights" / "sponge_yolo11n.json").read_text())
+    assert installed["dataset"]["seed"] == 2 and installed["dataset"]["count"] == 6
+    assert 0.0 <= installed["onnx_test"]["map50_95"] <= 1.0
+    assert (tmp_path / "weights" / "sponge_yolo11n.onnx").read_bytes() == onnx.read_bytes()
 
     from services.recognizer.perception.detector.backends import OnnxYolo
 

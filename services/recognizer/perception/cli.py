@@ -2,6 +2,7 @@
 
     teleop detector synth --out runs/detector/synth --count 500 --seed 0
     teleop detector train --data runs/detector/synth/data.yaml --install
+    teleop detector install --run runs/detector/train       # or: train ... --install
     teleop detector eval --split test                       # the shipped detector on that split
     teleop extract clip.mp4 --out runs/data/mine --label cut --preview clip-graph.mp4
 
@@ -70,6 +71,18 @@ def _train(args: argparse.Namespace) -> int:
     return 0
 
 
+def _install(args: argparse.Namespace) -> int:
+    from services.recognizer.perception.detector.train import install, load_result
+
+    try:
+        result = load_result(args.run)
+    except FileNotFoundError as exc:
+        print(f"teleop detector install: {exc}", file=sys.stderr)
+        return 2
+    print(f"installed {install(result, args.target)}")
+    return 0
+
+
 def _eval(args: argparse.Namespace) -> int:
     from services.recognizer.perception.detector.backends import make_detector
     from services.recognizer.perception.detector.evaluate import dataset_samples, evaluate, synthetic_samples
@@ -128,6 +141,15 @@ def register(sub: argparse._SubParsersAction) -> None:
     add_config_argument(p)
     add_settings_arguments(p, TrainSettings, "training")
     p.set_defaults(func=_train)
+
+    p = dsub.add_parser("install", help="copy a finished training's detector (and metrics) into the package")
+    p.add_argument(
+        "--run", type=Path, default=Path("runs/detector/train"), help="--out folder of the training"
+    )
+    p.add_argument(
+        "--target", type=Path, default=WEIGHTS_DIR, help=f"where to put it (default {WEIGHTS_DIR})"
+    )
+    p.set_defaults(func=_install)
 
     p = dsub.add_parser("eval", help="mAP50/mAP50-95, hit rate and speed of a run-time detector backend")
     add_config_argument(p)

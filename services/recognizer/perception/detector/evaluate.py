@@ -89,26 +89,38 @@ def read_yolo_label(
 
 
 def split_items(data_yaml: Path, split: str) -> list[tuple[Path, Path]]:
-    """(image, label) pairs of one split of a YOLO dataset yaml (ultralytics / Roboflow layout)."""
+    """(image, label) pairs of one split of a YOLO dataset yaml (ultralytics / Roboflow layout).
+
+    Split folders are relative to the yaml's `path` (default: the yaml's folder), and a label lies
+    where the image does with the last `images` folder replaced by `labels`, as ultralytics has it.
+    """
+    import os
+
     import yaml
 
     data_yaml = Path(data_yaml)
+    if not data_yaml.is_file():
+        raise ValueError(f"dataset file {data_yaml} not found")
     cfg = yaml.safe_load(data_yaml.read_text()) or {}
     if split not in cfg or not cfg[split]:
         raise ValueError(f"{data_yaml}: no '{split}' split")
     root = Path(cfg.get("path") or data_yaml.parent)
     if not root.is_absolute():
         root = (data_yaml.parent / root).resolve()
-    folder = root / cfg[split]
+    folder = (root / cfg[split]).resolve()
+    if not folder.is_dir() and str(cfg[split]).startswith(
+        "../"
+    ):  # Roboflow's paths, as ultralytics reads them
+        folder = (root / str(cfg[split])[3:]).resolve()
     if not folder.is_dir():
         raise ValueError(f"{data_yaml}: {split} folder {folder} not found")
     images = sorted(p for p in folder.rglob("*") if p.suffix.lower() in (".jpg", ".jpeg", ".png", ".bmp"))
+    sa, sb = f"{os.sep}images{os.sep}", f"{os.sep}labels{os.sep}"
     items = []
     for img in images:
-        rel = img.relative_to(root)
-        parts = list(rel.parts)
-        parts[parts.index("images")] = "labels" if "images" in parts else parts[0]
-        items.append((img, (root / Path(*parts)).with_suffix(".txt")))
+        text = str(img)
+        label = sb.join(text.rsplit(sa, 1)) if sa in text else text
+        items.append((img, Path(label).with_suffix(".txt")))
     return items
 
 

@@ -171,12 +171,46 @@ def _epochs_run(run_dir: Path) -> int | None:
     return max(0, len(results.read_text().strip().splitlines()) - 1)
 
 
+def load_result(out: Path) -> TrainResult:
+    """The TrainResult of a finished `teleop detector train --out OUT` (from OUT/metrics.json)."""
+    path = Path(out) / "metrics.json"
+    if not path.is_file():
+        raise FileNotFoundError(f"{path} not found: is {out} the --out folder of a finished training?")
+    metrics = json.loads(path.read_text())
+    onnx = metrics.get("onnx")
+    return TrainResult(Path(metrics["weights"]), Path(onnx) if onnx else None, metrics)
+
+
 def install(result: TrainResult, target_dir: Path, stem: str = "sponge_yolo11n") -> Path:
-    """Copy the trained detector (ONNX if exported, else .pt) and its metrics into `target_dir`."""
+    """Copy the trained detector (ONNX if exported, else .pt) and its metrics into `target_dir`.
+
+    The metrics file gains the dataset's manifest (seed, counts) and, for an ONNX model, its mAP
+    on val and test measured through the run-time path (`evaluate.py`), next to ultralytics' own.
+    """
+    from services.recognizer.perception.detector.backends import make_detector
+    from services.recognizer.perception.detector.evaluate import dataset_samples, evaluate
+
     target_dir.mkdir(parents=True, exist_ok=True)
     src = result.onnx or result.weights
     dst = target_dir / f"{stem}{src.suffix}"
     shutil.copyfile(src, dst)
-    (target_dir / f"{stem}.json").write_text(json.dumps(result.metrics, indent=2) + "\n")
+    metrics = dict(result.metrics)
+    data = Path(metrics["config"]["data"])
+    manifest = data.parent / "manifest.json"
+    if manifest.is_file():
+        metrics["dataset"] = json.loads(manifest.read_text())
+    detector = make_detector("yolo", dst, conf=0.001, imgsz=int(metrics["config"]["imgsz"]))
+    for split in ("val", "test"):
+        if _split_present(data, split):
+            res = evaluate(detector, dataset_samples(data, split), node_conf=0.25)
+            metrics[f"{detector.name.split('-')[-1]}_{split}"] = res.as_dict()
+            log.info(
+                "%s %s: mAP50-95 %.3f (run-time path), hit rate %.2f",
+                dst.name,
+                split,
+                res.map50_95,
+                res.hit_rate,
+            )
+    (target_dir / f"{stem}.json").write_text(json.dumps(metrics, indent=2) + "\n")
     log.info("installed %s (%.1f MB)", dst, dst.stat().st_size / 1e6)
     return dst

@@ -1,0 +1,236 @@
+"""Perception speed on a 640x480 stream from the real photo with a sponge drawn in, on this machine's cores.
+
+    .venv/bin/python bench/perception.py                 # ~1 minute
+    .venv/bin/python bench/perception.py --frames 300 --camera-fps 30 --torch-weights runs/detector/train/run/weights/best.pt
+
+What it measures, all in the same run so the ratios compare like with like:
+- back-to-back throughput (frames/s) and per-frame latency p50/p99 with per-stage times for
+  1. baseline: pose then detector, one after the other in one thread,
+  2. full perception: pose and detector concurrently (the `Perceiver`),
+  3. pose alone, 4. detector alone (ONNX), and optionally 5. the ultralytics/torch detector,
+  6. full perception with the colour backend, 7. full perception with detect_every=2;
+- live: a camera thread at --camera-fps feeding a LatestFrameSlot, perception taking the newest
+  frame: sustained fps, capture-to-result latency p50/p99 and the frames dropped.
+Ratios are against the baseline's fps. The first frames of each case are a warm-up and not timed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from services.recognizer.perception.detector.backends import Box, make_detector  # noqa: E402
+from services.recognizer.perception.latest import LatestFrameSlot, SlotClosed  # noqa: E402
+from services.recognizer.perception.perceiver import Perceiver  # noqa: E402
+from services.recognizer.perception.photo_stream import operator_frame  # noqa: E402
+from services.recognizer.perception.pose import PoseEstimator  # noqa: E402
+from services.recognizer.perception.settings import PerceptionSettings  # noqa: E402
+
+
+class NoDetector:
+    name = "none"
+
+    def detect(self, image: np.ndarray) -> list[Box]:
+        return []
+
+
+def stream(n: int) -> list[np.ndarray]:
+    """n frames: the photo sways left-right and the sponge slides, as an operator would move."""
+    frames = []
+    for i in range(n):
+        phase = 2 * np.pi * i / 60
+        f = operator_frame(
+            dx=25 * np.sin(phase),
+            sponge=(0.62 + 0.05 * np.sin(phase * 0.7), 0.85),
+            sponge_angle=20 + 10 * i % 360,
+        )
+        frames.append(f.image)
+    return frames
+
+
+def stats(ms: list[float]) -> dict[str, float]:
+    a = np.asarray(ms)
+    return {"p50": float(np.percentile(a, 50)), "p99": float(np.percentile(a, 99)), "mean": float(a.mean())}
+
+
+def run_perceiver(perceiver: Perceiver, frames: list[np.ndarray], warmup: int) -> dict:
+    for i, img in enumerate(frames[:warmup]):
+        perceiver.process(img, i, time.time())
+    stages: dict[str, list[float]] = {"pose": [], "detect": [], "total": []}
+    t0 = time.perf_counter()
+    for i, img in enumerate(frames[warmup:]):
+        r = perceiver.process(img, i, time.time())
+        for k in stages:
+            stages[k].append(r.timings_ms[k])
+    wall = time.perf_counter() - t0
+    n = len(frames) - warmup
+    return {
+        "fps": n / wall,
+        "latency_ms": stats(stages["total"]),
+        "stages_ms": {k: stats(v)["mean"] for k, v in stages.items() if k != "total"},
+    }
+
+
+def run_sequential(pose: PoseEstimator, detector, frames: list[np.ndarray], warmup: int) -> dict:
+    for img in frames[:warmup]:
+        pose.process(img)
+        detector.detect(img)
+    p, d, tot = [], [], []
+    t0 = time.perf_counter()
+    for img in frames[warmup:]:
+        a = time.perf_counter()
+        pose.process(img)
+        b = time.perf_counter()
+        detector.detect(img)
+        c = time.perf_counter()
+        p.append((b - a) * 1000)
+        d.append((c - b) * 1000)
+        tot.append((c - a) * 1000)
+    wall = time.perf_counter() - t0
+    return {
+        "fps": (len(frames) - warmup) / wall,
+        "latency_ms": stats(tot),
+        "stages_ms": {"pose": float(np.mean(p)), "detect": float(np.mean(d))},
+    }
+
+
+def run_detector(detector, frames: list[np.ndarray], warmup: int) -> dict:
+    for img in frames[:warmup]:
+        detector.detect(img)
+    ms = []
+    t0 = time.perf_counter()
+    for img in frames[warmup:]:
+        a = time.perf_counter()
+        detector.detect(img)
+        ms.append((time.perf_counter() - a) * 1000)
+    wall = time.perf_counter() - t0
+    return {
+        "fps": (len(frames) - warmup) / wall,
+        "latency_ms": stats(ms),
+        "stages_ms": {"detect": float(np.mean(ms))},
+    }
+
+
+def run_live(perceiver: Perceiver, frames: list[np.ndarray], camera_fps: float, warmup: int) -> dict:
+    """Camera thread at camera_fps -> LatestFrameSlot -> perception; latency is capture to result."""
+    for i, img in enumerate(frames[:warmup]):
+        perceiver.process(img, i, time.time())
+    slot: LatestFrameSlot[tuple[int, float, np.ndarray]] = LatestFrameSlot()
+    live = frames[warmup:]
+
+    def camera() -> None:
+        start = time.perf_counter()
+        for i, img in enumerate(live):
+            target = start + i / camera_fps
+            delay = target - time.perf_counter()
+            if delay > 0:
+                time.sleep(delay)
+            slot.put((i, time.perf_counter(), img))
+        slot.close()
+
+    latencies, stage_pose, stage_det = [], [], []
+    cam = threading.Thread(target=camera, name="camera")
+    t0 = time.perf_counter()
+    cam.start()
+    processed = 0
+    while True:
+        try:
+            item = slot.get(timeout=2)
+        except SlotClosed:
+            break
+        if item is None:
+            break
+        seq, captured, img = item
+        r = perceiver.process(img, seq, captured)
+        latencies.append((time.perf_counter() - captured) * 1000)
+        stage_pose.append(r.timings_ms["pose"])
+        stage_det.append(r.timings_ms["detect"])
+        processed += 1
+    wall = time.perf_counter() - t0
+    cam.join()
+    return {
+        "camera_fps": camera_fps,
+        "frames_sent": len(live),
+        "processed": processed,
+        "dropped": slot.dropped,
+        "fps": processed / wall,
+        "latency_ms": stats(latencies),
+        "stages_ms": {"pose": float(np.mean(stage_pose)), "detect": float(np.mean(stage_det))},
+    }
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--frames", type=int, default=160, help="frames per case (default 160)")
+    ap.add_argument("--warmup", type=int, default=10, help="untimed frames at the start of each case")
+    ap.add_argument(
+        "--camera-fps", type=float, default=30.0, help="camera rate of the live case (default 30)"
+    )
+    ap.add_argument("--weights", type=Path, default=PerceptionSettings().weights, help="ONNX detector")
+    ap.add_argument("--torch-weights", type=Path, default=None, help="also time this .pt through ultralytics")
+    ap.add_argument("--json", type=Path, default=None, help="write the figures here too")
+    args = ap.parse_args()
+    import logging
+
+    logging.basicConfig(level=logging.WARNING)
+    if not args.weights.is_file():
+        print(
+            f"no detector at {args.weights}: train one with `teleop detector train --install`",
+            file=sys.stderr,
+        )
+        return 2
+    frames = stream(args.frames + args.warmup)
+    base = PerceptionSettings(weights=args.weights, backend="yolo")
+    results: dict[str, dict] = {}
+
+    yolo = make_detector("yolo", args.weights)
+    with PoseEstimator(base.visibility_floor) as pose:
+        results["baseline: pose then detector, one thread"] = run_sequential(pose, yolo, frames, args.warmup)
+    with Perceiver(base) as p:
+        results["full: pose || detector (Perceiver)"] = run_perceiver(p, frames, args.warmup)
+    with Perceiver(base, detector=NoDetector()) as p:
+        results["pose alone"] = run_perceiver(p, frames, args.warmup)
+    results["detector alone (onnxruntime)"] = run_detector(yolo, frames, args.warmup)
+    if args.torch_weights is not None:
+        results["detector alone (ultralytics/torch)"] = run_detector(
+            make_detector("yolo", args.torch_weights, imgsz=base.imgsz), frames, args.warmup
+        )
+    results["colour detector alone"] = run_detector(make_detector("color", args.weights), frames, args.warmup)
+    with Perceiver(base.model_copy(update={"backend": "color"})) as p:
+        results["full, colour backend"] = run_perceiver(p, frames, args.warmup)
+    with Perceiver(base.model_copy(update={"detect_every": 2})) as p:
+        results["full, detect_every=2"] = run_perceiver(p, frames, args.warmup)
+    with Perceiver(base) as p:
+        live = run_live(p, frames, args.camera_fps, args.warmup)
+
+    ref = results["baseline: pose then detector, one thread"]["fps"]
+    print(f"perception on {len(frames) - args.warmup} frames of 640x480, detector {args.weights.name}")
+    print(f"{'case':44s} {'fps':>7s} {'x base':>7s} {'p50 ms':>7s} {'p99 ms':>7s}  stages (mean ms)")
+    for name, r in results.items():
+        st = ", ".join(f"{k} {v:.1f}" for k, v in r["stages_ms"].items())
+        print(
+            f"{name:44s} {r['fps']:7.1f} {r['fps'] / ref:7.2f} {r['latency_ms']['p50']:7.1f} "
+            f"{r['latency_ms']['p99']:7.1f}  {st}"
+        )
+    print(
+        f"live, camera at {live['camera_fps']:.0f} fps, latest-frame-wins: sustained {live['fps']:.1f} fps, "
+        f"capture-to-result p50 {live['latency_ms']['p50']:.1f} ms, p99 {live['latency_ms']['p99']:.1f} ms, "
+        f"dropped {live['dropped']} of {live['frames_sent']} ({live['dropped'] / live['frames_sent']:.0%}); "
+        f"stages pose {live['stages_ms']['pose']:.1f} ms, detect {live['stages_ms']['detect']:.1f} ms"
+    )
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps({"cases": results, "live": live}, indent=2) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
