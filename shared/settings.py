@@ -20,7 +20,7 @@ import typing
 from pathlib import Path
 from typing import Any, ClassVar, Literal, TypeVar
 
-from pydantic import Field, ValidationError
+from pydantic import Field, ValidationError, model_validator
 from pydantic.fields import FieldInfo
 from pydantic_settings import (
     BaseSettings,
@@ -41,9 +41,30 @@ class SettingsError(ValueError):
 class TeleopSettings(BaseSettings):
     """Base for every service's settings: env prefix TELEOP_, unknown keys rejected."""
 
-    model_config = SettingsConfigDict(env_prefix="TELEOP_", extra="forbid", validate_default=True)
+    model_config = SettingsConfigDict(
+        env_prefix="TELEOP_", extra="forbid", validate_default=True, enable_decoding=False
+    )
     toml_table: ClassVar[str] = ""
     _toml_data: ClassVar[dict[str, Any]] = {}
+
+    @model_validator(mode="before")
+    @classmethod
+    def _split_lists(cls, data: Any) -> Any:
+        """List fields from the environment or flags: 'a,b' or a JSON list '["a", "b"]'."""
+        if not isinstance(data, dict):
+            return data
+        for name, info in cls.model_fields.items():
+            value = data.get(name)
+            if isinstance(value, str) and _is_list(info.annotation):
+                text = value.strip()
+                if text.startswith("["):
+                    try:
+                        data[name] = json.loads(text)
+                        continue
+                    except json.JSONDecodeError:
+                        pass
+                data[name] = [v.strip() for v in text.split(",") if v.strip()]
+        return data
 
     @classmethod
     def settings_customise_sources(
@@ -163,13 +184,10 @@ def add_config_argument(parser: argparse.ArgumentParser) -> None:
 
 def _cli_overrides(model: type[TeleopSettings], args: argparse.Namespace) -> dict[str, Any]:
     out: dict[str, Any] = {}
-    for name, info in model.model_fields.items():
+    for name in model.model_fields:
         value = getattr(args, f"{model.__name__}.{name}", None)
-        if value is None:
-            continue
-        if _is_list(info.annotation) and isinstance(value, str):
-            value = [v.strip() for v in value.split(",") if v.strip()]
-        out[name] = value
+        if value is not None:
+            out[name] = value  # list fields are split by TeleopSettings._split_lists
     return out
 
 

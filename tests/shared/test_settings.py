@@ -65,3 +65,12 @@ def test_help_documents_every_field_with_default_and_env() -> None:
         assert "--" + name.replace("_", "-") in text
         assert "TELEOP_NET_" + name.upper() in text
     assert "default: tcp/127.0.0.1:7447" in text
+
+
+def test_list_fields_from_env_accept_commas_and_json(monkeypatch) -> None:
+    monkeypatch.setenv("TELEOP_NET_CONNECT", "tcp/127.0.0.1:1, tcp/127.0.0.1:2")
+    assert NetworkSettings().connect == ["tcp/127.0.0.1:1", "tcp/127.0.0.1:2"]
+    monkeypatch.setenv("TELEOP_NET_CONNECT", '["tcp/127.0.0.1:3"]')
+    assert NetworkSettings().connect == ["tcp/127.0.0.1:3"]
+    monkeypatch.setenv("TELEOP_NET_CONNECT", "tcp/127.0.0.1:4")
+    assert NetworkSettings().connect == ["tcp/127.0.0.1:4"]
