@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import logging
+import os
 import sys
 
 from shared.logs import setup_logging
@@ -66,5 +67,19 @@ def main(argv: list[str] | None = None) -> int:
         return 130
 
 
+def main_exit(argv: list[str] | None = None) -> None:
+    """Console-script entry: run, flush, and leave at once.
+
+    The CUDA build of torch takes several seconds to tear down at interpreter exit (measured
+    4-6 s here), which would break the 2 s shutdown promise of every service that imports it.
+    By the time main() returns every session is closed and every file written, so skip the
+    interpreter's finalisation."""
+    rc = main(argv)
+    logging.shutdown()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(rc)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    main_exit()

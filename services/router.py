@@ -63,6 +63,6 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 if __name__ == "__main__":
-    from services.cli import main
+    from services.cli import main_exit
 
-    sys.exit(main(["router", *sys.argv[1:]]))
+    main_exit(["router", *sys.argv[1:]])

@@ -46,6 +46,15 @@ class ServiceContext:
     counters: dict[str, int] = field(default_factory=dict)
     status: str = "ok"
     started_time: float = field(default_factory=time.time)
+    announced: bool = False
+
+    def ready(self) -> None:
+        """Declare the liveliness token now (services started with announce="ready" call this once
+        they can do their job, so peers waiting for them don't talk to a half-started process)."""
+        if not self.announced:
+            self.transport.declare_alive()
+            self.announced = True
+            log.info("%s ready; liveliness %s", self.name, keys.alive_key(self.transport.session_id, self.name))
 
     async def sleep(self, seconds: float) -> bool:
         """Sleep, waking early on stop; returns True when the service should stop."""
@@ -79,7 +88,7 @@ async def _heartbeat(ctx: ServiceContext, hz: float) -> None:
             break
 
 
-async def serve(name: str, net: NetworkSettings, body: Body) -> int:
+async def serve(name: str, net: NetworkSettings, body: Body, announce: str = "start") -> int:
     loop = asyncio.get_running_loop()
     stop = asyncio.Event()
     thread_stop = threading.Event()  # wakes the connect-retry loop, which runs off the event loop
@@ -103,10 +112,12 @@ async def serve(name: str, net: NetworkSettings, body: Body) -> int:
         ",".join(net.connect) or "-",
     )
     try:
-        async with open_transport(net, service=name, stop=thread_stop) as transport:
+        async with open_transport(net, service=name, stop=thread_stop, alive=False) as transport:
             transport.watch_peers()
             ctx = ServiceContext(name=name, transport=transport, stop=stop)
-            log.info("%s joined the network; liveliness %s", name, keys.alive_key(net.session_id, name))
+            log.info("%s joined the network", name)
+            if announce == "start":
+                ctx.ready()
             tasks = [
                 asyncio.create_task(body(ctx), name=f"{name}-body"),
                 asyncio.create_task(_heartbeat(ctx, net.heartbeat_hz), name=f"{name}-heartbeat"),
@@ -148,6 +159,11 @@ def run_loop(coro: Awaitable[T]) -> T:
     return uvloop.run(coro)  # type: ignore[arg-type]
 
 
-def run_service(name: str, net: NetworkSettings, body: Body) -> int:
-    """Run a service to completion in a fresh event loop; returns the exit code."""
-    return run_loop(serve(name, net, body))
+def run_service(name: str, net: NetworkSettings, body: Body, announce: str = "start") -> int:
+    """Run a service to completion in a fresh event loop; returns the exit code.
+
+    announce="start" declares the liveliness token as soon as the network is joined; "ready"
+    leaves it to the body (`ctx.ready()`), for services with a slow start (model loading)."""
+    if announce not in ("start", "ready"):
+        raise ValueError(f"announce must be 'start' or 'ready', got {announce!r}")
+    return run_loop(serve(name, net, body, announce))

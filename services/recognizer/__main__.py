@@ -2,6 +2,6 @@
 
 import sys
 
-from services.cli import main
+from services.cli import main_exit
 
-sys.exit(main(["recognizer", *sys.argv[1:]]))
+main_exit(["recognizer", *sys.argv[1:]])

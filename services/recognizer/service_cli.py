@@ -16,7 +16,7 @@ def _cmd(args: argparse.Namespace) -> int:
     net = load_settings(NetworkSettings, args)
     s = load_settings(RecognizerSettings, args)
     perception = load_settings(PerceptionSettings, args)
-    return run_service("recognizer", net, lambda ctx: run_recognizer(ctx, s, perception))
+    return run_service("recognizer", net, lambda ctx: run_recognizer(ctx, s, perception), announce="ready")
 
 
 DESCRIPTION = """The recognizer: Frame -> perception -> Observation -> moving window -> S-ST-GCN -> FSM -> ActionCommand.
