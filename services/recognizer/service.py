@@ -36,8 +36,11 @@ class RecognitionPipeline:
     """Window + classifier + FSM, fed one Observation at a time; no network inside (testable)."""
 
     def __init__(self, settings: RecognizerSettings, session: str) -> None:
+        import torch
+
         from services.recognizer.streaming import StreamingRecognizer
 
+        torch.set_num_threads(settings.torch_threads)
         self.settings = settings
         self.session = session
         self.recognizer = StreamingRecognizer.from_checkpoint(settings.checkpoint)
