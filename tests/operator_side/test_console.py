@@ -3,9 +3,11 @@
 The browser tests drive Debian's chromium (`/usr/bin/chromium`, installed by
 scripts/ensure_chromium.sh) with the playwright python package; without it they are skipped with
 that message and the model tests still run. Screenshots go to $TELEOP_TEST_ARTIFACTS/console
-(default runs/test-artifacts/console).
+(default runs/test-artifacts/console). TELEOP_TEST_CHECKPOINT, when set, is passed to the demo as
+--checkpoint (the shipped one otherwise).
 
-- `test_console_during_demo`: `teleop demo --console` with a short script: the page loads without
+- `test_console_during_demo`: `teleop demo --console` (a long stab, so a recognizer that is slow to
+  load its model still sees it; the demo is stopped as soon as the checks are done): the page loads without
   console errors, the cue goes from "get ready" to "recognising", an action label appears, the
   robot camera image changes, and the stop button puts the robot in "stopped", checked on the
   robot's RobotState over Zenoh (and resume takes it out again).
@@ -17,8 +19,11 @@ that message and the model tests still run. Screenshots go to $TELEOP_TEST_ARTIF
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import hashlib
 import os
+import signal
+import subprocess
 import time
 from collections.abc import AsyncIterator
 from pathlib import Path
@@ -220,23 +225,27 @@ class Page:
             raise AssertionError(f"page never showed {what} within {timeout_s} s; stats {stats}") from exc
 
 
-async def open_page(chromium: Path, url: str, pw) -> tuple[object, Page]:
+async def launch(chromium: Path, pw) -> tuple[object, Page]:
+    """A browser and a blank page, started before the console so that no early cue is missed."""
     browser = await pw.chromium.launch(executable_path=str(chromium), args=CHROMIUM_ARGS, headless=True)
     ctx = await browser.new_context(viewport={"width": 1400, "height": 1000})
     page = await ctx.new_page()
     errors: list[str] = []
     page.on("console", lambda m: errors.append(f"console.{m.type}: {m.text}") if m.type == "error" else None)
     page.on("pageerror", lambda e: errors.append(f"pageerror: {e}"))
-    deadline = time.monotonic() + 30
-    while True:  # the operator binds the console a moment after it starts
+    return browser, Page(page, errors)
+
+
+async def goto(page: Page, url: str, timeout_s: float = 30.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while True:  # the operator binds the console a moment after it prints the URL
         try:
-            await page.goto(url, wait_until="load", timeout=5000)
-            break
+            await page.page.goto(url, wait_until="load", timeout=5000)
+            return
         except Exception:
             if time.monotonic() > deadline:
                 raise
-            await asyncio.sleep(0.3)
-    return browser, Page(page, errors)
+            await asyncio.sleep(0.2)
 
 
 async def wait_state(sub: Subscription, predicate, timeout_s: float, what: str) -> RobotState:
@@ -269,8 +278,9 @@ async def press_stop_and_resume(page: Page, states: Subscription) -> None:
     assert before and before[-1].mode != "stopped", "the robot was stopped before the button was pressed"
     t0 = time.monotonic()
     await page.page.click("#stop")
+    t1 = time.monotonic()
     await wait_state(states, lambda s: s.mode == "stopped", 3.0, "mode 'stopped'")
-    stop_s = time.monotonic() - t0
+    t2 = time.monotonic()
     await page.wait_for(
         "document.getElementById('robot-mode').dataset.mode === 'stopped'", 3, "robot stopped"
     )
@@ -278,11 +288,28 @@ async def press_stop_and_resume(page: Page, states: Subscription) -> None:
         "document.getElementById('control-status').textContent.includes('applied')", 3, "stop applied"
     )
     await page.shot("stopped")
-    print(f"stop button -> robot state 'stopped' on Zenoh: {stop_s * 1e3:.0f} ms")
+    applied = await page.page.text_content("#lat-ack")
+    print(
+        f"STOP: playwright click {(t1 - t0) * 1e3:.0f} ms, then RobotState 'stopped' on Zenoh after "
+        f"{(t2 - t1) * 1e3:.0f} ms; the console's publish -> applied figure: {applied}"
+    )
     await asyncio.sleep(0.5)
     assert all(s.mode == "stopped" for s in states.drain()), "the stop did not latch"
     await page.page.click("#resume")
     await wait_state(states, lambda s: s.mode != "stopped", 3.0, "a mode other than 'stopped' after resume")
+
+
+def stop_demo(demo: subprocess.Popen) -> None:
+    """Ctrl-C the demo (SIGTERM would kill it without stopping its services), then reap its group."""
+    if demo.poll() is None:
+        demo.send_signal(signal.SIGINT)
+        try:
+            demo.wait(30)
+        except subprocess.TimeoutExpired:
+            demo.kill()
+            demo.wait()
+    with contextlib.suppress(ProcessLookupError, PermissionError):
+        os.killpg(demo.pid, signal.SIGKILL)  # any service the demo did not stop in time
 
 
 @pytest.mark.slow
@@ -291,17 +318,19 @@ async def test_console_during_demo(chromium: Path, playwright_, tmp_path: Path) 
     demo = spawn(
         [
             "-m", "services.cli", "demo", "--console", "--console-port", str(cport), "--port", str(zport),
-            "--session-id", session, "--script", "idle:2,stab:10,idle:2", "--log-dir", str(tmp_path / "demo"),
+            "--session-id", session, "--script", "idle:2,stab:40,idle:2", "--log-dir", str(tmp_path / "demo"),
         ]
+        + (["--checkpoint", os.environ["TELEOP_TEST_CHECKPOINT"]] if os.environ.get("TELEOP_TEST_CHECKPOINT") else []),
+        start_new_session=True,  # its own process group: the services it starts can be reaped with it
     )  # fmt: skip
-    browser = None
+    browser, page = await launch(chromium, playwright_)
     try:
-        line = wait_for_line(demo, "operator console: http://", timeout=120)
+        line = await asyncio.to_thread(wait_for_line, demo, "operator console: http://", 120)
         url = line.split("operator console: ", 1)[1].strip()
         net = NetworkSettings(connect=[f"tcp/127.0.0.1:{zport}"], session_id=session)
         async with open_transport(net, "console-test", alive=False) as t:
             states = t.subscribe(keys.STATE, RobotState, policy="fifo", maxsize=10_000)
-            browser, page = await open_page(chromium, url, playwright_)
+            await goto(page, url)
             await page.wait_for("window.consoleStats.phases.includes('get_ready')", 60, "the get-ready cue")
             await page.shot("get_ready")
             await page.wait_for(
@@ -330,9 +359,8 @@ async def test_console_during_demo(chromium: Path, playwright_, tmp_path: Path) 
             assert stats["robotImages"] > 5 and stats["errors"] == 0, stats
             assert page.errors == [], page.errors
     finally:
-        if browser is not None:
-            await browser.close()
-        stop_proc(demo, timeout=15)
+        await browser.close()
+        await asyncio.to_thread(stop_demo, demo)
 
 
 @pytest.mark.slow
@@ -346,14 +374,14 @@ async def test_console_survives_robot_restart(chromium: Path, playwright_, route
             "--script", "idle:120", "--wait-for", "robot",
         ]
     )  # fmt: skip
-    browser = None
+    browser, page = await launch(chromium, playwright_)
     try:
-        wait_for_line(robot, "robot ready", timeout=60)
-        wait_for_line(operator, "operator console: http://", timeout=30)
+        await asyncio.to_thread(wait_for_line, robot, "robot ready", 60)
+        await asyncio.to_thread(wait_for_line, operator, "operator console: http://", 30)
         net = NetworkSettings(connect=[router.endpoint])
         async with open_transport(net, "console-test", alive=False) as t:
             states = t.subscribe(keys.STATE, RobotState, policy="fifo", maxsize=10_000)
-            browser, page = await open_page(chromium, f"http://127.0.0.1:{cport}/", playwright_)
+            await goto(page, f"http://127.0.0.1:{cport}/")
             robot_online = "document.getElementById('svc-robot').dataset.online === '{}'"
             await page.wait_for(robot_online.format("true"), 20, "the robot online")
             await page.wait_for("window.consoleStats.robotImages > 3", 20, "robot images")
@@ -373,7 +401,6 @@ async def test_console_survives_robot_restart(chromium: Path, playwright_, route
             assert stats["connects"] == 1, "the page should not have needed to reconnect"
             assert page.errors == [], page.errors
     finally:
-        if browser is not None:
-            await browser.close()
+        await browser.close()
         stop_proc(operator)
         stop_proc(robot)

@@ -123,9 +123,10 @@ class Console:
         for task in self._tasks:
             task.cancel()
         await asyncio.gather(*self._tasks, return_exceptions=True)
-        for ws in list(self._pages):
+        closing = [ws.close(code=1001, message=b"operator stopping") for ws in list(self._pages)]
+        if closing:  # do not wait long for pages to answer the close: the service is stopping
             with contextlib.suppress(Exception):
-                await ws.close(code=1001, message=b"operator stopping")
+                await asyncio.wait_for(asyncio.gather(*closing, return_exceptions=True), 0.5)
         if self._runner is not None:
             await self._runner.cleanup()
             self._runner = None
@@ -139,7 +140,10 @@ class Console:
 
         async def loop() -> None:
             async for msg in sub:
-                handle(msg)
+                try:
+                    handle(msg)
+                except Exception:  # one odd message must not freeze the page
+                    log.exception("console could not take a message from %s", stream)
 
         return asyncio.create_task(loop(), name=f"console-{stream}")
 

@@ -154,7 +154,8 @@ function renderRobot(r, control, online, now) {
   m.dataset.mode = r.mode;
   setText("robot-mode", r.stopped_by_operator ? "stopped (operator stop)" : r.mode);
   m.parentElement.classList.toggle("stale", !online || (r.age_s !== null && r.age_s > layout.staleS));
-  setText("robot-action", r.executing ? `${r.executing} ${(r.progress * 100).toFixed(0)} %` : "nothing");
+  const idleText = r.stopped_by_operator ? "nothing: recognised actions are ignored until resume" : "nothing";
+  setText("robot-action", r.executing ? `${r.executing} ${(r.progress * 100).toFixed(0)} %` : idleText);
   $("robot-progress").style.width = `${(r.executing ? r.progress * 100 : 0).toFixed(1)}%`;
   const origin = r.last_command_origin || "–";
   setText("robot-command", `last command from ${origin}${origin === "recognizer" ? ` (#${r.last_command_id})` : ""}`);
