@@ -1,0 +1,113 @@
+"""Checkpoint files: weights plus everything needed to run them (layout, window, classes, preprocessing).
+
+A checkpoint is a plain dict saved with `torch.save` and read back with `weights_only=True`
+(no pickled classes), so it is small and safe to load:
+
+    {"format": "teleop.sstgcn/1", "state_dict": ..., "model": ModelConfig fields,
+     "layout": {"name", "nodes", "edges", "center"}, "window_size": 40, "fps": 20.0,
+     "classes": ["cut", "stab", "flip", "push", "idle"], "preprocess": PreprocessConfig fields,
+     "metrics": {...}, "train": {...}}
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from services.recognizer.layout import LAYOUTS, FrameLayout
+from services.recognizer.model import SSTGCN, ModelConfig
+from services.recognizer.preprocess import PreprocessConfig
+
+FORMAT = "teleop.sstgcn/1"
+SHIPPED_CHECKPOINT = Path(__file__).resolve().parent / "checkpoints" / "sstgcn_w40.pt"
+
+
+class CheckpointError(ValueError):
+    """A checkpoint file is missing or does not hold what a recognizer needs."""
+
+
+@dataclass
+class Checkpoint:
+    model: SSTGCN
+    layout: FrameLayout
+    window_size: int
+    classes: list[str]
+    preprocess: PreprocessConfig
+    fps: float = 20.0
+    metrics: dict[str, Any] = field(default_factory=dict)
+    train: dict[str, Any] = field(default_factory=dict)
+    path: Path | None = None
+
+
+def save_checkpoint(path: str | Path, ckpt: Checkpoint) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    lay = ckpt.layout
+    blob = {
+        "format": FORMAT,
+        "state_dict": {k: v.detach().cpu().clone() for k, v in ckpt.model.state_dict().items()},
+        "model": ckpt.model.cfg.to_dict(),
+        "layout": {
+            "name": lay.name,
+            "nodes": list(lay.nodes),
+            "edges": [list(e) for e in lay.edges],
+            "center": lay.center,
+        },
+        "window_size": int(ckpt.window_size),
+        "fps": float(ckpt.fps),
+        "classes": list(ckpt.classes),
+        "preprocess": ckpt.preprocess.to_dict(),
+        "metrics": ckpt.metrics,
+        "train": ckpt.train,
+    }
+    torch.save(blob, path)
+    return path
+
+
+def load_checkpoint(path: str | Path | None = None) -> Checkpoint:
+    """Load a checkpoint (None = the shipped one) into an eval-mode model."""
+    path = Path(path) if path is not None else SHIPPED_CHECKPOINT
+    if not path.is_file():
+        raise CheckpointError(f"{path}: checkpoint not found")
+    try:
+        blob = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # noqa: BLE001 - torch raises many types for a bad file
+        raise CheckpointError(f"{path}: not a readable checkpoint ({exc})") from None
+    if not isinstance(blob, dict) or blob.get("format") != FORMAT:
+        raise CheckpointError(f"{path}: key 'format' must be {FORMAT!r}")
+    for key in ("state_dict", "model", "layout", "window_size", "classes", "preprocess"):
+        if key not in blob:
+            raise CheckpointError(f"{path}: key '{key}' missing")
+    lay = blob["layout"]
+    layout = LAYOUTS.get(lay.get("name"))
+    if (
+        layout is None
+        or [list(e) for e in layout.edges] != lay.get("edges")
+        or list(layout.nodes) != lay.get("nodes")
+    ):
+        raise CheckpointError(f"{path}: key 'layout' does not match a known layout ({lay.get('name')!r})")
+    cfg = ModelConfig(**blob["model"])
+    if cfg.n_classes != len(blob["classes"]):
+        raise CheckpointError(
+            f"{path}: key 'classes' has {len(blob['classes'])} names, model has {cfg.n_classes} outputs"
+        )
+    model = SSTGCN(cfg)
+    try:
+        model.load_state_dict(blob["state_dict"])
+    except RuntimeError as exc:
+        raise CheckpointError(f"{path}: key 'state_dict' does not fit the model ({exc})") from None
+    model.eval()
+    return Checkpoint(
+        model=model,
+        layout=layout,
+        window_size=int(blob["window_size"]),
+        classes=list(blob["classes"]),
+        preprocess=PreprocessConfig(**blob["preprocess"]),
+        fps=float(blob.get("fps", 20.0)),
+        metrics=dict(blob.get("metrics", {})),
+        train=dict(blob.get("train", {})),
+        path=path,
+    )

@@ -1,0 +1,220 @@
+"""Recognizer commands of `teleop`: synth, train, eval, ablate, robustness (model side), plus perception's.
+
+    teleop synth --out runs/data/train --idle-sessions 70 --scripted-sessions 40
+    teleop train --data runs/data/train --out runs/train/w40
+    teleop eval --data runs/data/test --json
+    teleop ablate --data runs/data/train --windows 1,2,5,10,20,40,60,80,150
+    teleop robustness --data runs/data/test
+
+Heavy imports (torch, PyG) happen inside the handlers so `teleop --help` stays fast.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+from pathlib import Path
+
+log = logging.getLogger(__name__)
+
+
+def _synth(args: argparse.Namespace) -> int:
+    from services.operator_side.synthetic import generate_dataset
+
+    paths = generate_dataset(
+        args.out,
+        sessions=args.sessions,
+        frames=args.frames,
+        fps=args.fps,
+        idle_sessions=args.idle_sessions,
+        scripted_sessions=args.scripted_sessions,
+        seed=args.seed,
+    )
+    print(f"wrote {len(paths)} sessions to {args.out}")
+    if args.plot:
+        from services.operator_side.plots import plot_sessions
+
+        plot_sessions(paths, args.plot)
+        print(f"plot: {args.plot}")
+    return 0
+
+
+def _train(args: argparse.Namespace) -> int:
+    from services.recognizer.report import print_train_summary
+    from services.recognizer.train import TrainConfig, train
+
+    cfg = TrainConfig(
+        data=args.data,
+        out=args.out,
+        window=args.window,
+        idle=args.idle,
+        epochs=args.epochs,
+        batch_size=args.batch_size,
+        lr=args.lr,
+        weight_decay=args.weight_decay,
+        early_stop=args.early_stop,
+        seed=args.seed,
+        train_stride=args.train_stride,
+        eval_stride=args.eval_stride,
+        max_minutes=args.max_minutes,
+        threads=args.threads,
+    )
+    metrics = train(cfg)
+    print_train_summary(metrics, cfg.out)
+    return 0
+
+
+def _eval(args: argparse.Namespace) -> int:
+    from services.recognizer.evaluate import evaluate_checkpoint
+    from services.recognizer.report import print_eval
+
+    result = evaluate_checkpoint(args.checkpoint, args.data, threads=args.threads, stride=args.stride)
+    if args.json:
+        json.dump(result, sys.stdout, default=float)
+        sys.stdout.write("\n")
+    else:
+        print_eval(result)
+    return 0
+
+
+def _ablate(args: argparse.Namespace) -> int:
+    from services.recognizer.ablate import run_ablation
+
+    windows = [int(w) for w in args.windows.split(",") if w.strip()]
+    run_ablation(
+        args.data,
+        args.out,
+        windows,
+        epochs=args.epochs,
+        idle=args.idle,
+        seed=args.seed,
+        train_stride=args.train_stride,
+        max_minutes=args.max_minutes,
+    )
+    return 0
+
+
+def _robustness(args: argparse.Namespace) -> int:
+    from services.recognizer.robustness import run_robustness
+
+    run_robustness(args.checkpoint, args.data, args.out, seed=args.seed)
+    return 0
+
+
+def _add_train_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--epochs", type=int, default=40, help="maximum epochs (default 40)")
+    p.add_argument("--batch-size", type=int, default=64, help="windows per batch (default 64)")
+    p.add_argument("--lr", type=float, default=1e-3, help="AdamW learning rate (paper: 1e-3)")
+    p.add_argument("--weight-decay", type=float, default=1e-2, help="AdamW weight decay (paper: 1e-2)")
+    p.add_argument(
+        "--early-stop", type=int, default=12, help="stop after this many epochs without validation gain"
+    )
+    p.add_argument("--seed", type=int, default=0, help="seed of split, init and sampling")
+    p.add_argument(
+        "--train-stride", type=int, default=8, help="an epoch visits one window in this many per session"
+    )
+    p.add_argument("--eval-stride", type=int, default=4, help="validation uses every k-th window")
+    p.add_argument(
+        "--max-minutes", type=float, default=0.0, help="stop training after this many minutes (0 = none)"
+    )
+    p.add_argument("--threads", type=int, default=1, help="torch threads (default 1: the machine is shared)")
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "synth",
+        help="write synthetic operator keypoint sessions",
+        description="Synthetic operator: single-action clips (the paper's dataset shape by default), "
+        "idle clips and scripted sessions, as .npz keypoint sessions.",
+    )
+    p.add_argument("--out", type=Path, required=True, help="output directory")
+    p.add_argument(
+        "--sessions", type=int, default=280, help="single-action clips, classes balanced (default 280)"
+    )
+    p.add_argument("--frames", type=int, default=150, help="frames per clip (default 150 = 7.5 s at 20 fps)")
+    p.add_argument("--fps", type=float, default=20.0, help="frame rate (default 20)")
+    p.add_argument(
+        "--idle-sessions", type=int, default=0, help="idle-only clips of the same length (default 0)"
+    )
+    p.add_argument(
+        "--scripted-sessions",
+        type=int,
+        default=0,
+        help="scripted sessions: several actions with idle stretches and transitions (default 0)",
+    )
+    p.add_argument("--seed", type=int, default=0, help="seed (default 0)")
+    p.add_argument("--plot", type=Path, default=None, help="also write a PNG of a few generated sessions")
+    p.set_defaults(func=_synth)
+
+    p = sub.add_parser(
+        "train",
+        help="train the S-ST-GCN on keypoint sessions",
+        description="Train with the paper's recipe (AdamW, ReduceLROnPlateau, cross-entropy).",
+    )
+    p.add_argument("--data", type=Path, required=True, help="directory of .npz sessions")
+    p.add_argument(
+        "--out", type=Path, required=True, help="output directory (checkpoint, metrics.json, PNGs)"
+    )
+    p.add_argument("--window", type=int, default=40, help="N_w, frames per window (paper: 40)")
+    p.add_argument(
+        "--idle",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="add the idle output (5 classes); --no-idle = the paper's 4 classes",
+    )
+    _add_train_args(p)
+    p.set_defaults(func=_train)
+
+    p = sub.add_parser(
+        "eval",
+        help="evaluate a checkpoint on keypoint sessions",
+        description="Window accuracy, per class, confusion; frame metrics on scripted sessions.",
+    )
+    p.add_argument("--checkpoint", type=Path, default=None, help="checkpoint (default: the shipped one)")
+    p.add_argument("--data", type=Path, required=True, help="directory of .npz sessions, or one file")
+    p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    p.add_argument("--stride", type=int, default=1, help="evaluate every k-th window (default 1 = all)")
+    p.add_argument("--threads", type=int, default=1, help="torch threads")
+    p.set_defaults(func=_eval)
+
+    p = sub.add_parser(
+        "ablate",
+        help="window-size ablation (paper Table I)",
+        description="Train and test one model per window size; writes markdown, JSON and a plot.",
+    )
+    p.add_argument("--data", type=Path, required=True, help="directory of .npz sessions")
+    p.add_argument("--out", type=Path, default=Path("runs/ablate"), help="output directory")
+    p.add_argument("--windows", default="1,2,5,10,20,40,60,80,150", help="comma-separated window sizes")
+    p.add_argument("--epochs", type=int, default=15, help="maximum epochs per window size (default 15)")
+    p.add_argument(
+        "--idle",
+        action=argparse.BooleanOptionalAction,
+        default=False,
+        help="5 classes with idle (default: the paper's 4)",
+    )
+    p.add_argument("--seed", type=int, default=0, help="seed")
+    p.add_argument("--train-stride", type=int, default=8, help="an epoch visits one window in this many")
+    p.add_argument("--max-minutes", type=float, default=0.0, help="time limit per window size (0 = none)")
+    p.set_defaults(func=_ablate)
+
+    p = sub.add_parser(
+        "robustness",
+        help="accuracy under perturbations (paper Table II layout)",
+        description="Camera shift, operator scale, landmark and object dropouts, slower/faster operator.",
+    )
+    p.add_argument("--checkpoint", type=Path, default=None, help="checkpoint (default: the shipped one)")
+    p.add_argument("--data", type=Path, required=True, help="directory of .npz single-action sessions")
+    p.add_argument("--out", type=Path, default=Path("runs/robustness"), help="output directory")
+    p.add_argument("--seed", type=int, default=0, help="seed of the perturbations")
+    p.set_defaults(func=_robustness)
+
+    # perception commands
+    try:
+        from services.recognizer.perception import cli as perception_cli
+    except ModuleNotFoundError as exc:
+        if not (exc.name or "").startswith("services.recognizer.perception"):
+            raise
+    else:
+        perception_cli.register(sub)

@@ -1,0 +1,119 @@
+"""Window preprocessing shared by training, evaluation and live inference (one code path, no skew).
+
+The chain, for a window of raw nodes [N_w, 8, 2] (normalised image x, y; NaN = not detected):
+
+1. `fill_missing`: each node carries its last valid value forward *within the window*; a gap at
+   the window's start takes the node's first valid value. A node never seen in the window is
+   placed on the centre node (feature 0, 0). A per-node `present` flag (1 detected, 0 imputed)
+   is kept, so the model can tell a real position from an imputed one.
+2. `classifiable`: a window whose centre node (left shoulder) is missing in more than
+   `max_center_missing` of its frames is not classified (reason "left shoulder missing").
+3. `center`: subtract the (filled) left shoulder of the same frame (paper, Section II.B).
+4. `scale` (optional, on by default): divide by that frame's shoulder width, so operators of
+   different size and distance from the camera give the same features.
+5. `velocity` (optional, on by default): append each node's change since the previous frame of
+   the window (0 in the first frame). GCN aggregation is a positive weighted average, a low-pass
+   filter, so frame-to-frame differences are hard for three layers to form from positions alone;
+   with them the model separates sawing from stabbing in a few epochs.
+6. features per node: (dx, dy[, vx, vy][, present]), float32.
+
+The paper's features are (dx, dy) only: `PreprocessConfig(scale=False, velocity=False,
+present_feature=False)` reproduces them. Every step is frame-local or looks one frame back, so
+a frame's features change when the window slides only where imputation drew on the frame that
+left: this is what lets the streaming recognizer cache per-frame results.
+
+Everything is vectorised over a leading batch axis: `preprocess_windows(nodes[B, N_w, 8, 2])`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import numpy as np
+
+from services.recognizer.layout import FRAME_LAYOUT
+
+REASON_CENTER_MISSING = "left shoulder missing"
+
+
+@dataclass(frozen=True)
+class PreprocessConfig:
+    """Settings of the chain; stored in every checkpoint so live inference repeats them exactly."""
+
+    center_node: int = FRAME_LAYOUT.center
+    present_feature: bool = True
+    max_center_missing: float = 0.5
+    scale: bool = True
+    velocity: bool = True
+    scale_node: int = 1  # right shoulder: scale = |right shoulder - left shoulder| of the frame
+    min_scale: float = 0.02
+
+    @property
+    def n_features(self) -> int:
+        return 2 + 2 * int(self.velocity) + int(self.present_feature)
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+@dataclass
+class Windows:
+    """Preprocessed windows: features [B, N_w, 8, F], whether each is classifiable, and why not."""
+
+    x: np.ndarray
+    ok: np.ndarray  # bool [B]
+    present: np.ndarray  # bool [B, N_w, 8]
+
+    def reasons(self) -> list[str]:
+        return ["" if k else REASON_CENTER_MISSING for k in self.ok]
+
+
+def fill_missing(nodes: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Forward-fill NaN nodes along the window axis (axis 1); returns filled, present, ever-present."""
+    present = ~np.isnan(nodes).any(-1)  # [B, T, V]
+    b, t, v = present.shape
+    t_idx = np.arange(t)[None, :, None]
+    last = np.maximum.accumulate(np.where(present, t_idx, -1), axis=1)
+    first = present.argmax(axis=1)  # [B, V]; 0 when never present
+    src = np.where(last >= 0, last, first[:, None, :])
+    filled = np.take_along_axis(nodes, src[..., None].repeat(2, -1), axis=1)
+    ever = present.any(axis=1)  # [B, V]
+    return filled, present, ever
+
+
+def preprocess_windows(nodes: np.ndarray, cfg: PreprocessConfig | None = None) -> Windows:
+    """Run the chain on raw windows [B, N_w, 8, 2] (or one window [N_w, 8, 2])."""
+    cfg = cfg or PreprocessConfig()
+    nodes = np.asarray(nodes, dtype=np.float32)
+    single = nodes.ndim == 3
+    if single:
+        nodes = nodes[None]
+    if nodes.ndim != 4 or nodes.shape[2:] != (FRAME_LAYOUT.n_nodes, 2):
+        raise ValueError(f"windows must be [B, N_w, {FRAME_LAYOUT.n_nodes}, 2], got {nodes.shape}")
+    c = cfg.center_node
+    present = ~np.isnan(nodes).any(-1)
+    if present.all():  # nothing to impute: the same result as the general branch, much cheaper
+        ok = np.ones(nodes.shape[0], dtype=bool)
+        x = nodes - nodes[:, :, c : c + 1, :]
+    else:
+        filled, present, ever = fill_missing(nodes)
+        ok = (1.0 - present[:, :, c].mean(axis=1)) <= cfg.max_center_missing
+        x = filled - filled[:, :, c : c + 1, :]
+        x = np.where(ever[:, None, :, None], x, 0.0)
+        x = np.nan_to_num(x, nan=0.0)  # windows with no centre at all: not classifiable anyway
+    if cfg.scale:
+        width = np.linalg.norm(x[:, :, cfg.scale_node, :], axis=-1)  # [B, N_w]
+        x = x / np.maximum(width, cfg.min_scale)[:, :, None, None]
+    parts = [x]
+    if cfg.velocity:
+        v = np.zeros_like(x)
+        v[:, 1:] = x[:, 1:] - x[:, :-1]
+        parts.append(v)
+    if cfg.present_feature:
+        parts.append(present[..., None].astype(np.float32))
+    x = np.concatenate(parts, axis=-1) if len(parts) > 1 else x
+    x = x.astype(np.float32, copy=False)
+    if single:
+        return Windows(x[0:1], ok[0:1], present[0:1])
+    return Windows(x, ok, present)

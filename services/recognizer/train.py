@@ -1,0 +1,272 @@
+"""Training of the S-ST-GCN with the paper's recipe (Section III.C), seeded and with early stopping.
+
+AdamW (lr 1e-3, weight decay 1e-2), ReduceLROnPlateau on validation accuracy (factor 0.5,
+patience 10), cross-entropy. Sessions are split 70/15/15 by session (stratified by kind). Because
+neighbouring windows differ by one frame out of N_w, an epoch visits one window in
+`train_stride` of each session, from a fresh random offset each epoch, which keeps an epoch
+cheap on a CPU while every window is still seen over the run. Validation uses every
+`eval_stride`-th window; the final test uses all of them. The best-validation weights are kept.
+
+    teleop train --data runs/data/train --out runs/train/w40 --window 40 --idle
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from services.recognizer.checkpoint import Checkpoint, save_checkpoint
+from services.recognizer.dataset import Session, WindowSet, class_names, load_sessions, split_sessions
+from services.recognizer.evaluate import plot_confusion, predict_windows, scripted_metrics, window_metrics
+from services.recognizer.layout import FRAME_LAYOUT
+from services.recognizer.model import SSTGCN, ModelConfig, forward_windows
+from services.recognizer.preprocess import PreprocessConfig
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class TrainConfig:
+    data: Path
+    out: Path
+    window: int = 40
+    idle: bool = True
+    epochs: int = 40
+    batch_size: int = 64
+    lr: float = 1e-3
+    weight_decay: float = 1e-2
+    lr_factor: float = 0.5
+    lr_patience: int = 10
+    early_stop: int = 12
+    seed: int = 0
+    train_stride: int = 8
+    eval_stride: int = 4
+    max_minutes: float = 0.0  # 0 = no time limit
+    threads: int = 1
+    split: tuple[float, float, float] = (0.7, 0.15, 0.15)
+    progress: bool = True
+    plots: bool = True
+    checkpoint_name: str = "checkpoint.pt"
+    extra: dict[str, Any] = field(default_factory=dict)
+
+
+def _strided(ws: WindowSet, stride: int, rng: np.random.Generator | None) -> np.ndarray:
+    """Rows whose start is congruent to a per-session offset modulo `stride`."""
+    if stride <= 1:
+        return np.arange(len(ws))
+    offsets = (
+        rng.integers(0, stride, len(ws.sessions)) if rng is not None else np.zeros(len(ws.sessions), int)
+    )
+    return np.nonzero(ws.index[:, 1] % stride == offsets[ws.index[:, 0]])[0]
+
+
+def _accuracy(model: SSTGCN, ws: WindowSet, rows: np.ndarray) -> float:
+    if len(rows) == 0:
+        return float("nan")
+    p = predict_windows(model, ws, rows).argmax(1)
+    return float((p == ws.labels[rows]).mean())
+
+
+def train(cfg: TrainConfig) -> dict[str, Any]:
+    """Train, test and write checkpoint, metrics.json and plots under `cfg.out`; returns the metrics."""
+    from tqdm import tqdm
+
+    torch.manual_seed(cfg.seed)
+    np.random.seed(cfg.seed)
+    if cfg.threads > 0:
+        torch.set_num_threads(cfg.threads)
+    rng = np.random.default_rng(cfg.seed)
+    cfg.out.mkdir(parents=True, exist_ok=True)
+    sessions = load_sessions(cfg.data)
+    return train_on_sessions(cfg, sessions, rng, tqdm)
+
+
+def train_on_sessions(
+    cfg: TrainConfig, sessions: list[Session], rng: np.random.Generator, tqdm: Any = None
+) -> dict[str, Any]:
+    if tqdm is None:
+        from tqdm import tqdm
+    classes = class_names(cfg.idle)
+    pre = PreprocessConfig()
+    tr_s, va_s, te_s = split_sessions(sessions, cfg.split, cfg.seed)
+    tr, va, te = (WindowSet(s, cfg.window, classes, pre) for s in (tr_s, va_s, te_s))
+    log.info(
+        "sessions train/valid/test %d/%d/%d, windows %d/%d/%d (N_w=%d, classes %s)",
+        len(tr_s),
+        len(va_s),
+        len(te_s),
+        len(tr),
+        len(va),
+        len(te),
+        cfg.window,
+        classes,
+    )
+    if len(tr) == 0 or len(va) == 0:
+        raise ValueError(f"{cfg.data}: no training/validation windows of {cfg.window} frames")
+    model = SSTGCN(ModelConfig(in_channels=pre.n_features, n_classes=len(classes)))
+    opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    sched = torch.optim.lr_scheduler.ReduceLROnPlateau(
+        opt, mode="max", factor=cfg.lr_factor, patience=cfg.lr_patience
+    )
+    val_rows = _strided(va, cfg.eval_stride, None)
+    history: list[dict[str, float]] = []
+    best = (-1.0, 0)
+    best_state = {k: v.clone() for k, v in model.state_dict().items()}
+    t0 = time.monotonic()
+    stop_reason = "epochs done"
+    for epoch in range(1, cfg.epochs + 1):
+        model.train()
+        rows = _strided(tr, cfg.train_stride, rng)
+        loss_sum = correct = seen = 0.0
+        bar = tqdm(
+            total=len(rows),
+            desc=f"epoch {epoch}/{cfg.epochs}",
+            unit="win",
+            leave=False,
+            disable=not cfg.progress,
+        )
+        perm = rng.permutation(rows)
+        for i in range(0, len(perm), cfg.batch_size):
+            r = perm[i : i + cfg.batch_size]
+            x = torch.from_numpy(_features(tr, r))
+            y = torch.from_numpy(tr.labels[r].astype(np.int64))
+            logits = forward_windows(model, x)
+            loss = torch.nn.functional.cross_entropy(logits, y)
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            loss_sum += float(loss) * len(r)
+            correct += float((logits.argmax(1) == y).sum())
+            seen += len(r)
+            bar.update(len(r))
+            bar.set_postfix(loss=f"{loss_sum / seen:.3f}", acc=f"{correct / seen:.3f}")
+        bar.close()
+        val_acc = _accuracy(model, va, val_rows)
+        sched.step(val_acc)
+        lr = opt.param_groups[0]["lr"]
+        history.append(
+            {
+                "epoch": epoch,
+                "loss": loss_sum / seen,
+                "train_acc": correct / seen,
+                "val_acc": val_acc,
+                "lr": lr,
+                "time_s": time.monotonic() - t0,
+            }
+        )
+        log.info(
+            "epoch %d: loss %.4f train %.3f valid %.3f lr %.1e (%.0f s)",
+            epoch,
+            loss_sum / seen,
+            correct / seen,
+            val_acc,
+            lr,
+            time.monotonic() - t0,
+        )
+        if val_acc > best[0]:
+            best = (val_acc, epoch)
+            best_state = {k: v.clone() for k, v in model.state_dict().items()}
+        elif epoch - best[1] >= cfg.early_stop:
+            stop_reason = f"early stop: no validation gain for {cfg.early_stop} epochs"
+            break
+        if cfg.max_minutes and time.monotonic() - t0 > cfg.max_minutes * 60:
+            stop_reason = f"time limit {cfg.max_minutes} min"
+            break
+    model.load_state_dict(best_state)
+    model.eval()
+    log.info("%s; best validation %.3f at epoch %d", stop_reason, best[0], best[1])
+    metrics = _final_metrics(model, cfg, classes, pre, tr, va, te, te_s)
+    metrics.update(
+        {
+            "history": history,
+            "best_epoch": best[1],
+            "stop_reason": stop_reason,
+            "train_time_s": time.monotonic() - t0,
+            "n_sessions": {"train": len(tr_s), "valid": len(va_s), "test": len(te_s)},
+            "n_windows": {"train": len(tr), "valid": len(va), "test": len(te)},
+        }
+    )
+    train_info = {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(cfg).items()}
+    ckpt = Checkpoint(
+        model,
+        FRAME_LAYOUT,
+        cfg.window,
+        classes,
+        pre,
+        fps=sessions_fps(tr_s),
+        metrics={k: v for k, v in metrics.items() if k != "history"},
+        train=train_info,
+    )
+    save_checkpoint(cfg.out / cfg.checkpoint_name, ckpt)
+    (cfg.out / "metrics.json").write_text(json.dumps(metrics, indent=2, default=float))
+    if cfg.plots:
+        plot_confusion(
+            metrics["test"]["confusion"],
+            classes,
+            str(cfg.out / "confusion.png"),
+            f"S-ST-GCN N_w={cfg.window}: test windows (acc {metrics['test']['accuracy']:.3f})",
+        )
+        plot_curves(history, cfg.out / "curves.png", cfg.window)
+    return metrics
+
+
+def sessions_fps(sessions: list[Session]) -> float:
+    return float(sessions[0].data.fps) if sessions else 20.0
+
+
+def _features(ws: WindowSet, rows: np.ndarray) -> np.ndarray:
+    from services.recognizer.preprocess import preprocess_windows
+
+    return preprocess_windows(ws.raw(rows), ws.cfg).x
+
+
+def _final_metrics(
+    model: SSTGCN,
+    cfg: TrainConfig,
+    classes: list[str],
+    pre: PreprocessConfig,
+    tr: WindowSet,
+    va: WindowSet,
+    te: WindowSet,
+    te_s: list[Session],
+) -> dict[str, Any]:
+    out: dict[str, Any] = {"window": cfg.window, "classes": classes}
+    out["train_accuracy"] = _accuracy(model, tr, _strided(tr, cfg.eval_stride, None))
+    out["valid_accuracy"] = _accuracy(model, va, np.arange(len(va)))
+    test_pred = predict_windows(model, te).argmax(1) if len(te) else np.zeros(0, int)
+    out["test"] = window_metrics(te.labels, test_pred, classes)
+    out["n_s"] = len(tr) + len(va) + len(te)
+    scripted = [s for s in te_s if s.is_scripted]
+    if scripted:
+        out["scripted"] = scripted_metrics(model, scripted, cfg.window, classes, pre)
+    return out
+
+
+def plot_curves(history: list[dict[str, float]], path: Path, window: int) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    ep = [h["epoch"] for h in history]
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(8, 3.2))
+    a1.plot(ep, [h["loss"] for h in history], label="train loss")
+    a1.set_xlabel("epoch")
+    a1.set_ylabel("cross-entropy")
+    a1.legend()
+    a2.plot(ep, [h["train_acc"] for h in history], label="train")
+    a2.plot(ep, [h["val_acc"] for h in history], label="valid")
+    a2.set_xlabel("epoch")
+    a2.set_ylabel("window accuracy")
+    a2.legend()
+    fig.suptitle(f"S-ST-GCN training, N_w={window}", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)

@@ -1,0 +1,45 @@
+"""Small synthetic sessions and a tiny trained checkpoint shared by the recognizer tests."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from services.operator_side.synthetic import Segment, generate_dataset, synthesize
+from services.recognizer.model import SSTGCN, ModelConfig
+from services.recognizer.preprocess import PreprocessConfig
+from shared.schemas import ACTION_CLASSES
+
+
+@pytest.fixture(autouse=True)
+def _one_thread() -> None:
+    torch.set_num_threads(1)
+
+
+def random_model(n_classes: int = 5, seed: int = 0) -> SSTGCN:
+    """An eval-mode model with non-trivial BatchNorm statistics (so folding is really tested)."""
+    torch.manual_seed(seed)
+    m = SSTGCN(ModelConfig(in_channels=PreprocessConfig().n_features, n_classes=n_classes))
+    with torch.no_grad():
+        for bn in m.norms:
+            bn.running_mean.normal_(0.0, 0.1)
+            bn.running_var.uniform_(0.5, 2.0)
+            bn.weight.uniform_(0.5, 1.5)
+            bn.bias.normal_(0.0, 0.1)
+    return m.eval()
+
+
+@pytest.fixture(scope="session")
+def tiny_data(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("sessions")
+    generate_dataset(out, sessions=8, frames=60, idle_sessions=2, scripted_sessions=1, seed=3, progress=False)
+    return out
+
+
+@pytest.fixture()
+def demo_nodes() -> np.ndarray:
+    script = [Segment(None, 2.0), Segment("stab", 3.0), Segment(None, 2.0), Segment(ACTION_CLASSES[0], 3.0)]
+    return synthesize(script, seed=11).nodes

@@ -1,0 +1,61 @@
+"""The structured window aggregation equals PyG's GCNConv; batching does not mix windows."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from services.recognizer.dataset import batch_graph
+from services.recognizer.layout import FRAME_LAYOUT
+from services.recognizer.model import forward_windows
+from services.recognizer.preprocess import PreprocessConfig, preprocess_windows
+from services.recognizer.window_graph import window_norm
+from tests.recognizer.conftest import random_model
+
+F = PreprocessConfig().n_features
+
+
+@pytest.mark.parametrize("n_w", [1, 2, 3, 10, 40])
+def test_structured_forward_equals_pyg(n_w: int) -> None:
+    model = random_model()
+    x = torch.randn(4, n_w, 8, F)
+    ei, batch = batch_graph(n_w, 4)
+    with torch.no_grad():
+        ref = model(x.reshape(-1, F), ei, batch, 4)
+        got = forward_windows(model, x)
+    torch.testing.assert_close(got, ref, atol=1e-5, rtol=1e-5)
+
+
+def test_window_norm_equals_gcn_norm() -> None:
+    from torch_geometric.nn.conv.gcn_conv import gcn_norm
+    from torch_geometric.utils import to_dense_adj
+
+    n_w = 5
+    ei = torch.from_numpy(FRAME_LAYOUT.edge_index(n_w))
+    ei2, w = gcn_norm(ei, None, 8 * n_w)
+    dense = to_dense_adj(ei2, edge_attr=w, max_num_nodes=8 * n_w)[0].T  # [target, source]
+    z = torch.randn(n_w, 8, 4)
+    ours = window_norm(n_w).aggregate(z.clone())
+    torch.testing.assert_close(ours.reshape(-1, 4), dense @ z.reshape(-1, 4), atol=1e-6, rtol=1e-5)
+
+
+def test_batch_of_n_equals_n_batches_of_one(demo_nodes: np.ndarray) -> None:
+    model = random_model()
+    wins = np.stack([demo_nodes[s : s + 20] for s in range(0, 100, 20)])
+    x = torch.from_numpy(preprocess_windows(wins).x)
+    ei, batch = batch_graph(20, len(wins))
+    with torch.no_grad():
+        together = model(x.reshape(-1, F), ei, batch, len(wins))
+        apart = torch.cat([model(x[i].reshape(-1, F), *batch_graph(20, 1), 1) for i in range(len(wins))])
+    torch.testing.assert_close(together, apart, atol=1e-5, rtol=1e-5)
+
+
+def test_paper_architecture() -> None:
+    from torch_geometric.nn import GCNConv
+
+    model = random_model(n_classes=4)
+    assert [type(c) for c in model.convs] == [GCNConv] * 3
+    assert [c.out_channels for c in model.convs] == [128] * 3
+    assert model.dropout.p == 0.3
+    assert model.head.out_features == 4

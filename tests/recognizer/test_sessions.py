@@ -1,0 +1,76 @@
+"""The keypoint-session file: round trip, and clear errors naming file and key."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from shared.schemas import ACTION_CLASSES
+from shared.sessions import SessionData, SessionFileError, load_session, save_session
+
+
+def _data(t: int = 12) -> SessionData:
+    nodes = np.random.default_rng(0).uniform(0, 1, (t, 8, 2)).astype(np.float32)
+    nodes[3, 5] = np.nan
+    labels = np.array([-1] * 4 + [2] * (t - 4), dtype=np.int16)
+    return SessionData(
+        nodes=nodes, labels=labels, fps=20.0, confidence=np.ones((t, 8), np.float32), meta={"op": "a"}
+    )
+
+
+def test_round_trip(tmp_path: Path) -> None:
+    d = _data()
+    back = load_session(save_session(tmp_path / "s.npz", d))
+    np.testing.assert_array_equal(back.nodes, d.nodes)
+    np.testing.assert_array_equal(back.labels, d.labels)
+    assert back.classes == list(ACTION_CLASSES) and back.fps == 20.0 and back.meta == {"op": "a"}
+    assert back.nodes.dtype == np.float32 and back.labels.dtype == np.int16
+
+
+def _write(path: Path, **arrays: np.ndarray) -> Path:
+    base = {
+        "nodes": np.zeros((5, 8, 2), np.float32),
+        "labels": np.zeros(5, np.int16),
+        "classes": np.asarray(ACTION_CLASSES),
+        "fps": np.float64(20.0),
+    }
+    base.update(arrays)
+    np.savez(path, **{k: v for k, v in base.items() if v is not None})
+    return path
+
+
+@pytest.mark.parametrize(
+    ("key", "arrays", "problem"),
+    [
+        ("nodes", {"nodes": None}, "missing"),
+        ("labels", {"labels": None}, "missing"),
+        ("fps", {"fps": None}, "missing"),
+        ("classes", {"classes": None}, "missing"),
+        ("nodes", {"nodes": np.zeros((5, 7, 2), np.float32)}, "shape"),
+        ("nodes", {"nodes": np.zeros((5, 8, 2), np.int32)}, "dtype"),
+        ("labels", {"labels": np.zeros(4, np.int16)}, "shape"),
+        ("labels", {"labels": np.full(5, 9, np.int16)}, "values"),
+        ("fps", {"fps": np.float64(-1.0)}, "positive"),
+        ("confidence", {"confidence": np.zeros((5, 3), np.float32)}, "shape"),
+        ("meta", {"meta": np.asarray("{not json")}, "JSON"),
+    ],
+)
+def test_rejects_malformed_file_naming_file_and_key(
+    tmp_path: Path, key: str, arrays: dict, problem: str
+) -> None:
+    path = _write(tmp_path / "bad_session.npz", **arrays)
+    with pytest.raises(SessionFileError, match=problem) as exc:
+        load_session(path)
+    assert "bad_session.npz" in str(exc.value) and f"'{key}'" in str(exc.value)
+    assert exc.value.key == key
+
+
+def test_rejects_missing_and_non_npz_files(tmp_path: Path) -> None:
+    with pytest.raises(SessionFileError, match="not found"):
+        load_session(tmp_path / "nope.npz")
+    junk = tmp_path / "junk.npz"
+    junk.write_bytes(b"not a zip")
+    with pytest.raises(SessionFileError, match="junk.npz"):
+        load_session(junk)

@@ -1,0 +1,68 @@
+"""The streaming recognizer reports fill, then equals a batch evaluation of the same window."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from services.operator_side.synthetic import DEMO_SCRIPT, OperatorProfile, synthesize
+from services.recognizer.dataset import class_names
+from services.recognizer.model import forward_windows
+from services.recognizer.preprocess import REASON_CENTER_MISSING, preprocess_windows
+from services.recognizer.streaming import REASON_FILLING, StreamingRecognizer
+from tests.recognizer.conftest import random_model
+
+
+def _batch_probs(model, window: np.ndarray) -> np.ndarray:
+    x = torch.from_numpy(preprocess_windows(window).x)
+    with torch.no_grad():
+        return torch.softmax(forward_windows(model, x), -1).numpy()[0]
+
+
+@pytest.mark.parametrize("continual", [True, False])
+@pytest.mark.parametrize("n_w", [8, 40])
+def test_streaming_equals_batch_with_dropouts(continual: bool, n_w: int) -> None:
+    model = random_model()
+    # heavy dropouts and bursts: imputed values at the window start change as it slides
+    nodes = synthesize(DEMO_SCRIPT[:3], seed=5, operator=OperatorProfile(dropout=0.15, burst_rate=0.8)).nodes[
+        :160
+    ]
+    rec = StreamingRecognizer(model, n_w, class_names(True), continual=continual)
+    for t in range(len(nodes)):
+        out = rec.push(nodes[t])
+        if t < n_w - 1:
+            assert not out.ready and out.probabilities is None and out.label is None
+            assert out.reason == REASON_FILLING and out.fill == pytest.approx((t + 1) / n_w)
+            continue
+        ref = _batch_probs(model, nodes[t - n_w + 1 : t + 1])
+        assert out.ready and out.fill == 1.0
+        if out.probabilities is None:
+            assert out.reason == REASON_CENTER_MISSING
+            continue
+        np.testing.assert_allclose(out.probabilities, ref, atol=1e-5)
+        assert out.label == rec.classes[int(ref.argmax())]
+        if continual and n_w >= 20 and t > n_w + 5:
+            assert out.recomputed_frames < n_w  # really continual, not a full recompute
+
+
+def test_reset_and_unclassifiable_window() -> None:
+    rec = StreamingRecognizer(random_model(), 6, class_names(True))
+    nodes = synthesize(DEMO_SCRIPT[:1], seed=1).nodes
+    for t in range(6):
+        out = rec.push(nodes[t])
+    assert out.ready
+    rec.reset()
+    assert rec.push(nodes[0]).fill == pytest.approx(1 / 6)
+    lost = nodes[:6].copy()
+    lost[:, 0] = np.nan
+    rec.reset()
+    for t in range(6):
+        out = rec.push(lost[t])
+    assert out.ready and out.label is None and out.reason == REASON_CENTER_MISSING
+
+
+def test_rejects_wrong_shape() -> None:
+    rec = StreamingRecognizer(random_model(), 6, class_names(True))
+    with pytest.raises(ValueError, match=r"\[8, 2\]"):
+        rec.push(np.zeros((7, 2), np.float32))

@@ -1,0 +1,72 @@
+"""A tiny real training run beats chance by a wide margin; `teleop eval --json` keeps its schema."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from services.cli import main
+from services.operator_side.synthetic import Segment, synthesize
+from services.recognizer.dataset import Session
+from services.recognizer.train import TrainConfig, train_on_sessions
+from shared.schemas import ACTION_CLASSES
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict]:
+    out = tmp_path_factory.mktemp("train")
+    sessions = [
+        Session(f"{a}_{i}", synthesize([Segment(a, 3.0)], seed=100 + i), a)
+        for i in range(6)
+        for a in ACTION_CLASSES
+    ]
+    # small windows and batches: many cheap steps, so a few seconds of training suffice
+    cfg = TrainConfig(
+        data=out,
+        out=out,
+        window=4,
+        idle=False,
+        epochs=8,
+        batch_size=16,
+        train_stride=1,
+        eval_stride=1,
+        progress=False,
+        plots=True,
+        seed=0,
+    )
+    metrics = train_on_sessions(cfg, sessions, np.random.default_rng(0))
+    return out, metrics
+
+
+def test_tiny_training_beats_chance(trained: tuple[Path, dict]) -> None:
+    out, metrics = trained
+    assert metrics["test"]["n_windows"] > 100
+    assert metrics["test"]["accuracy"] > 0.6  # chance is 0.25
+    for name in ("checkpoint.pt", "metrics.json", "confusion.png", "curves.png"):
+        assert (out / name).is_file()
+    saved = json.loads((out / "metrics.json").read_text())
+    assert saved["test"]["accuracy"] == pytest.approx(metrics["test"]["accuracy"])
+
+
+def test_eval_json_schema(
+    trained: tuple[Path, dict], tiny_data: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out, _ = trained
+    assert main(["eval", "--checkpoint", str(out / "checkpoint.pt"), "--data", str(tiny_data), "--json"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert isinstance(result["accuracy"], float) and 0.0 <= result["accuracy"] <= 1.0
+    assert set(result["per_class"]) == set(ACTION_CLASSES)
+    assert isinstance(result["n_windows"], int) and result["n_windows"] > 0
+    assert "scripted" in result and set(result["scripted"]["f1"]) == {"F1@10", "F1@25", "F1@50"}
+
+
+def test_eval_names_a_bad_checkpoint(tmp_path: Path, tiny_data: Path) -> None:
+    from services.recognizer.checkpoint import CheckpointError
+
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(b"nope")
+    with pytest.raises(CheckpointError, match="bad.pt"):
+        main(["eval", "--checkpoint", str(bad), "--data", str(tiny_data), "--json"])
