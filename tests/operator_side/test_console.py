@@ -11,9 +11,10 @@ that message and the model tests still run. Screenshots go to $TELEOP_TEST_ARTIF
   console errors, the cue goes from "get ready" to "recognising", an action label appears, the
   robot camera image changes, and the stop button puts the robot in "stopped", checked on the
   robot's RobotState over Zenoh (and resume takes it out again).
-- `test_console_survives_robot_restart`: router, robot and operator only: the robot badge goes
-  offline when the robot process is killed and online again when it is restarted, and the page
-  keeps drawing the new robot's images.
+- `test_console_survives_restarts`: router, robot and operator only: the cue says nothing counts
+  (no recognizer), stop/resume work, the robot badge goes offline when the robot process is
+  stopped and online again when it is restarted while the page keeps drawing the new robot's
+  images, and when the operator service itself restarts the same page reconnects.
 """
 
 from __future__ import annotations
@@ -364,16 +365,15 @@ async def test_console_during_demo(chromium: Path, playwright_, tmp_path: Path) 
 
 
 @pytest.mark.slow
-async def test_console_survives_robot_restart(chromium: Path, playwright_, router) -> None:
+async def test_console_survives_restarts(chromium: Path, playwright_, router) -> None:
     cport = free_port()
     net_args = ["--connect", router.endpoint]
     robot = spawn(["-m", "services.cli", "robot", *net_args])
-    operator = spawn(
-        [
-            "-m", "services.cli", "operator", *net_args, "--console", "--console-port", str(cport),
-            "--script", "idle:120", "--wait-for", "robot",
-        ]
-    )  # fmt: skip
+    operator_args = [
+        "-m", "services.cli", "operator", *net_args, "--console", "--console-port", str(cport),
+        "--script", "idle:120", "--wait-for", "robot",
+    ]  # fmt: skip
+    operator = spawn(operator_args)
     browser, page = await launch(chromium, playwright_)
     try:
         await asyncio.to_thread(wait_for_line, robot, "robot ready", 60)
@@ -400,6 +400,22 @@ async def test_console_survives_robot_restart(chromium: Path, playwright_, route
             stats = await page.stats()
             assert stats["connects"] == 1, "the page should not have needed to reconnect"
             assert page.errors == [], page.errors
+
+            # The operator service itself restarts: the same page reconnects and goes on.
+            assert stop_proc(operator) == 0
+            await page.wait_for(
+                "document.getElementById('svc-console').dataset.online === 'false'", 10, "link lost"
+            )
+            operator = spawn(operator_args)
+            await page.wait_for("window.consoleStats.connects === 2", 60, "the page reconnected")
+            await page.wait_for(robot_online.format("true"), 20, "the robot online after reconnecting")
+            n = (await page.stats())["states"]
+            await page.wait_for(
+                f"window.consoleStats.states > {n + 10}", 10, "live states after reconnecting"
+            )
+            # While the operator was away the browser logs its failed reconnection attempts; nothing else.
+            others = [e for e in page.errors if "WebSocket connection" not in e]
+            assert others == [], others
     finally:
         await browser.close()
         stop_proc(operator)

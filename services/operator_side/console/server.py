@@ -70,6 +70,11 @@ ROUTER_CHECK_S = 0.5
 PING_METHOD = "joint_names"  # the cheapest Intera Limb call: the reply's content is not used
 
 
+async def _no_cache(request: web.Request, response: web.StreamResponse) -> None:
+    """Revalidate the page's files every load, so an updated console is never half old."""
+    response.headers["Cache-Control"] = "no-cache"
+
+
 class Console:
     """The console of one operator service: start() serves it, stop() closes pages and server."""
 
@@ -106,6 +111,7 @@ class Console:
             asyncio.create_task(self._watch_router(), name="console-router"),
         ]
         app = web.Application()
+        app.on_response_prepare.append(_no_cache)
         app.router.add_get("/", self._index)
         app.router.add_get("/ws", self._websocket)
         app.router.add_get("/api/state", self._api_state)
@@ -210,7 +216,7 @@ class Console:
 
     # http -------------------------------------------------------------------------------------
     async def _index(self, request: web.Request) -> web.StreamResponse:
-        return web.FileResponse(STATIC / "index.html", headers={"Cache-Control": "no-cache"})
+        return web.FileResponse(STATIC / "index.html")
 
     async def _api_state(self, request: web.Request) -> web.Response:
         return web.json_response(self.model.snapshot())
