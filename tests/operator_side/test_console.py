@@ -15,6 +15,9 @@ that message and the model tests still run. Screenshots go to $TELEOP_TEST_ARTIF
   (no recognizer), stop/resume work, the robot badge goes offline when the robot process is
   stopped and online again when it is restarted while the page keeps drawing the new robot's
   images, and when the operator service itself restarts the same page reconnects.
+- `test_console_draws_the_graph_over_the_operator_camera`: an image-folder source with
+  observations published as the recognizer's perception would: the frame is the skeleton's
+  background, the detector box and the landmarks are drawn on it (checked on canvas pixels).
 """
 
 from __future__ import annotations
@@ -22,6 +25,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import hashlib
+import itertools
 import os
 import signal
 import subprocess
@@ -420,3 +424,73 @@ async def test_console_survives_restarts(chromium: Path, playwright_, router) ->
         await browser.close()
         stop_proc(operator)
         stop_proc(robot)
+
+
+@pytest.mark.slow
+async def test_console_draws_the_graph_over_the_operator_camera(
+    chromium: Path, playwright_, router, tmp_path: Path
+) -> None:
+    """An image source: the operator's frames are the skeleton's background, with the box on top."""
+    import cv2
+
+    frames = tmp_path / "frames"
+    frames.mkdir()
+    for i in range(5):
+        img = np.zeros((480, 640, 3), np.uint8)
+        img[:] = (0, 0, 200)  # BGR: a red scene
+        cv2.putText(img, str(i), (300, 60), cv2.FONT_HERSHEY_SIMPLEX, 1.5, (255, 255, 255), 3)
+        cv2.imwrite(str(frames / f"{i:03d}.jpg"), img)
+    cport = free_port()
+    operator = spawn(
+        [
+            "-m", "services.cli", "operator", "--connect", router.endpoint, "--console", "--console-port", str(cport),
+            "--source", "images", "--input", str(frames), "--loop", "--fps", "10", "--wait-for", "robot",
+            "--wait-timeout-s", "0.2",
+        ]
+    )  # fmt: skip
+    browser, page = await launch(chromium, playwright_)
+    try:
+        await asyncio.to_thread(wait_for_line, operator, "operator console: http://", 30)
+        net = NetworkSettings(connect=[router.endpoint])
+        async with open_transport(net, "console-test", alive=False) as t:
+            # What the recognizer's perception would publish for these frames.
+            nodes = np.array([[0.6, 0.3], [0.4, 0.3], [0.35, 0.5], [0.45, 0.6], [0.47, 0.63], [0.5, 0.62],
+                              [0.48, 0.6], [0.7, 0.7]], np.float32)  # fmt: skip
+            obs_pub = t.publisher(keys.OBSERVATION)
+
+            async def perceive() -> None:
+                for seq in itertools.count():
+                    obs_pub.put(
+                        Observation(session=t.session_id, seq=seq, frame_time=time.time(), nodes=nodes,
+                                    object_box=(0.6, 0.6, 0.8, 0.8), source="perception")
+                    )  # fmt: skip
+                    await asyncio.sleep(0.1)
+
+            task = asyncio.create_task(perceive())
+            try:
+                await goto(page, f"http://127.0.0.1:{cport}/")
+                await page.wait_for("window.consoleStats.operatorImages > 3", 20, "operator frames")
+                await page.wait_for(
+                    "document.getElementById('operator-source').textContent === 'perception'",
+                    10,
+                    "observations",
+                )
+                await asyncio.sleep(0.3)
+                await page.shot("operator_camera")
+                px = await page.page.evaluate(
+                    """(pts) => { const g = document.getElementById('skeleton').getContext('2d');
+                                  return pts.map(([x, y]) => Array.from(g.getImageData(x, y, 1, 1).data)); }""",
+                    [[40, 240], [384, 340], [int(0.6 * 640), int(0.3 * 480)]],
+                )
+            finally:
+                task.cancel()
+        background, box_edge, node = (np.array(p[:3], float) for p in px)
+        assert np.abs(background - [200, 0, 0]).max() < 40, (
+            f"the operator frame is not the background: {background}"
+        )
+        assert np.abs(box_edge - [0xF0, 0xA5, 0x00]).max() < 60, f"no detector box drawn: {box_edge}"
+        assert node.min() > 200, f"no landmark drawn at the left shoulder: {node}"
+        assert page.errors == [], page.errors
+    finally:
+        await browser.close()
+        stop_proc(operator)

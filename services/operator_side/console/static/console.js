@@ -72,6 +72,8 @@ async function onImage(bytes) {
     bitmap.close();
   } else if (channel === CHANNEL_OPERATOR) {
     window.consoleStats.operatorImages += 1;
+    const c = $("skeleton"); // the frame's own size and aspect, so normalised nodes land exactly
+    if (c.width !== bitmap.width || c.height !== bitmap.height) { c.width = bitmap.width; c.height = bitmap.height; }
     if (operatorFrame) operatorFrame.bitmap.close();
     operatorFrame = { bitmap, at: performance.now() };
   }
