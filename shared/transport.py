@@ -327,7 +327,15 @@ class Transport:
         payload = encode(req)
 
         def call() -> list[zenoh.Reply]:
-            return list(self.session.get(key, payload=payload, encoding=MSGPACK, timeout=timeout))
+            # No matching queryable answers with nothing at once; a queryable declared a moment ago
+            # may not have reached us through the router yet, so ask again until the timeout.
+            deadline = time.monotonic() + timeout
+            while True:
+                left = max(0.05, deadline - time.monotonic())
+                replies = list(self.session.get(key, payload=payload, encoding=MSGPACK, timeout=left))
+                if replies or time.monotonic() >= deadline:
+                    return replies
+                time.sleep(0.05)
 
         replies = await asyncio.to_thread(call)
         if not replies:

@@ -14,6 +14,7 @@ back as {'position': Point, 'orientation': Quaternion}); a refusal on the robot 
 from __future__ import annotations
 
 import json
+import time
 from typing import Any
 
 import zenoh
@@ -59,7 +60,15 @@ class RobotClient:
         """One request (waiting up to `wait_s`); returns the result or raises RemoteError / TimeoutError."""
         req = Request(session=self.session_id, method=method, args=args)
         wait = self.timeout_s if wait_s is None else wait_s
-        replies = list(self._session.get(self.key, payload=encode(req), encoding=MSGPACK, timeout=wait))
+        deadline = time.monotonic() + wait
+        while True:
+            # An empty answer means no queryable matched (yet): a freshly opened session may not
+            # have learned the robot's declaration from the router. Ask again until the deadline.
+            left = max(0.05, deadline - time.monotonic())
+            replies = list(self._session.get(self.key, payload=encode(req), encoding=MSGPACK, timeout=left))
+            if replies or time.monotonic() >= deadline:
+                break
+            time.sleep(0.05)
         if not replies:
             raise TimeoutError(f"no robot answers on {self.key}")
         r = replies[0]
