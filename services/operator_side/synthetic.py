@@ -214,15 +214,17 @@ def _push(n: int, fps: float, prof: OperatorProfile, rng: np.random.Generator, o
     direction = 1.0 if rng.uniform() < 0.5 else -1.0
     cycle_prev = int(ph[0])
     start = o.copy()
+    came_from = start - direction * np.array([half_w + 0.12, 0.0]) + np.array([0.0, -0.08])
     for i in range(n):
         cyc, p = int(ph[i]), ph[i] % 1.0
-        if cyc != cycle_prev:
-            direction, start, cycle_prev = -direction, o.copy(), cyc
+        if cyc != cycle_prev:  # the hand goes round to the other side from wherever it is
+            direction, start, cycle_prev, came_from = -direction, o.copy(), cyc, tip[i - 1].copy()
         contact = start - direction * np.array([half_w, 0.0]) + np.array([0.0, -0.01])
         retreat = start - direction * np.array([half_w + 0.12, 0.0]) + np.array([0.0, -0.08])
-        if p < 0.2:  # come to the side of the sponge
+        if p < 0.2:  # come to the side of the sponge (lifting the hand over it when changing sides)
             w = _smoothstep(np.array(p / 0.2))
-            tip[i], o = retreat + w * (contact - retreat), start.copy()
+            arc = np.array([0.0, -0.10 * np.sin(np.pi * w)]) if cyc != int(ph[0]) else 0.0
+            tip[i], o = came_from + w * (contact - came_from) + arc, start.copy()
         elif p < 0.65:  # push: sponge and hand travel together
             w = _smoothstep(np.array((p - 0.2) / 0.45))
             tip[i] = contact + direction * np.array([dist * w, 0.0])

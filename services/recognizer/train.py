@@ -5,7 +5,8 @@ patience 10), cross-entropy. Sessions are split 70/15/15 by session (stratified 
 neighbouring windows differ by one frame out of N_w, an epoch visits one window in
 `train_stride` of each session, from a fresh random offset each epoch, which keeps an epoch
 cheap on a CPU while every window is still seen over the run. Validation uses every
-`eval_stride`-th window; the final test uses all of them. The best-validation weights are kept.
+`eval_stride`-th window (training accuracy every 4x that); the final test uses all of them. The
+best-validation weights are kept, and written to the checkpoint whenever they improve.
 
     teleop train --data runs/data/train --out runs/train/w40 --window 40 --idle
 """
@@ -93,6 +94,8 @@ def train_on_sessions(
 ) -> dict[str, Any]:
     if tqdm is None:
         from tqdm import tqdm
+    if cfg.threads > 0:
+        torch.set_num_threads(cfg.threads)
     classes = class_names(cfg.idle)
     pre = PreprocessConfig()
     tr_s, va_s, te_s = split_sessions(sessions, cfg.split, cfg.seed)
@@ -142,7 +145,7 @@ def train_on_sessions(
             opt.zero_grad()
             loss.backward()
             opt.step()
-            loss_sum += float(loss) * len(r)
+            loss_sum += float(loss.detach()) * len(r)
             correct += float((logits.argmax(1) == y).sum())
             seen += len(r)
             bar.update(len(r))
@@ -173,6 +176,14 @@ def train_on_sessions(
         if val_acc > best[0]:
             best = (val_acc, epoch)
             best_state = {k: v.clone() for k, v in model.state_dict().items()}
+            # keep the best weights on disk as training goes, so a stopped run still leaves a model
+            progress = {"best_epoch": epoch, "valid_accuracy": val_acc, "history": history}
+            save_checkpoint(
+                cfg.out / cfg.checkpoint_name,
+                Checkpoint(
+                    model, FRAME_LAYOUT, cfg.window, classes, pre, fps=sessions_fps(tr_s), metrics=progress
+                ),
+            )
         elif epoch - best[1] >= cfg.early_stop:
             stop_reason = f"early stop: no validation gain for {cfg.early_stop} epochs"
             break
@@ -238,8 +249,9 @@ def _final_metrics(
     te_s: list[Session],
 ) -> dict[str, Any]:
     out: dict[str, Any] = {"window": cfg.window, "classes": classes}
-    out["train_accuracy"] = _accuracy(model, tr, _strided(tr, cfg.eval_stride, None))
-    out["valid_accuracy"] = _accuracy(model, va, np.arange(len(va)))
+    # train and validation accuracy on a subsample of windows (neighbours are near-duplicates); test on all
+    out["train_accuracy"] = _accuracy(model, tr, _strided(tr, 4 * cfg.eval_stride, None))
+    out["valid_accuracy"] = _accuracy(model, va, _strided(va, cfg.eval_stride, None))
     test_pred = predict_windows(model, te).argmax(1) if len(te) else np.zeros(0, int)
     out["test"] = window_metrics(te.labels, test_pred, classes)
     out["n_s"] = len(tr) + len(va) + len(te)

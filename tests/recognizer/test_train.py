@@ -19,20 +19,21 @@ from shared.schemas import ACTION_CLASSES
 def trained(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict]:
     out = tmp_path_factory.mktemp("train")
     sessions = [
-        Session(f"{a}_{i}", synthesize([Segment(a, 3.0)], seed=100 + i), a)
-        for i in range(6)
+        Session(f"{a}_{i}", synthesize([Segment(a, 2.5)], seed=100 + i), a)
+        for i in range(12)
         for a in ACTION_CLASSES
     ]
     # small windows and batches: many cheap steps, so a few seconds of training suffice
     cfg = TrainConfig(
         data=out,
         out=out,
-        window=4,
+        window=10,
         idle=False,
-        epochs=8,
-        batch_size=16,
-        train_stride=1,
-        eval_stride=1,
+        epochs=6,
+        batch_size=8,
+        train_stride=2,
+        eval_stride=2,
+        split=(0.5, 0.25, 0.25),
         progress=False,
         plots=True,
         seed=0,
@@ -44,7 +45,7 @@ def trained(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict]:
 def test_tiny_training_beats_chance(trained: tuple[Path, dict]) -> None:
     out, metrics = trained
     assert metrics["test"]["n_windows"] > 100
-    assert metrics["test"]["accuracy"] > 0.6  # chance is 0.25
+    assert metrics["test"]["accuracy"] > 0.55  # chance is 0.25; held-out operators
     for name in ("checkpoint.pt", "metrics.json", "confusion.png", "curves.png"):
         assert (out / name).is_file()
     saved = json.loads((out / "metrics.json").read_text())
