@@ -30,6 +30,10 @@ class RecognizerSettings(TeleopSettings):
     )
     command_ttl_s: float = Field(0.5, gt=0, le=10, description="time-to-live of each ActionCommand")
     observation_backlog: int = Field(8, ge=1, description="observations queued before the oldest are dropped")
+    torch_threads: int = Field(
+        1, ge=1, le=16, description="torch threads for the GCN (the per-frame work is tiny; more threads only "
+        "contend with perception on 2 cores)"
+    )
     perception: bool = Field(
         True, description="run perception on incoming camera Frames (else keypoints only)"
     )
