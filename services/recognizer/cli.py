@@ -66,6 +66,16 @@ def _train(args: argparse.Namespace) -> int:
     return 0
 
 
+def _calibrate(args: argparse.Namespace) -> int:
+    from services.recognizer.report import print_train_summary
+    from services.recognizer.train import finish_checkpoint
+
+    out = args.out or args.checkpoint.parent
+    metrics = finish_checkpoint(args.checkpoint, args.data, out)
+    print_train_summary(metrics, out)
+    return 0
+
+
 def _eval(args: argparse.Namespace) -> int:
     from services.recognizer.evaluate import evaluate_checkpoint
     from services.recognizer.report import print_eval
@@ -99,7 +109,7 @@ def _ablate(args: argparse.Namespace) -> int:
 def _robustness(args: argparse.Namespace) -> int:
     from services.recognizer.robustness import run_robustness
 
-    run_robustness(args.checkpoint, args.data, args.out, seed=args.seed)
+    run_robustness(args.checkpoint, args.data, args.out, seed=args.seed, stride=args.stride)
     return 0
 
 
@@ -168,6 +178,17 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=_train)
 
     p = sub.add_parser(
+        "calibrate",
+        help="recalibrate a checkpoint's BatchNorm and recompute its metrics",
+        description="Re-estimate BatchNorm statistics with dropout off on the checkpoint's training split "
+        "(what `teleop train` does at its end), then test as `teleop train` does.",
+    )
+    p.add_argument("--checkpoint", type=Path, required=True, help="checkpoint written by teleop train")
+    p.add_argument("--data", type=Path, required=True, help="the directory of sessions it was trained on")
+    p.add_argument("--out", type=Path, default=None, help="output directory (default: the checkpoint's)")
+    p.set_defaults(func=_calibrate)
+
+    p = sub.add_parser(
         "eval",
         help="evaluate a checkpoint on keypoint sessions",
         description="Window accuracy, per class, confusion; frame metrics on scripted sessions.",
@@ -208,6 +229,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--data", type=Path, required=True, help="directory of .npz single-action sessions")
     p.add_argument("--out", type=Path, default=Path("runs/robustness"), help="output directory")
     p.add_argument("--seed", type=int, default=0, help="seed of the perturbations")
+    p.add_argument("--stride", type=int, default=4, help="evaluate every k-th window (default 4)")
     p.set_defaults(func=_robustness)
 
     # perception commands

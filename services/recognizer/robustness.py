@@ -1,7 +1,8 @@
 """Accuracy under perturbations, in the layout of the paper's Table II (rows = condition).
 
-Each perturbation is applied to the raw nodes of held-out sessions (what the camera would have
-seen), then the ordinary preprocessing and model run on every window:
+Each perturbation is applied to the raw nodes of held-out single-action and idle sessions (what
+the camera would have seen), then the ordinary preprocessing and model run on every `stride`-th
+window:
 
 - camera shift: the whole image content moves by (+0.05, +0.03) (the camera was bumped)
 - camera back: everything shrinks by 7 % about the image centre (the paper moved its camera ~5 cm)
@@ -137,11 +138,11 @@ def to_markdown(result: dict[str, Any]) -> str:
     return head + "\n".join(lines) + "\n"
 
 
-def run_robustness(checkpoint: Any, data: Path, out: Path, seed: int = 0) -> dict[str, Any]:
+def run_robustness(checkpoint: Any, data: Path, out: Path, seed: int = 0, stride: int = 4) -> dict[str, Any]:
     import torch
 
     torch.set_num_threads(1)
-    result = robustness_table(checkpoint, load_sessions(data), seed=seed)
+    result = robustness_table(checkpoint, load_sessions(data), seed=seed, stride=stride)
     out.mkdir(parents=True, exist_ok=True)
     (out / "robustness.json").write_text(json.dumps(result, indent=2, default=float))
     md = to_markdown(result)

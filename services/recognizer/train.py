@@ -23,7 +23,8 @@ from typing import Any
 import numpy as np
 import torch
 
-from services.recognizer.checkpoint import Checkpoint, save_checkpoint
+from services.recognizer.calibrate import recalibrate_batchnorm
+from services.recognizer.checkpoint import Checkpoint, load_checkpoint, save_checkpoint
 from services.recognizer.dataset import Session, WindowSet, class_names, load_sessions, split_sessions
 from services.recognizer.evaluate import plot_confusion, predict_windows, scripted_metrics, window_metrics
 from services.recognizer.layout import FRAME_LAYOUT
@@ -193,12 +194,14 @@ def train_on_sessions(
     model.load_state_dict(best_state)
     model.eval()
     log.info("%s; best validation %.3f at epoch %d", stop_reason, best[0], best[1])
+    calibration = calibrate_best(model, tr, va, val_rows, cfg.seed)
     metrics = _final_metrics(model, cfg, classes, pre, tr, va, te, te_s)
     metrics.update(
         {
             "history": history,
             "best_epoch": best[1],
             "stop_reason": stop_reason,
+            "batchnorm": calibration,
             "train_time_s": time.monotonic() - t0,
             "n_sessions": {"train": len(tr_s), "valid": len(va_s), "test": len(te_s)},
             "n_windows": {"train": len(tr), "valid": len(va), "test": len(te)},
@@ -226,6 +229,27 @@ def train_on_sessions(
         )
         plot_curves(history, cfg.out / "curves.png", cfg.window)
     return metrics
+
+
+def calibrate_best(
+    model: SSTGCN, tr: WindowSet, va: WindowSet, val_rows: np.ndarray, seed: int
+) -> dict[str, Any]:
+    """Recalibrate BatchNorm (see `calibrate`); keep the statistics that score better on validation."""
+    before = _accuracy(model, va, val_rows)
+    saved = {k: v.clone() for k, v in model.state_dict().items()}
+    n = recalibrate_batchnorm(model, tr, seed=seed)
+    after = _accuracy(model, va, val_rows)
+    kept = after >= before
+    if not kept:
+        model.load_state_dict(saved)
+    log.info(
+        "BatchNorm recalibration on %d training windows: validation %.3f -> %.3f (%s)",
+        n,
+        before,
+        after,
+        "kept" if kept else "reverted",
+    )
+    return {"recalibrated": kept, "valid_before": before, "valid_after": after, "windows": n}
 
 
 def sessions_fps(sessions: list[Session]) -> float:
@@ -282,3 +306,66 @@ def plot_curves(history: list[dict[str, float]], path: Path, window: int) -> Non
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
+
+
+def finish_checkpoint(checkpoint: Path, data: Path, out: Path) -> dict[str, Any]:
+    """Recalibrate an already trained checkpoint and write the same outputs as `train` (teleop calibrate).
+
+    Uses the checkpoint's own training settings (split seed, window, strides) so the split is the
+    one it was trained on; the recorded training history is kept.
+    """
+    ck = load_checkpoint(checkpoint)
+    info = ck.train or {}
+    cfg = TrainConfig(
+        data=data,
+        out=out,
+        window=ck.window_size,
+        idle="idle" in ck.classes,
+        seed=int(info.get("seed", 0)),
+        eval_stride=int(info.get("eval_stride", 4)),
+    )
+    torch.set_num_threads(cfg.threads)
+    sessions = load_sessions(data)
+    tr_s, va_s, te_s = split_sessions(sessions, cfg.split, cfg.seed)
+    tr, va, te = (WindowSet(s, cfg.window, ck.classes, ck.preprocess) for s in (tr_s, va_s, te_s))
+    val_rows = _strided(va, cfg.eval_stride, None)
+    calibration = calibrate_best(ck.model, tr, va, val_rows, cfg.seed)
+    metrics = _final_metrics(ck.model, cfg, ck.classes, ck.preprocess, tr, va, te, te_s)
+    old = ck.metrics or {}
+    history = old.get("history", [])
+    metrics.update(
+        {
+            "history": history,
+            "best_epoch": old.get("best_epoch"),
+            "stop_reason": old.get("stop_reason", ""),
+            "batchnorm": calibration,
+            "train_time_s": old.get("train_time_s", float("nan")),
+            "n_sessions": {"train": len(tr_s), "valid": len(va_s), "test": len(te_s)},
+            "n_windows": {"train": len(tr), "valid": len(va), "test": len(te)},
+        }
+    )
+    out.mkdir(parents=True, exist_ok=True)
+    keep = {k: v for k, v in metrics.items() if k != "history"}
+    save_checkpoint(
+        out / "checkpoint.pt",
+        Checkpoint(
+            ck.model,
+            ck.layout,
+            ck.window_size,
+            ck.classes,
+            ck.preprocess,
+            fps=ck.fps,
+            metrics=keep,
+            train=ck.train,
+        ),
+    )
+    (out / "metrics.json").write_text(json.dumps(metrics, indent=2, default=float))
+    plot_confusion(
+        metrics["test"]["confusion"],
+        ck.classes,
+        str(out / "confusion.png"),
+        f"S-ST-GCN N_w={ck.window_size}: test windows (acc {metrics['test']['accuracy']:.3f})",
+    )
+    if history:
+        plot_curves(history, out / "curves.png", ck.window_size)
+    return metrics
