@@ -337,7 +337,7 @@ def finish_checkpoint(checkpoint: Path, data: Path, out: Path) -> dict[str, Any]
         {
             "history": history,
             "best_epoch": old.get("best_epoch"),
-            "stop_reason": old.get("stop_reason", ""),
+            "stop_reason": old.get("stop_reason") or "training stopped by hand; its best checkpoint kept",
             "batchnorm": calibration,
             "train_time_s": old.get("train_time_s", float("nan")),
             "n_sessions": {"train": len(tr_s), "valid": len(va_s), "test": len(te_s)},
@@ -345,6 +345,10 @@ def finish_checkpoint(checkpoint: Path, data: Path, out: Path) -> dict[str, Any]
         }
     )
     out.mkdir(parents=True, exist_ok=True)
+    train_info = ck.train or {
+        **{k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(cfg).items()},
+        "note": "settings of `teleop calibrate`; the checkpoint came from a run stopped by hand",
+    }
     keep = {k: v for k, v in metrics.items() if k != "history"}
     save_checkpoint(
         out / "checkpoint.pt",
@@ -356,7 +360,7 @@ def finish_checkpoint(checkpoint: Path, data: Path, out: Path) -> dict[str, Any]
             ck.preprocess,
             fps=ck.fps,
             metrics=keep,
-            train=ck.train,
+            train=train_info,
         ),
     )
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2, default=float))
