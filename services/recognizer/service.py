@@ -205,6 +205,7 @@ async def run_recognizer(
     tasks = [asyncio.create_task(consume_observations()), asyncio.create_task(ticker())]
     if s.perception:
         tasks.append(asyncio.create_task(perceive_frames()))
+    ctx.ready()  # model loaded, subscriptions declared: peers may rely on us now
     log.info(
         "recognizer ready: observations on %s, commands on %s", t.key(keys.OBSERVATION), t.key(keys.COMMAND)
     )
