@@ -174,6 +174,8 @@ def plot_timeline(path: str, observations: list[Observation], recognitions: list
     axes[2].set_ylabel("endpoint (m)")
     axes[2].legend(loc="upper right", ncol=3, fontsize=8)
     axes[2].set_xlabel("time since the first frame (s)")
+    if obs:
+        axes[2].set_xlim(-1.0, obs[-1].frame_time - t0 + 1.0)
     axes[0].set_title(f"{title} — {'OK' if report.ok else 'FAILED'}, false commands {report.false_commands}")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
