@@ -5,7 +5,8 @@ K times in a row; while executing, it switches only when a new action is recogni
 a row; inconsistent predictions are ignored (the current action continues, or the robot stays
 idle). Beyond the paper, so the robot never moves when nobody asks it to:
 
-- a confidence floor: a prediction below it counts as "no confident action";
+- a confidence floor: a prediction below it counts as "no confident action" (unless it is the
+  action already being executed, which it only confirms);
 - the idle output, or no confident action, recognised K times in a row leads to hold;
 - no classifiable window (operator out of view, observations stopped) for longer than
   `lost_timeout_s` leads to hold.
@@ -77,7 +78,9 @@ class ActionFSM:
             return None
         if label != IDLE and label not in ACTION_CLASSES:
             raise ValueError(f"unknown label {label!r}")
-        if label in ACTION_CLASSES and confidence < self.config.confidence_floor:
+        # The floor guards starting and switching; a weak vote for the action already running
+        # still agrees with it (otherwise a dip in confidence would stop and restart the robot).
+        if label in ACTION_CLASSES and confidence < self.config.confidence_floor and label != self.current:
             return UNCERTAIN
         return label
 
@@ -128,7 +131,9 @@ class ActionFSM:
         gap = now - self.last_valid_time
         if gap > self.config.lost_timeout_s:
             self.candidate, self.count = None, 0
-            return self._switch(now, None, f"no classifiable observation for {gap:.1f} s (operator out of view?)")
+            return self._switch(
+                now, None, f"no classifiable observation for {gap:.1f} s (operator out of view?)"
+            )
         return None
 
     def decision(self, transition: Transition | None = None) -> Decision:

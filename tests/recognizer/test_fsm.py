@@ -57,9 +57,12 @@ def test_confidence_floor() -> None:
     # confident cut never reached 5 in a row: the low-confidence ones break the streak
     _, out = run([("cut", 0.9), ("cut", 0.9), ("cut", 0.3), ("cut", 0.9), ("cut", 0.9), ("cut", 0.9)])
     assert set(out) == {"hold"}
-    # while executing, K low-confidence predictions mean "no confident action" -> hold
-    fsm, out = run(["flip"] * 5 + [("flip", 0.2)] * 2 + [("cut", 0.3)] * 3)
+    # while executing, K low-confidence votes for other actions mean "no confident action" -> hold
+    fsm, out = run(["flip"] * 5 + [("push", 0.2)] * 2 + [("cut", 0.3)] * 3)
     assert out[-1] == "hold" and "no confident action" in fsm.transitions[-1].reason
+    # ... but weak votes for the running action keep it running, and interrupt a hold streak
+    fsm, out = run(["flip"] * 5 + [("flip", 0.3)] * 10 + [("cut", 0.3)] * 4 + [("flip", 0.2)] + [("cut", 0.3)] * 4)
+    assert set(out[4:]) == {"flip"} and [t.after for t in fsm.transitions] == ["flip"]
 
 
 def test_low_confidence_and_idle_together_count_towards_hold() -> None:
