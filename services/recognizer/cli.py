@@ -1,7 +1,8 @@
-"""Recognizer commands of `teleop`: synth, train, eval, ablate, robustness (model side), plus perception's.
+"""Recognizer commands of `teleop`: synth, train, calibrate, eval, ablate, robustness (model side), plus perception's.
 
-    teleop synth --out runs/data/train --idle-sessions 70 --scripted-sessions 40
+    teleop synth --out runs/data/train --idle-sessions 70 --scripted-sessions 32
     teleop train --data runs/data/train --out runs/train/w40
+    teleop calibrate --checkpoint runs/train/w40/checkpoint.pt --data runs/data/train
     teleop eval --data runs/data/test --json
     teleop ablate --data runs/data/train --windows 1,2,5,10,20,40,60,80,150
     teleop robustness --data runs/data/test
@@ -15,9 +16,29 @@ import argparse
 import json
 import logging
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 log = logging.getLogger(__name__)
+
+
+def _user_errors() -> tuple[type[Exception], ...]:
+    """Errors that mean bad input (a file or key named in the message), reported without a traceback."""
+    from services.recognizer.checkpoint import CheckpointError
+    from shared.sessions import SessionFileError
+
+    return (CheckpointError, SessionFileError, FileNotFoundError, ValueError)
+
+
+def _guarded(handler: Callable[[argparse.Namespace], int]) -> Callable[[argparse.Namespace], int]:
+    def run(args: argparse.Namespace) -> int:
+        try:
+            return handler(args)
+        except _user_errors() as exc:
+            print(f"teleop {args.command}: {exc}", file=sys.stderr)
+            return 2
+
+    return run
 
 
 def _synth(args: argparse.Namespace) -> int:
@@ -175,7 +196,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="add the idle output (5 classes); --no-idle = the paper's 4 classes",
     )
     _add_train_args(p)
-    p.set_defaults(func=_train)
+    p.set_defaults(func=_guarded(_train))
 
     p = sub.add_parser(
         "calibrate",
@@ -186,7 +207,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--checkpoint", type=Path, required=True, help="checkpoint written by teleop train")
     p.add_argument("--data", type=Path, required=True, help="the directory of sessions it was trained on")
     p.add_argument("--out", type=Path, default=None, help="output directory (default: the checkpoint's)")
-    p.set_defaults(func=_calibrate)
+    p.set_defaults(func=_guarded(_calibrate))
 
     p = sub.add_parser(
         "eval",
@@ -198,7 +219,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     p.add_argument("--stride", type=int, default=1, help="evaluate every k-th window (default 1 = all)")
     p.add_argument("--threads", type=int, default=1, help="torch threads")
-    p.set_defaults(func=_eval)
+    p.set_defaults(func=_guarded(_eval))
 
     p = sub.add_parser(
         "ablate",
@@ -218,7 +239,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, default=0, help="seed")
     p.add_argument("--train-stride", type=int, default=8, help="an epoch visits one window in this many")
     p.add_argument("--max-minutes", type=float, default=0.0, help="time limit per window size (0 = none)")
-    p.set_defaults(func=_ablate)
+    p.set_defaults(func=_guarded(_ablate))
 
     p = sub.add_parser(
         "robustness",
@@ -230,7 +251,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", type=Path, default=Path("runs/robustness"), help="output directory")
     p.add_argument("--seed", type=int, default=0, help="seed of the perturbations")
     p.add_argument("--stride", type=int, default=4, help="evaluate every k-th window (default 4)")
-    p.set_defaults(func=_robustness)
+    p.set_defaults(func=_guarded(_robustness))
 
     # perception commands
     try:

@@ -64,10 +64,10 @@ def test_eval_json_schema(
     assert "scripted" in result and set(result["scripted"]["f1"]) == {"F1@10", "F1@25", "F1@50"}
 
 
-def test_eval_names_a_bad_checkpoint(tmp_path: Path, tiny_data: Path) -> None:
-    from services.recognizer.checkpoint import CheckpointError
-
+def test_eval_names_a_bad_checkpoint(
+    tmp_path: Path, tiny_data: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     bad = tmp_path / "bad.pt"
     bad.write_bytes(b"nope")
-    with pytest.raises(CheckpointError, match="bad.pt"):
-        main(["eval", "--checkpoint", str(bad), "--data", str(tiny_data), "--json"])
+    assert main(["eval", "--checkpoint", str(bad), "--data", str(tiny_data), "--json"]) == 2
+    assert "bad.pt" in capsys.readouterr().err
