@@ -3,7 +3,8 @@
     teleop demo                               # synthetic operator: idle, stab, cut, push, flip
     teleop demo --session runs/data/script_0000.npz --json
     teleop demo --impair 'robot/command=latency:150ms,jitter:30ms,loss:0.05'
-    teleop demo --console                     # also serve the operator console
+    teleop demo --no-console                  # without the operator console web page
+    teleop demo --keep-console                # keep serving the console after the run
 
 Starts the embedded router and the robot, recognizer and operator services as separate
 processes (their logs go to --log-dir), prints one live line a second, and at the end a table
@@ -19,6 +20,7 @@ import asyncio
 import json
 import logging
 import os
+import signal
 import socket
 import subprocess
 import sys
@@ -98,7 +100,7 @@ def _live_line(elapsed: float, rec, state, truth: str) -> str:
 async def _run(args: argparse.Namespace) -> int:
     from services.demo_report import plot_timeline, score
     from shared import keys
-    from shared.schemas import ACTION_CLASSES, ActionCommand, Observation, Recognition, RobotState
+    from shared.schemas import ACTION_CLASSES, ActionCommand, Heartbeat, Observation, Recognition, RobotState
     from shared.settings import NetworkSettings
     from shared.transport import open_transport
 
@@ -125,6 +127,7 @@ async def _run(args: argparse.Namespace) -> int:
                 "rec": t.subscribe(keys.RECOGNITION, Recognition, policy="fifo", maxsize=100_000),
                 "state": t.subscribe(keys.STATE, RobotState, policy="fifo", maxsize=200_000),
                 "cmd": t.subscribe(keys.COMMAND, ActionCommand, policy="fifo", maxsize=100_000),
+                "hb": t.subscribe(keys.HEARTBEAT.format(service="operator"), Heartbeat, policy="latest"),
             }
             robot_args = ["robot", *(["--speed-ratio", str(args.speed_ratio)] if args.speed_ratio else [])]
             fleet.start("robot", robot_args)
@@ -151,10 +154,11 @@ async def _run(args: argparse.Namespace) -> int:
             else:
                 op_args += ["--source", "synthetic", "--script", args.script, "--seed", str(args.seed)]
             if args.console:
-                op_args += ["--console", "--console-port", str(args.console_port)]
+                console_port = args.console_port or _free_port()
+                op_args += ["--console", "--console-port", str(console_port)]
             operator = fleet.start("operator", op_args)
             if args.console:
-                print(f"operator console: http://127.0.0.1:{args.console_port}/", flush=True)
+                print(f"operator console: http://127.0.0.1:{console_port}/", flush=True)
             print(f"demo: router {endpoint}, session {session}, logs in {log_dir}", flush=True)
             last = {"rec": None, "state": None}
             t_start = time.monotonic()
@@ -175,7 +179,9 @@ async def _run(args: argparse.Namespace) -> int:
                         truth = ACTION_CLASSES[lab] if lab >= 0 else "idle"
                     print(_live_line(now - t_start, last["rec"], last["state"], truth), flush=True)
                     next_line += 1.0
-                if done_at is None and operator.poll() is not None and not args.console:
+                beat = subs["hb"].get_nowait()
+                source_done = operator.poll() is not None or (beat is not None and beat.status == "done")
+                if done_at is None and source_done and not args.keep_console:
                     done_at = now
                 if done_at is not None and now - done_at > args.tail_s:
                     break
@@ -216,7 +222,19 @@ async def _run(args: argparse.Namespace) -> int:
 
 
 def _cmd(args: argparse.Namespace) -> int:
-    return asyncio.run(_run(args))
+    async def main() -> int:
+        # SIGTERM (a test harness, a supervisor) must stop the services too: cancel the run so
+        # its `finally` stops the fleet, exactly as Ctrl-C does.
+        task = asyncio.current_task()
+        assert task is not None
+        asyncio.get_running_loop().add_signal_handler(signal.SIGTERM, task.cancel)
+        return await _run(args)
+
+    try:
+        return asyncio.run(main())
+    except (asyncio.CancelledError, KeyboardInterrupt):
+        print("demo: interrupted; services stopped", file=sys.stderr)
+        return 130
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -233,8 +251,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--speed-ratio", type=float, default=None, help="robot joint speed ratio")
     p.add_argument("--port", type=int, default=0, help="router port (default: a free one)")
     p.add_argument("--session-id", default="demo", help="network session id (default: demo)")
-    p.add_argument("--console", action="store_true", help="serve the operator console during the run")
-    p.add_argument("--console-port", type=int, default=8080, help="console port (default: 8080)")
+    p.add_argument("--console", action=argparse.BooleanOptionalAction, default=True,
+                   help="serve the operator console during the run and print its URL (default: on)")
+    p.add_argument("--console-port", type=int, default=0, help="console port (default: a free one)")
+    p.add_argument("--keep-console", action="store_true",
+                   help="keep everything running after the script ends, until Ctrl-C (no score)")
     p.add_argument("--log-dir", default="runs/demo", help="service logs, timeline and summary (default: runs/demo)")
     p.add_argument("--timeline", default=None, help="timeline PNG path (default: LOG_DIR/timeline.png)")
     p.add_argument("--startup-timeout", type=float, default=120.0, help="seconds to wait for the services")

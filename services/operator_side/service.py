@@ -169,6 +169,7 @@ async def run_operator(ctx: ServiceContext, s: OperatorSettings, fps_explicit: b
     try:
         if await _wait_for_peers(ctx, s.wait_for, s.wait_timeout_s):
             await stream(ctx, source, s, feedback)
+            ctx.status = "done"  # heartbeats now tell the demo (and anyone watching) the source ended
             if s.linger_s and not ctx.stop.is_set():
                 await ctx.sleep(s.linger_s)
             if console is not None and not ctx.stop.is_set():
