@@ -11,8 +11,17 @@ from services.recognizer.service import RecognitionPipeline
 from services.recognizer.settings import RecognizerSettings
 from shared.schemas import ACTION_CLASSES, Observation
 
-SCRIPT = [Segment(None, 3.0), Segment("flip", 5.5), Segment(None, 2.5), Segment("cut", 5.5),
-          Segment(None, 2.5), Segment("stab", 5.5), Segment(None, 2.5), Segment("push", 6.0), Segment(None, 3.0)]
+SCRIPT = [
+    Segment(None, 3.0),
+    Segment("flip", 5.5),
+    Segment(None, 2.5),
+    Segment("cut", 5.5),
+    Segment(None, 2.5),
+    Segment("stab", 5.5),
+    Segment(None, 2.5),
+    Segment("push", 6.0),
+    Segment(None, 3.0),
+]
 
 
 def _segments(labels: np.ndarray, fps: float) -> list[tuple[int, float, float]]:
@@ -30,8 +39,14 @@ def test_pipeline_executes_each_scripted_action(seed: int) -> None:
     pipe = RecognitionPipeline(RecognizerSettings(), "test")
     recs = []
     for t in range(data.n_frames):
-        obs = Observation(session="test", seq=t, frame_time=t / 20.0, nodes=data.nodes[t], source="synthetic",
-                          truth=int(data.labels[t]))
+        obs = Observation(
+            session="test",
+            seq=t,
+            frame_time=t / 20.0,
+            nodes=data.nodes[t],
+            source="synthetic",
+            truth=int(data.labels[t]),
+        )
         recs.append(pipe.push(obs, now=t / 20.0))
     assert recs[0].label is None and recs[0].window_fill < 0.1
     assert recs[-1].window_fill == 1.0
