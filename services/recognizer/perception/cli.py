@@ -46,6 +46,7 @@ def _train(args: argparse.Namespace) -> int:
     cfg = TrainConfig(
         data=s.data,
         out=s.out,
+        model=s.model,
         epochs=s.epochs,
         lr0=s.lr0,
         batch=s.batch,

@@ -85,6 +85,9 @@ class TrainSettings(TeleopSettings):
     toml_table: ClassVar[str] = "detector"
 
     data: Path = Field(Path("runs/detector/synth/data.yaml"), description="YOLO dataset yaml")
+    model: str = Field(
+        "yolo11n.yaml", description="start from: yolo11n.yaml (untrained) or a .pt on disk to fine-tune"
+    )
     out: Path = Field(Path("runs/detector/train"), description="training folder")
     epochs: int = Field(100, ge=1, description="epochs (paper: 100)")
     lr0: float = Field(0.001, gt=0, description="initial learning rate (paper: 0.001)")

@@ -29,6 +29,7 @@ log = logging.getLogger(__name__)
 class TrainConfig:
     data: Path
     out: Path = Path("runs/detector/train")
+    model: str = "yolo11n.yaml"  # or a .pt on disk (e.g. COCO yolo11n.pt) to fine-tune
     epochs: int = 100
     lr0: float = 0.001
     batch: int = 16
@@ -102,9 +103,12 @@ def train(cfg: TrainConfig) -> TrainResult:
     disable_ultralytics_sync()
     out = Path(cfg.out).resolve()
     out.mkdir(parents=True, exist_ok=True)
-    model = YOLO("yolo11n.yaml")
+    if cfg.model.endswith(".pt") and not Path(cfg.model).is_file():
+        raise FileNotFoundError(f"initial weights {cfg.model} not found (nothing is downloaded here)")
+    model = YOLO(cfg.model)
     log.info(
-        "training YOLO11n from scratch on %s: %d epochs, lr0 %g, batch %d, %s, imgsz %d",
+        "training YOLO11n from %s on %s: %d epochs, lr0 %g, batch %d, %s, imgsz %d",
+        cfg.model,
         data,
         cfg.epochs,
         cfg.lr0,
@@ -130,7 +134,7 @@ def train(cfg: TrainConfig) -> TrainResult:
         exist_ok=True,
         plots=cfg.plots,
         cache="ram" if cfg.cache else False,
-        pretrained=False,
+        pretrained=cfg.model.endswith(".pt"),
         verbose=False,
         deterministic=False,
     )
