@@ -81,6 +81,7 @@ def _train(args: argparse.Namespace) -> int:
         eval_stride=args.eval_stride,
         max_minutes=args.max_minutes,
         threads=args.threads,
+        init=args.init,
     )
     metrics = train(cfg)
     print_train_summary(metrics, cfg.out)
@@ -195,6 +196,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         default=True,
         help="add the idle output (5 classes); --no-idle = the paper's 4 classes",
     )
+    p.add_argument("--init", type=Path, default=None, help="start from this checkpoint's weights (fine-tune)")
     _add_train_args(p)
     p.set_defaults(func=_guarded(_train))
 

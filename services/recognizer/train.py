@@ -56,6 +56,7 @@ class TrainConfig:
     progress: bool = True
     plots: bool = True
     checkpoint_name: str = "checkpoint.pt"
+    init: Path | None = None  # start from this checkpoint's weights (fine-tuning)
     extra: dict[str, Any] = field(default_factory=dict)
 
 
@@ -115,6 +116,12 @@ def train_on_sessions(
     if len(tr) == 0 or len(va) == 0:
         raise ValueError(f"{cfg.data}: no training/validation windows of {cfg.window} frames")
     model = SSTGCN(ModelConfig(in_channels=pre.n_features, n_classes=len(classes)))
+    if cfg.init is not None:
+        start = load_checkpoint(cfg.init)
+        if start.window_size != cfg.window or start.classes != classes or start.preprocess != pre:
+            raise ValueError(f"{cfg.init}: window, classes or preprocessing differ from this run's")
+        model.load_state_dict(start.model.state_dict())
+        log.info("starting from the weights of %s", cfg.init)
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     sched = torch.optim.lr_scheduler.ReduceLROnPlateau(
         opt, mode="max", factor=cfg.lr_factor, patience=cfg.lr_patience
