@@ -16,7 +16,7 @@ import signal
 import sys
 import threading
 
-from shared.settings import RouterSettings, add_config_argument, add_settings_arguments, load_settings
+from shared.settings import RouterSettings, add_settings_command, load_settings
 
 log = logging.getLogger("teleop.router")
 
@@ -51,15 +51,9 @@ def _cmd(args: argparse.Namespace) -> int:
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser(
-        "router",
-        help="run the embedded zenoh router",
-        description=__doc__,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
+    add_settings_command(
+        sub, "router", "run the embedded zenoh router", __doc__, [(RouterSettings, "router settings")], _cmd
     )
-    add_config_argument(p)
-    add_settings_arguments(p, RouterSettings, "router settings")
-    p.set_defaults(func=_cmd)
 
 
 if __name__ == "__main__":

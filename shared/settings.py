@@ -228,3 +228,22 @@ def load_settings(model: type[S], args: argparse.Namespace | None = None, **over
 def dump_settings(settings: TeleopSettings) -> str:
     """One-line JSON of the effective settings, for the start-up log."""
     return json.dumps(settings.model_dump(mode="json"), sort_keys=True)
+
+
+def add_settings_command(
+    sub: argparse._SubParsersAction,
+    name: str,
+    help: str,
+    description: str | None,
+    groups: list[tuple[type[TeleopSettings], str]],
+    func: Any,
+) -> argparse.ArgumentParser:
+    """A subcommand whose flags are `--config` plus one group per settings model."""
+    p = sub.add_parser(
+        name, help=help, description=description, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    add_config_argument(p)
+    for model, title in groups:
+        add_settings_arguments(p, model, title)
+    p.set_defaults(func=func)
+    return p

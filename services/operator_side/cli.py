@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 
 from services.operator_side.settings import OperatorSettings
-from shared.settings import NetworkSettings, add_config_argument, add_settings_arguments, load_settings
+from shared.settings import NetworkSettings, add_settings_command, load_settings
 
 
 def _cmd(args: argparse.Namespace) -> int:
@@ -21,13 +21,11 @@ def _cmd(args: argparse.Namespace) -> int:
 def register(sub: argparse._SubParsersAction) -> None:
     from services.operator_side import service
 
-    p = sub.add_parser(
+    add_settings_command(
+        sub,
         "operator",
-        help="stream the operator camera / keypoints, show robot feedback",
-        description=service.__doc__,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
+        "stream the operator camera / keypoints, show robot feedback",
+        service.__doc__,
+        [(OperatorSettings, "operator settings"), (NetworkSettings, "network settings")],
+        _cmd,
     )
-    add_config_argument(p)
-    add_settings_arguments(p, OperatorSettings, "operator settings")
-    add_settings_arguments(p, NetworkSettings, "network settings")
-    p.set_defaults(func=_cmd)

@@ -6,7 +6,7 @@ import argparse
 
 from services.recognizer.perception.settings import PerceptionSettings
 from services.recognizer.settings import RecognizerSettings
-from shared.settings import NetworkSettings, add_config_argument, add_settings_arguments, load_settings
+from shared.settings import NetworkSettings, add_settings_command, load_settings
 
 
 def _cmd(args: argparse.Namespace) -> int:
@@ -27,14 +27,15 @@ DESCRIPTION = """The recognizer: Frame -> perception -> Observation -> moving wi
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser(
+    add_settings_command(
+        sub,
         "recognizer",
-        help="run the recognizer service (perception, S-ST-GCN, FSM)",
-        description=DESCRIPTION,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
+        "run the recognizer service (perception, S-ST-GCN, FSM)",
+        DESCRIPTION,
+        [
+            (RecognizerSettings, "recognizer settings"),
+            (PerceptionSettings, "perception settings"),
+            (NetworkSettings, "network settings"),
+        ],
+        _cmd,
     )
-    add_config_argument(p)
-    add_settings_arguments(p, RecognizerSettings, "recognizer settings")
-    add_settings_arguments(p, PerceptionSettings, "perception settings")
-    add_settings_arguments(p, NetworkSettings, "network settings")
-    p.set_defaults(func=_cmd)

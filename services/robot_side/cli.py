@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 
 from services.robot_side.settings import RobotSettings
-from shared.settings import NetworkSettings, add_config_argument, add_settings_arguments, load_settings
+from shared.settings import NetworkSettings, add_settings_command, load_settings
 
 
 def _cmd(args: argparse.Namespace) -> int:
@@ -27,13 +27,11 @@ and serves an Intera-style request/reply API on robot/api.
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser(
+    add_settings_command(
+        sub,
         "robot",
-        help="run the simulated Sawyer executor service",
-        description=DESCRIPTION,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
+        "run the simulated Sawyer executor service",
+        DESCRIPTION,
+        [(RobotSettings, "robot settings"), (NetworkSettings, "network settings")],
+        _cmd,
     )
-    add_config_argument(p)
-    add_settings_arguments(p, RobotSettings, "robot settings")
-    add_settings_arguments(p, NetworkSettings, "network settings")
-    p.set_defaults(func=_cmd)
