@@ -16,6 +16,7 @@ once on a change and re-published at `command_hz` with monotonic ids and a time-
 from __future__ import annotations
 
 import asyncio
+import collections
 import logging
 import time
 
@@ -54,6 +55,7 @@ class RecognitionPipeline:
         self.decision: Decision = self.fsm.decision()
         self.classes = list(self.recognizer.classes)
         self.fps = 20.0
+        self._recent: collections.deque[np.ndarray] = collections.deque(maxlen=max(1, settings.smooth_frames))
         log.info(
             "S-ST-GCN window %d frames, outputs %s; FSM K=%d, floor %.2f",
             self.recognizer.window_size,
@@ -67,10 +69,19 @@ class RecognitionPipeline:
         t0 = time.perf_counter()
         out = self.recognizer.push(np.asarray(obs.nodes, dtype=np.float32))
         gcn_ms = (time.perf_counter() - t0) * 1e3
-        label = out.label
+        label, confidence, probs = out.label, float(out.confidence), out.probabilities
+        if out.ready and probs is not None and self.settings.smooth_frames > 1:
+            # Average the class probabilities of the last few frames: the per-frame argmax of a
+            # sliding window flickers between neighbouring classes, and the FSM counts flickers.
+            self._recent.append(np.asarray(probs, dtype=np.float32))
+            probs = np.mean(self._recent, axis=0)
+            best = int(np.argmax(probs))
+            label, confidence = self.classes[best], float(probs[best])
+        elif not out.ready:
+            self._recent.clear()
         if label is not None and label != IDLE and label not in self.classes:
             label = None
-        self.decision = self.fsm.step(label if out.ready else None, float(out.confidence), now)
+        self.decision = self.fsm.step(label if out.ready else None, confidence, now)
         d = self.decision
         timings = dict(obs.timings_ms)
         timings["gcn"] = gcn_ms
@@ -80,9 +91,9 @@ class RecognitionPipeline:
             frame_time=obs.frame_time,
             time=now,
             classes=self.classes,
-            probabilities=out.probabilities,
+            probabilities=probs,
             label=label if out.ready else None,
-            confidence=float(np.clip(out.confidence, 0.0, 1.0)),
+            confidence=float(np.clip(confidence, 0.0, 1.0)),
             window_fill=float(out.fill),
             window_size=self.recognizer.window_size,
             fps=self.fps,

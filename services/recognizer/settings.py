@@ -20,10 +20,16 @@ class RecognizerSettings(TeleopSettings):
         5, ge=1, le=100, description="FSM: consecutive identical recognitions needed to act or switch"
     )
     confidence_floor: float = Field(
-        0.6, ge=0.0, le=1.0, description="FSM: an action below this probability counts as no confident action"
+        0.8, ge=0.0, le=1.0, description="FSM: an action below this probability counts as no confident action"
     )
     lost_timeout_s: float = Field(
         1.0, gt=0, description="FSM: hold after this long without a classifiable window"
+    )
+    smooth_frames: int = Field(
+        3,
+        ge=1,
+        le=40,
+        description="average the class probabilities of this many frames before the FSM (1 = off)",
     )
     command_hz: float = Field(
         10.0, gt=0, le=200, description="rate at which the desired action is re-published"
@@ -31,8 +37,11 @@ class RecognizerSettings(TeleopSettings):
     command_ttl_s: float = Field(0.5, gt=0, le=10, description="time-to-live of each ActionCommand")
     observation_backlog: int = Field(8, ge=1, description="observations queued before the oldest are dropped")
     torch_threads: int = Field(
-        1, ge=1, le=16, description="torch threads for the GCN (the per-frame work is tiny; more threads only "
-        "contend with perception on 2 cores)"
+        1,
+        ge=1,
+        le=16,
+        description="torch threads for the GCN (the per-frame work is tiny; more threads only "
+        "contend with perception on 2 cores)",
     )
     perception: bool = Field(
         True, description="run perception on incoming camera Frames (else keypoints only)"

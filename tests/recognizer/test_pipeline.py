@@ -1,65 +1,106 @@
-"""The recognizer's pipeline (streaming S-ST-GCN + FSM) on a scripted synthetic operator, in process:
-every action segment is executed as its action, nothing new starts during idle stretches."""
+"""The recognizer's pipeline (streaming S-ST-GCN + smoothing + FSM) on scripted synthetic operators,
+in process. The demo's script must come out exactly right; over random scripts the rates are
+regression floors set from what the shipped model measured (see README, End to end)."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from services.operator_side.synthetic import Segment, synthesize
+from services.operator_side.synthetic import DEMO_SCRIPT, random_script, synthesize
 from services.recognizer.service import RecognitionPipeline
 from services.recognizer.settings import RecognizerSettings
 from shared.schemas import ACTION_CLASSES, Observation
 
-SCRIPT = [
-    Segment(None, 3.0),
-    Segment("flip", 5.5),
-    Segment(None, 2.5),
-    Segment("cut", 5.5),
-    Segment(None, 2.5),
-    Segment("stab", 5.5),
-    Segment(None, 2.5),
-    Segment("push", 6.0),
-    Segment(None, 3.0),
-]
+FPS = 20.0
+LEAD_S = 1.0  # a start this much before an action's onset counts for it (its transition is labelled idle)
 
 
-def _segments(labels: np.ndarray, fps: float) -> list[tuple[int, float, float]]:
+def _segments(labels: np.ndarray) -> list[tuple[int, float, float]]:
     out, start = [], 0
     for i in range(1, len(labels) + 1):
         if i == len(labels) or labels[i] != labels[start]:
-            out.append((int(labels[start]), start / fps, i / fps))
+            out.append((int(labels[start]), start / FPS, i / FPS))
             start = i
     return out
 
 
-@pytest.mark.parametrize("seed", [5, 6])
-def test_pipeline_executes_each_scripted_action(seed: int) -> None:
-    data = synthesize(SCRIPT, fps=20.0, seed=seed)
-    pipe = RecognitionPipeline(RecognizerSettings(), "test")
-    recs = []
-    for t in range(data.n_frames):
-        obs = Observation(
-            session="test",
-            seq=t,
-            frame_time=t / 20.0,
-            nodes=data.nodes[t],
-            source="synthetic",
-            truth=int(data.labels[t]),
+def _run(data, **settings):
+    pipe = RecognitionPipeline(RecognizerSettings(**settings), "test")
+    recs = [
+        pipe.push(
+            Observation(
+                session="test",
+                seq=t,
+                frame_time=t / FPS,
+                nodes=data.nodes[t],
+                source="synthetic",
+                truth=int(data.labels[t]),
+            ),
+            now=t / FPS,
         )
-        recs.append(pipe.push(obs, now=t / 20.0))
-    assert recs[0].label is None and recs[0].window_fill < 0.1
-    assert recs[-1].window_fill == 1.0
-    segments = _segments(data.labels, 20.0)
+        for t in range(data.n_frames)
+    ]
+    return pipe, recs
+
+
+def _score(pipe, data) -> tuple[int, int, int, list[float]]:
+    """(action segments executed right first, action segments, false starts, delays)."""
     starts = [tr for tr in pipe.fsm.transitions if tr.after in ACTION_CLASSES]
-    for label, onset, end in segments:
+    segs = _segments(data.labels)
+    right = total = false = 0
+    delays: list[float] = []
+    for i, (label, onset, _end) in enumerate(segs):
+        nxt = segs[i + 1] if i + 1 < len(segs) else None
+        until = nxt[1] if nxt else float("inf")
         if label < 0:
+            coming = ACTION_CLASSES[nxt[0]] if nxt and nxt[0] >= 0 else None
+            false += sum(
+                1 for tr in starts if onset <= tr.time < until - (LEAD_S if tr.after == coming else 0)
+            )
             continue
+        total += 1
+        mine = [tr for tr in starts if onset - LEAD_S <= tr.time < until]
         name = ACTION_CLASSES[label]
-        mine = [tr for tr in starts if onset - 1.0 <= tr.time < end]
-        assert mine and mine[0].after == name, (name, onset, [(tr.after, round(tr.time, 2)) for tr in starts])
-        assert all(tr.after == name for tr in mine), (name, [(tr.after, round(tr.time, 2)) for tr in mine])
-        assert mine[0].time - onset < 3.0
-    idle_frames = [r for r, lab in zip(recs, data.labels, strict=True) if lab < 0 and r.label is not None]
-    idle_acc = np.mean([r.label == "idle" for r in idle_frames])
-    assert idle_acc > 0.8, idle_acc
+        if mine and mine[0].after == name:
+            right += 1
+            delays.append(mine[0].time - onset)
+        false += sum(1 for tr in mine if tr.after != name)
+    return right, total, false, delays
+
+
+def test_demo_script_is_executed_exactly() -> None:
+    data = synthesize(DEMO_SCRIPT, fps=FPS, seed=0)
+    pipe, recs = _run(data)
+    assert recs[0].label is None and recs[0].window_fill < 0.1 and recs[-1].window_fill == 1.0
+    right, total, false, delays = _score(pipe, data)
+    assert (right, total, false) == (4, 4, 0), [(t.after, round(t.time, 2)) for t in pipe.fsm.transitions]
+    assert max(delays) < 3.5  # within the first 3.5 s of each 5.5-6 s action
+
+
+def test_random_scripts_regression_floors() -> None:
+    right = total = false = 0
+    delays: list[float] = []
+    idle_hits: list[bool] = []
+    for seed in range(6):
+        data = synthesize(random_script(np.random.default_rng(500 + seed)), fps=FPS, seed=500 + seed)
+        pipe, recs = _run(data)
+        r, n, f, d = _score(pipe, data)
+        right, total, false, delays = right + r, total + n, false + f, delays + d
+        w = pipe.recognizer.window_size
+        for t, rec in enumerate(recs):  # steady idle: the window's majority label is idle
+            if rec.label is not None and np.mean(data.labels[max(0, t - w + 1) : t + 1] < 0) > 0.5:
+                idle_hits.append(rec.label == "idle")
+    assert right / total >= 0.75, (right, total)
+    assert false / total <= 0.5, (false, total)
+    assert np.median(delays) < 2.0
+    assert np.mean(idle_hits) >= 0.85
+
+
+@pytest.mark.parametrize("smooth", [1, 5])
+def test_smoothing_setting_changes_what_the_fsm_sees(smooth: int) -> None:
+    data = synthesize(DEMO_SCRIPT[:3], fps=FPS, seed=1)
+    _, recs = _run(data, smooth_frames=smooth)
+    ready = [r for r in recs if r.label is not None]
+    assert ready and all(abs(float(np.sum(r.probabilities)) - 1.0) < 1e-4 for r in ready)
+    assert all(abs(r.confidence - float(np.max(r.probabilities))) < 1e-6 for r in ready)

@@ -21,7 +21,7 @@ from tests.conftest import ROOT, RouterProc, spawn, stop_proc
 
 pytestmark = pytest.mark.slow
 
-SCRIPT = "idle:3,stab:5.5,idle:2.5,push:6,idle:3"
+SCRIPT = "demo"  # what make demo runs
 IMPAIR = (
     "robot/command=latency:150ms,jitter:30ms,loss:0.05;"
     "operator/observation=latency:150ms,jitter:30ms,loss:0.05"
@@ -66,7 +66,7 @@ def clean_run(tmp_path_factory) -> dict:
 def test_scripted_session_end_to_end(clean_run: dict) -> None:
     s = clean_run
     actions = [seg for seg in s["segments"] if seg["expected"]]
-    assert [seg["expected"] for seg in actions] == ["stab", "push"]
+    assert [seg["expected"] for seg in actions] == ["stab", "cut", "push", "flip"]
     for seg in actions:
         assert seg["executed"] == [seg["expected"]], s
         assert seg["delay_s"] is not None and seg["delay_s"] < 3.0
