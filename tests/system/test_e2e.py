@@ -40,7 +40,7 @@ def _demo(tmp_path: Path, *extra: str) -> dict:
             "--script",
             SCRIPT,
             "--seed",
-            "11",
+            "0",
             "--log-dir",
             str(tmp_path),
             *extra,
