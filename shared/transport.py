@@ -145,6 +145,7 @@ class Subscription(Generic[M], AsyncIterator[M]):
         policy: Policy,
         maxsize: int,
         any_session: bool = False,
+        remote_only: bool = False,
     ) -> None:
         self.stream = stream
         self.msg_type = msg_type
@@ -161,8 +162,9 @@ class Subscription(Generic[M], AsyncIterator[M]):
         self._badlog = RateLimitedLog(log, 5.0)
         key = transport.key(stream) if not any_session else f"{keys.ROOT}/*/{stream}"
         self.key = key
+        origin = zenoh.Locality.REMOTE if remote_only else zenoh.Locality.ANY
         self._sub = transport.session.declare_subscriber(
-            key, zenoh.handlers.Callback(self._on_sample, indirect=False)
+            key, zenoh.handlers.Callback(self._on_sample, indirect=False), allowed_origin=origin
         )
 
     # zenoh thread -------------------------------------------------------------------------
@@ -277,9 +279,10 @@ class Transport:
         policy: Policy = "latest",
         maxsize: int | None = None,
         any_session: bool = False,
+        remote_only: bool = False,
     ) -> Subscription[M]:
         size = maxsize if maxsize is not None else (1 if policy == "latest" else 4096)
-        sub: Subscription[M] = Subscription(self, stream, msg_type, policy, size, any_session)
+        sub: Subscription[M] = Subscription(self, stream, msg_type, policy, size, any_session, remote_only)
         self._subs.append(sub)
         return sub
 

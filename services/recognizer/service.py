@@ -152,7 +152,15 @@ async def run_recognizer(
     rec_pub = t.publisher(keys.RECOGNITION)
     obs_pub = t.publisher(keys.OBSERVATION) if s.perception else None
     issuer = CommandIssuer(ctx, s)
-    observations = t.subscribe(keys.OBSERVATION, Observation, policy="latest", maxsize=s.observation_backlog)
+    observations = t.subscribe(
+        # remote only: the observations this service publishes from its own perception are
+        # handled directly and must not come back through the subscription
+        keys.OBSERVATION,
+        Observation,
+        policy="latest",
+        maxsize=s.observation_backlog,
+        remote_only=True,
+    )
     last_obs_time = [time.monotonic()]
 
     last_seq = [-1]

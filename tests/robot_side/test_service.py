@@ -59,6 +59,9 @@ async def test_commands_state_camera_and_watchdog(router: RouterProc, robot) -> 
         states = t.subscribe(keys.STATE, RobotState, policy="latest", maxsize=1000)
         frames = t.subscribe(keys.CAMERA, CameraFrame, policy="latest", maxsize=100)
         pub = t.publisher(keys.COMMAND, reliable=True)
+        await states.get(timeout=10)  # the robot is reachable: our declarations have propagated
+        await asyncio.sleep(0.3)
+        states.drain()
         epoch = int(time.time() * 1000)
         t_start = time.monotonic()
         for i in range(20):  # 2 s of "stab" at 10 Hz
