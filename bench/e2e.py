@@ -40,8 +40,22 @@ def main() -> int:
     transition, first, idle_s, false_cmds, oks = [], [], 0.0, 0, 0
     for r in range(a.runs):
         script = script_for(a.seed + r)
-        cmd = [sys.executable, "-m", "services.cli", "-q", "demo", "--json", "--script", script,
-               "--seed", str(a.seed + r), "--k", str(a.k), "--log-dir", f"runs/bench_e2e/{r}"]
+        cmd = [
+            sys.executable,
+            "-m",
+            "services.cli",
+            "-q",
+            "demo",
+            "--json",
+            "--script",
+            script,
+            "--seed",
+            str(a.seed + r),
+            "--k",
+            str(a.k),
+            "--log-dir",
+            f"runs/bench_e2e/{r}",
+        ]
         if a.impair:
             cmd += ["--impair", a.impair]
         out = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=900)
@@ -60,21 +74,30 @@ def main() -> int:
         for i, s in enumerate(segs):
             if s["expected"] is None and i + 1 < len(segs):
                 idle_s += segs[i + 1]["onset_s"] - s["onset_s"]
-        print(f"run {r}: ok={summary['ok']} false={summary['false_commands']} "
-              f"delays={[s['delay_s'] for s in actions]}  script={script}", flush=True)
+        print(
+            f"run {r}: ok={summary['ok']} false={summary['false_commands']} "
+            f"delays={[s['delay_s'] for s in actions]}  script={script}",
+            flush=True,
+        )
     tr = np.asarray(transition)
     print()
     print(f"end-to-end over {a.runs} scripted sessions (K={a.k}{', impair ' + a.impair if a.impair else ''})")
     print(f"  runs fully correct            {oks}/{a.runs}")
     if len(tr):
-        print(f"  action onset -> robot start   median {np.median(tr):.2f} s, p90 {np.percentile(tr, 90):.2f} s"
-              f"  (n={len(tr)}; target median <= 1.0 s)")
+        print(
+            f"  action onset -> robot start   median {np.median(tr):.2f} s, p90 {np.percentile(tr, 90):.2f} s"
+            f"  (n={len(tr)}; target median <= 1.0 s)"
+        )
     if first:
         print(f"  first action delay            median {np.median(first):.2f} s (n={len(first)})")
-    print(f"  false commands                {false_cmds} in {idle_s / 60:.1f} min of idle "
-          f"= {false_cmds / max(idle_s / 60, 1e-9):.2f} per minute (target 0)")
-    print("  paper (real operator, Wi-Fi): first action executed ~2.0 s after the operator completed it "
-          "(2 s window wait); a later action 0.4 s after its completion")
+    print(
+        f"  false commands                {false_cmds} in {idle_s / 60:.1f} min of idle "
+        f"= {false_cmds / max(idle_s / 60, 1e-9):.2f} per minute (target 0)"
+    )
+    print(
+        "  paper (real operator, Wi-Fi): first action executed ~2.0 s after the operator completed it "
+        "(2 s window wait); a later action 0.4 s after its completion"
+    )
     return 0 if oks == a.runs else 1
 
 

@@ -51,8 +51,13 @@ class Fleet:
         out = open(self.log_dir / f"{name}.log", "w")  # noqa: SIM115 - closed in stop_all
         self._files.append(out)
         env = {**os.environ, **self.env, "TELEOP_LOG_NAME": name, "PYTHONUNBUFFERED": "1"}
-        proc = subprocess.Popen([sys.executable, "-m", "services.cli", *args], cwd=ROOT, stdout=out,
-                                stderr=subprocess.STDOUT, env=env)
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "services.cli", *args],
+            cwd=ROOT,
+            stdout=out,
+            stderr=subprocess.STDOUT,
+            env=env,
+        )
         self.procs[name] = proc
         log.info("started %s (pid %d): teleop %s", name, proc.pid, " ".join(args))
         return proc
@@ -139,12 +144,18 @@ async def _run(args: argparse.Namespace) -> int:
             while {"robot", "recognizer"} - t.peers:
                 for name in ("robot", "recognizer"):
                     if fleet.procs[name].poll() is not None:
-                        print(f"demo: the {name} exited with {fleet.procs[name].returncode} during start-up;"
-                              f" see {log_dir / (name + '.log')}", file=sys.stderr)
+                        print(
+                            f"demo: the {name} exited with {fleet.procs[name].returncode} during start-up;"
+                            f" see {log_dir / (name + '.log')}",
+                            file=sys.stderr,
+                        )
                         return 1
                 if time.monotonic() > deadline:
-                    print(f"demo: services not up after {args.startup_timeout:.0f} s: missing "
-                          f"{sorted({'robot', 'recognizer'} - t.peers)}; logs in {log_dir}", file=sys.stderr)
+                    print(
+                        f"demo: services not up after {args.startup_timeout:.0f} s: missing "
+                        f"{sorted({'robot', 'recognizer'} - t.peers)}; logs in {log_dir}",
+                        file=sys.stderr,
+                    )
                     return 1
                 await asyncio.sleep(0.1)
             await asyncio.sleep(0.5)  # let the recognizer's subscriptions propagate
@@ -165,8 +176,12 @@ async def _run(args: argparse.Namespace) -> int:
             next_line = t_start + 1.0
             done_at: float | None = None
             while True:
-                for key, into in (("obs", observations), ("rec", recognitions), ("state", states),
-                                  ("cmd", commands)):
+                for key, into in (
+                    ("obs", observations),
+                    ("rec", recognitions),
+                    ("state", states),
+                    ("cmd", commands),
+                ):
                     items = subs[key].drain()
                     into.extend(items)
                     if items and key in last:
@@ -190,8 +205,11 @@ async def _run(args: argparse.Namespace) -> int:
                     break
                 for name in ("robot", "recognizer", "router"):
                     if fleet.procs[name].poll() is not None:
-                        print(f"demo: the {name} died (exit {fleet.procs[name].returncode}); see "
-                              f"{log_dir / (name + '.log')}", file=sys.stderr)
+                        print(
+                            f"demo: the {name} died (exit {fleet.procs[name].returncode}); see "
+                            f"{log_dir / (name + '.log')}",
+                            file=sys.stderr,
+                        )
                         return 1
                 await asyncio.sleep(0.05)
             for sub in subs.values():
@@ -204,8 +222,14 @@ async def _run(args: argparse.Namespace) -> int:
     report = score(observations, states)
     timeline = Path(args.timeline) if args.timeline else log_dir / "timeline.png"
     try:
-        plot_timeline(str(timeline), observations, recognitions, states, report,
-                      title=f"teleop demo ({args.session or 'synthetic ' + args.script})")
+        plot_timeline(
+            str(timeline),
+            observations,
+            recognitions,
+            states,
+            report,
+            title=f"teleop demo ({args.session or 'synthetic ' + args.script})",
+        )
     except Exception as exc:  # the figure is a by-product; never lose the verdict over it
         log.warning("could not draw the timeline: %s", exc)
     summary = report.to_json()
@@ -215,8 +239,10 @@ async def _run(args: argparse.Namespace) -> int:
         print()
         print(report.table())
         n_cmd = len(commands)
-        print(f"messages seen: {len(observations)} observations, {len(recognitions)} recognitions, "
-              f"{len(states)} robot states, {n_cmd} commands; timeline figure {timeline}")
+        print(
+            f"messages seen: {len(observations)} observations, {len(recognitions)} recognitions, "
+            f"{len(states)} robot states, {n_cmd} commands; timeline figure {timeline}"
+        )
     (log_dir / "summary.json").write_text(json.dumps(summary, indent=2))
     return 0 if report.ok else 1
 
@@ -238,27 +264,50 @@ def _cmd(args: argparse.Namespace) -> int:
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("demo", help="run router, robot, recognizer and a scripted operator; score the run",
-                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--session", default=None, metavar="FILE.npz",
-                   help="a recorded keypoint session as the operator (labels from the file)")
-    p.add_argument("--script", default="demo", help="synthetic script: demo or 'idle:3,stab:5,...' (default: demo)")
+    p = sub.add_parser(
+        "demo",
+        help="run router, robot, recognizer and a scripted operator; score the run",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument(
+        "--session",
+        default=None,
+        metavar="FILE.npz",
+        help="a recorded keypoint session as the operator (labels from the file)",
+    )
+    p.add_argument(
+        "--script", default="demo", help="synthetic script: demo or 'idle:3,stab:5,...' (default: demo)"
+    )
     p.add_argument("--seed", type=int, default=0, help="synthetic operator seed (default: 0)")
     p.add_argument("--json", action="store_true", help="print only the summary as one JSON object")
-    p.add_argument("--impair", default="", help="impairment spec passed to every service (see docs/protocol.md)")
+    p.add_argument(
+        "--impair", default="", help="impairment spec passed to every service (see docs/protocol.md)"
+    )
     p.add_argument("--k", type=int, default=5, help="FSM consecutive recognitions (default: 5)")
     p.add_argument("--checkpoint", default=None, help="S-ST-GCN checkpoint (default: the shipped one)")
     p.add_argument("--speed-ratio", type=float, default=None, help="robot joint speed ratio")
     p.add_argument("--port", type=int, default=0, help="router port (default: a free one)")
     p.add_argument("--session-id", default="demo", help="network session id (default: demo)")
-    p.add_argument("--console", action=argparse.BooleanOptionalAction, default=True,
-                   help="serve the operator console during the run and print its URL (default: on)")
+    p.add_argument(
+        "--console",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="serve the operator console during the run and print its URL (default: on)",
+    )
     p.add_argument("--console-port", type=int, default=0, help="console port (default: a free one)")
-    p.add_argument("--keep-console", action="store_true",
-                   help="keep everything running after the script ends, until Ctrl-C (no score)")
-    p.add_argument("--log-dir", default="runs/demo", help="service logs, timeline and summary (default: runs/demo)")
+    p.add_argument(
+        "--keep-console",
+        action="store_true",
+        help="keep everything running after the script ends, until Ctrl-C (no score)",
+    )
+    p.add_argument(
+        "--log-dir", default="runs/demo", help="service logs, timeline and summary (default: runs/demo)"
+    )
     p.add_argument("--timeline", default=None, help="timeline PNG path (default: LOG_DIR/timeline.png)")
     p.add_argument("--startup-timeout", type=float, default=120.0, help="seconds to wait for the services")
-    p.add_argument("--tail-s", type=float, default=1.5, help="seconds to keep recording after the operator ends")
+    p.add_argument(
+        "--tail-s", type=float, default=1.5, help="seconds to keep recording after the operator ends"
+    )
     p.add_argument("--max-duration", type=float, default=600.0, help="stop the run after this many seconds")
     p.set_defaults(func=_cmd)

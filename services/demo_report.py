@@ -43,8 +43,12 @@ class Report:
     def to_json(self) -> dict:
         return {
             "segments": [
-                {"expected": s.expected, "executed": s.executed, "onset_s": round(s.onset_s, 3),
-                 "delay_s": None if s.delay_s is None else round(s.delay_s, 3)}
+                {
+                    "expected": s.expected,
+                    "executed": s.executed,
+                    "onset_s": round(s.onset_s, 3),
+                    "delay_s": None if s.delay_s is None else round(s.delay_s, 3),
+                }
                 for s in self.segments
             ],
             "false_commands": self.false_commands,
@@ -52,8 +56,10 @@ class Report:
         }
 
     def table(self) -> str:
-        lines = ["segment  expected  onset_s  executed            delay_s",
-                 "-------  --------  -------  ------------------  -------"]
+        lines = [
+            "segment  expected  onset_s  executed            delay_s",
+            "-------  --------  -------  ------------------  -------",
+        ]
         for i, s in enumerate(self.segments):
             exp = s.expected or "(idle)"
             ex = ",".join(s.executed) or "-"
@@ -103,15 +109,23 @@ def score(observations: list[Observation], states: list[RobotState]) -> Report:
     for st in starts:
         target = None
         for i, seg in enumerate(segments):
-            if seg.onset_s <= st.time_s < (segments[i + 1].onset_s if i + 1 < len(segments) else float("inf")):
+            if (
+                seg.onset_s
+                <= st.time_s
+                < (segments[i + 1].onset_s if i + 1 < len(segments) else float("inf"))
+            ):
                 target = i
                 break
         if target is None:
             target = 0
         seg = segments[target]
         nxt = segments[target + 1] if target + 1 < len(segments) else None
-        if seg.expected is None and nxt is not None and nxt.expected == st.action \
-                and nxt.onset_s - st.time_s <= LEAD_TOLERANCE_S:
+        if (
+            seg.expected is None
+            and nxt is not None
+            and nxt.expected == st.action
+            and nxt.onset_s - st.time_s <= LEAD_TOLERANCE_S
+        ):
             seg = nxt
         if seg.expected is None:
             false_commands += 1
@@ -123,14 +137,22 @@ def score(observations: list[Observation], states: list[RobotState]) -> Report:
         elif seg.delay_s is None:
             seg.delay_s = st.time_s - seg.onset_s
     action_segments = [s for s in segments if s.expected is not None]
-    ok = bool(action_segments) and false_commands == 0 and all(
-        s.executed and all(a == s.expected for a in s.executed) for s in action_segments
+    ok = (
+        bool(action_segments)
+        and false_commands == 0
+        and all(s.executed and all(a == s.expected for a in s.executed) for s in action_segments)
     )
     return Report(segments, starts, false_commands, ok, t0)
 
 
-def plot_timeline(path: str, observations: list[Observation], recognitions: list[Recognition],
-                  states: list[RobotState], report: Report, title: str = "teleoperation run") -> None:
+def plot_timeline(
+    path: str,
+    observations: list[Observation],
+    recognitions: list[Recognition],
+    states: list[RobotState],
+    report: Report,
+    title: str = "teleoperation run",
+) -> None:
     """The paper's teleoperation figure: finger/object coordinates, recognised vs executed, endpoint."""
     import matplotlib
 
@@ -152,13 +174,24 @@ def plot_timeline(path: str, observations: list[Observation], recognitions: list
     ymap = {n: i for i, n in enumerate(names)}
     recs = sorted(recognitions, key=lambda r: r.seq)
     if recs:
-        axes[1].plot([r.frame_time - t0 for r in recs], [ymap.get(r.label or "idle", 0) for r in recs], ".",
-                     ms=2.5, label="recognised", color="tab:blue")
+        axes[1].plot(
+            [r.frame_time - t0 for r in recs],
+            [ymap.get(r.label or "idle", 0) for r in recs],
+            ".",
+            ms=2.5,
+            label="recognised",
+            color="tab:blue",
+        )
     sts = sorted(states, key=lambda s: s.time)
     if sts:
-        axes[1].step([s.time - t0 for s in sts],
-                     [ymap.get(s.executing if s.mode == "executing" and s.executing else "idle", 0) for s in sts],
-                     where="post", label="executed", color="tab:red", lw=1.5)
+        axes[1].step(
+            [s.time - t0 for s in sts],
+            [ymap.get(s.executing if s.mode == "executing" and s.executing else "idle", 0) for s in sts],
+            where="post",
+            label="executed",
+            color="tab:red",
+            lw=1.5,
+        )
         ep = np.stack([s.endpoint_position for s in sts])
         ts = np.array([s.time - t0 for s in sts])
         for i, n in enumerate("xyz"):
@@ -182,5 +215,13 @@ def plot_timeline(path: str, observations: list[Observation], recognitions: list
     plt.close(fig)
 
 
-__all__ = ["Report", "Segment", "Start", "asdict", "plot_timeline", "robot_starts", "score",
-           "segments_from_observations"]
+__all__ = [
+    "Report",
+    "Segment",
+    "Start",
+    "asdict",
+    "plot_timeline",
+    "robot_starts",
+    "score",
+    "segments_from_observations",
+]

@@ -54,7 +54,9 @@ class ServiceContext:
         if not self.announced:
             self.transport.declare_alive()
             self.announced = True
-            log.info("%s ready; liveliness %s", self.name, keys.alive_key(self.transport.session_id, self.name))
+            log.info(
+                "%s ready; liveliness %s", self.name, keys.alive_key(self.transport.session_id, self.name)
+            )
 
     async def sleep(self, seconds: float) -> bool:
         """Sleep, waking early on stop; returns True when the service should stop."""

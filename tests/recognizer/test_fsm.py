@@ -61,7 +61,9 @@ def test_confidence_floor() -> None:
     fsm, out = run(["flip"] * 5 + [("push", 0.2)] * 2 + [("cut", 0.3)] * 3)
     assert out[-1] == "hold" and "no confident action" in fsm.transitions[-1].reason
     # ... but weak votes for the running action keep it running, and interrupt a hold streak
-    fsm, out = run(["flip"] * 5 + [("flip", 0.3)] * 10 + [("cut", 0.3)] * 4 + [("flip", 0.2)] + [("cut", 0.3)] * 4)
+    fsm, out = run(
+        ["flip"] * 5 + [("flip", 0.3)] * 10 + [("cut", 0.3)] * 4 + [("flip", 0.2)] + [("cut", 0.3)] * 4
+    )
     assert set(out[4:]) == {"flip"} and [t.after for t in fsm.transitions] == ["flip"]
 
 

@@ -106,6 +106,13 @@ def decode_yolo(
         rects = [(r[0] + o, r[1] + o, r[2], r[3]) for r, o in zip(rects, offset, strict=True)]
         order = np.asarray(cv2.dnn.NMSBoxes(rects, scores.tolist(), conf, iou), dtype=np.int64).reshape(-1)
         order = order[np.argsort(-scores[order])][:max_det]
+    return _boxes(xyxy, scores, cls, order, w, h)
+
+
+def _boxes(
+    xyxy: np.ndarray, scores: np.ndarray, cls: np.ndarray, order: np.ndarray, w: float, h: float
+) -> list[Box]:
+    """Pixel boxes (in `order`) as Boxes normalised to the image size."""
     return [
         Box(
             float(xyxy[i, 0] / w),
@@ -178,17 +185,7 @@ class TorchYolo:
         b = result.boxes
         xyxy, scores, cls = b.xyxy.numpy(), b.conf.numpy(), b.cls.numpy().astype(int)
         order = np.argsort(-scores)
-        return [
-            Box(
-                float(xyxy[i, 0] / w),
-                float(xyxy[i, 1] / h),
-                float(xyxy[i, 2] / w),
-                float(xyxy[i, 3] / h),
-                float(scores[i]),
-                int(cls[i]),
-            )
-            for i in order
-        ]
+        return _boxes(xyxy, scores, cls, order, w, h)
 
 
 # --------------------------------------------------------------------------- colour
