@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import math
+from typing import Any
+
 
 class CommandRefused(ValueError):
     """A command the robot will not carry out; nothing was sent to the controller."""
@@ -18,6 +21,17 @@ class UnknownJointError(CommandRefused, KeyError):
 
 class InvalidValueError(CommandRefused):
     """NaN, infinity or a non-number where a finite number is needed."""
+
+
+def finite_number(value: Any, what: str) -> float:
+    """`value` as a finite float, or InvalidValueError naming `what`."""
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise InvalidValueError(f"{what} must be a number, got {value!r}") from None
+    if not math.isfinite(v):
+        raise InvalidValueError(f"{what} must be finite, got {v}")
+    return v
 
 
 class JointLimitError(CommandRefused):

@@ -15,7 +15,6 @@ calling thread, or wait on its clock when a service loop drives it; timeouts are
 from __future__ import annotations
 
 import logging
-import math
 from collections.abc import Callable, Mapping
 from typing import Any
 
@@ -26,10 +25,10 @@ from ..kinematics import NEUTRAL, SHIPPING, IKError
 from ..sim import FORK_TOOL, SawyerSim
 from .errors import (
     CommandRefused,
-    InvalidValueError,
     JointLimitError,
     UnknownEndpointError,
     UnknownJointError,
+    finite_number,
 )
 from .msgs import FKResponse, Header, Point, Pose, PoseStamped, Quaternion, pose_arrays
 
@@ -39,16 +38,6 @@ JOINT_ANGLE_TOLERANCE = 0.008726646  # rad (intera_interface settings.py)
 ENDPOINTS = {"right_hand": None, "utensil_tip": FORK_TOOL}
 NAMED_POSES = {"neutral": NEUTRAL, "shipping": SHIPPING}
 API_TAG = "api"  # sim motion tag of motions started through this API
-
-
-def _finite(value: Any, what: str) -> float:
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise InvalidValueError(f"{what} must be a number, got {value!r}") from None
-    if not math.isfinite(v):
-        raise InvalidValueError(f"{what} must be finite, got {v}")
-    return v
 
 
 class JointLimits:
@@ -156,7 +145,7 @@ class Limb:
                 raise CommandRefused(f"expected {len(self._joint_names)} joint angles, got {len(values)}")
             items = [(i, n, v) for i, (n, v) in enumerate(zip(self._joint_names, values, strict=True))]
         for i, n, v in items:
-            q[i] = _finite(v, f"angle of {n}")
+            q[i] = finite_number(v, f"angle of {n}")
         lo, hi = self.sim.kin.lower, self.sim.kin.upper
         for i, n, _ in items:
             if not lo[i] - 1e-9 <= q[i] <= hi[i] + 1e-9:
@@ -209,7 +198,7 @@ class Limb:
 
     def set_joint_position_speed(self, speed: float = 0.3) -> None:
         """Ratio of each joint's maximum speed for position moves, clipped to [0.01, 1] (ints work)."""
-        s = _finite(speed, "speed ratio")
+        s = finite_number(speed, "speed ratio")
         self._speed_ratio = min(1.0, max(0.01, s))
 
     @property
@@ -267,8 +256,8 @@ class Limb:
         Returns True when it arrived and False on timeout (sim seconds), collision or `test()`
         returning True — the SDK returns None in every case.
         """
-        timeout = _finite(timeout, "timeout")
-        threshold = _finite(threshold, "threshold")
+        timeout = finite_number(timeout, "timeout")
+        threshold = finite_number(threshold, "threshold")
         target = self.target_vector(positions)
         names = list(positions) if isinstance(positions, Mapping) else self._joint_names
         idx = [self._index(n) for n in names]

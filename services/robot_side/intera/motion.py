@@ -33,7 +33,13 @@ from typing import Any
 import numpy as np
 
 from ..kinematics import MOTION_DEFAULT, NEUTRAL, IKError, matrix_to_quat
-from .errors import CommandRefused, InvalidValueError, UnknownEndpointError, UnreachablePoseError
+from .errors import (
+    CommandRefused,
+    InvalidValueError,
+    UnknownEndpointError,
+    UnreachablePoseError,
+    finite_number,
+)
 from .limb import API_TAG, Limb
 from .msgs import (
     FINAL_POSE_NOT_WITHIN_TOLERANCE,
@@ -58,16 +64,6 @@ N_JOINTS = 7
 CARTESIAN_STEP = 0.01  # m between IK samples on a straight-line segment
 SAMPLE_LABEL = "(line sample)"  # label object of the IK samples between two Cartesian waypoints
 SETTLE_S = 1.0  # how long the goal check waits for the arm to settle within its tolerances
-
-
-def _number(value: Any, what: str) -> float:
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise InvalidValueError(f"{what} must be a number, got {value!r}") from None
-    if not math.isfinite(v):
-        raise InvalidValueError(f"{what} must be finite, got {v}")
-    return v
 
 
 def get_speed_ratio_preset(name: str) -> float:
@@ -96,18 +92,22 @@ class MotionWaypointOptions:
         self.set_joint_tolerances(0.05 if joint_tolerances is None else joint_tolerances)
         self.set_max_joint_accel("fast" if max_joint_accel is None else max_joint_accel)
         self.max_linear_speed = max(
-            0.001, _number(0.6 if max_linear_speed is None else max_linear_speed, "max_linear_speed")
+            0.001, finite_number(0.6 if max_linear_speed is None else max_linear_speed, "max_linear_speed")
         )
         self.max_linear_accel = max(
-            0.001, _number(0.6 if max_linear_accel is None else max_linear_accel, "max_linear_accel")
+            0.001, finite_number(0.6 if max_linear_accel is None else max_linear_accel, "max_linear_accel")
         )
         self.max_rotational_speed = max(
             0.001,
-            _number(1.57 if max_rotational_speed is None else max_rotational_speed, "max_rotational_speed"),
+            finite_number(
+                1.57 if max_rotational_speed is None else max_rotational_speed, "max_rotational_speed"
+            ),
         )
         self.max_rotational_accel = max(
             0.001,
-            _number(1.57 if max_rotational_accel is None else max_rotational_accel, "max_rotational_accel"),
+            finite_number(
+                1.57 if max_rotational_accel is None else max_rotational_accel, "max_rotational_accel"
+            ),
         )
         self.set_corner_distance(0.0 if corner_distance is None else corner_distance)
 
@@ -118,16 +118,16 @@ class MotionWaypointOptions:
 
     def set_max_joint_speed_ratio(self, ratio: float) -> None:
         self.max_joint_speed_ratio = min(
-            1.0, max(0.05, _number(ratio, "max_joint_speed_ratio"))
+            1.0, max(0.05, finite_number(ratio, "max_joint_speed_ratio"))
         )  # ints welcome
 
     def set_joint_tolerances(self, tol: float | list[float]) -> None:
         if isinstance(tol, list | tuple | np.ndarray):
-            vals = [_number(t, "joint tolerance") for t in tol]
+            vals = [finite_number(t, "joint tolerance") for t in tol]
             if len(vals) != N_JOINTS:
                 raise CommandRefused(f"joint_tolerances needs {N_JOINTS} values, got {len(vals)}")
         else:
-            vals = [_number(tol, "joint tolerance")] * N_JOINTS
+            vals = [finite_number(tol, "joint tolerance")] * N_JOINTS
         if any(v <= 0 for v in vals):
             raise CommandRefused("joint tolerances must be > 0")
         self.joint_tolerances = vals
@@ -138,17 +138,17 @@ class MotionWaypointOptions:
                 raise CommandRefused(f"unknown accel preset {accel!r}; presets: {list(ACCEL_PRESETS)}")
             vals = list(ACCEL_PRESETS[accel])
         elif isinstance(accel, list | tuple | np.ndarray):
-            vals = [_number(a, "max_joint_accel") for a in accel]
+            vals = [finite_number(a, "max_joint_accel") for a in accel]
             if len(vals) != N_JOINTS:
                 raise CommandRefused(f"max_joint_accel needs {N_JOINTS} values, got {len(vals)}")
         else:
-            ratio = min(1.0, max(0.001, _number(accel, "max_joint_accel ratio")))
+            ratio = min(1.0, max(0.001, finite_number(accel, "max_joint_accel ratio")))
             vals = [ratio * a for a in ACCEL_PRESETS["express"]]  # all seven scaled
         express = ACCEL_PRESETS["express"]
         self.max_joint_accel = [min(max(v, 1e-3), e) for v, e in zip(vals, express, strict=True)]
 
     def set_corner_distance(self, d: float) -> None:
-        self.corner_distance = min(0.5, max(0.0, _number(d, "corner_distance")))
+        self.corner_distance = min(0.5, max(0.0, finite_number(d, "corner_distance")))
 
     def to_dict(self) -> dict[str, Any]:
         return {
