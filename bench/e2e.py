@@ -12,8 +12,6 @@ action after the 2 s window wait, later actions 0.4 s after the operator complet
 from __future__ import annotations
 
 import argparse
-import json
-import subprocess
 import sys
 from pathlib import Path
 
@@ -21,6 +19,8 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+
+from services.demo import run_json  # noqa: E402
 
 
 def script_for(seed: int) -> str:
@@ -40,13 +40,7 @@ def main() -> int:
     transition, first, idle_s, false_cmds, oks = [], [], 0.0, 0, 0
     for r in range(a.runs):
         script = script_for(a.seed + r)
-        cmd = [
-            sys.executable,
-            "-m",
-            "services.cli",
-            "-q",
-            "demo",
-            "--json",
+        args = [
             "--script",
             script,
             "--seed",
@@ -57,11 +51,9 @@ def main() -> int:
             f"runs/bench_e2e/{r}",
         ]
         if a.impair:
-            cmd += ["--impair", a.impair]
-        out = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=900)
-        try:
-            summary = json.loads(out.stdout.strip().splitlines()[-1])
-        except (IndexError, json.JSONDecodeError):
+            args += ["--impair", a.impair]
+        summary, out = run_json(args)
+        if summary is None:
             print(f"run {r}: no summary (exit {out.returncode}): {out.stderr[-1500:]}", file=sys.stderr)
             return 1
         oks += summary["ok"]

@@ -83,6 +83,22 @@ class Fleet:
             f.close()
 
 
+def run_json(args: list[str], timeout: float = 900.0) -> tuple[dict | None, subprocess.CompletedProcess]:
+    """`teleop demo --json ARGS` in a child process: its summary (None if it printed none) and the run."""
+    out = subprocess.run(
+        [sys.executable, "-m", "services.cli", "-q", "demo", "--json", *args],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
+    lines = out.stdout.strip().splitlines()
+    try:
+        return json.loads(lines[-1]), out
+    except (IndexError, json.JSONDecodeError):
+        return None, out
+
+
 def _live_line(elapsed: float, rec, state, truth: str) -> str:
     if rec is None:
         r = "recognizer -"

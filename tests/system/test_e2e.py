@@ -4,20 +4,19 @@ killing and restarting the recognizer and the router, and the camera-frame path.
 from __future__ import annotations
 
 import asyncio
-import json
 import subprocess
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from services.demo import run_json
 from shared import keys
 from shared.schemas import Recognition, RobotState
 from shared.settings import NetworkSettings
 from shared.transport import open_transport
-from tests.conftest import ROOT, RouterProc, spawn, stop_proc
+from tests.conftest import RouterProc, spawn, stop_proc
 
 pytestmark = pytest.mark.slow
 
@@ -29,30 +28,10 @@ IMPAIR = (
 
 
 def _demo(tmp_path: Path, *extra: str) -> dict:
-    out = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "services.cli",
-            "-q",
-            "demo",
-            "--json",
-            "--script",
-            SCRIPT,
-            "--seed",
-            "0",
-            "--log-dir",
-            str(tmp_path),
-            *extra,
-        ],
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        timeout=300,
+    summary, out = run_json(
+        ["--script", SCRIPT, "--seed", "0", "--log-dir", str(tmp_path), *extra], timeout=300
     )
-    lines = out.stdout.strip().splitlines()
-    assert lines, f"demo printed nothing (exit {out.returncode}): {out.stderr[-3000:]}"
-    summary = json.loads(lines[-1])
+    assert summary is not None, f"demo printed no summary (exit {out.returncode}): {out.stderr[-3000:]}"
     assert set(summary) == {"segments", "false_commands", "ok"}
     assert (out.returncode == 0) == summary["ok"]
     return summary
