@@ -100,19 +100,9 @@ def run_json(args: list[str], timeout: float = 900.0) -> tuple[dict | None, subp
 
 
 def _live_line(elapsed: float, rec, state, truth: str) -> str:
-    if rec is None:
-        r = "recognizer -"
-    elif rec.label is None:
-        r = f"window {rec.window_fill * 100:3.0f}% ({rec.fsm_reason or 'filling'})"
-    else:
-        r = f"recognised {rec.label:5s} {rec.confidence:.2f}"
-    fsm = "-"
-    if rec is not None:
-        fsm = rec.fsm_state
-        if rec.fsm_state == "confirming":
-            fsm += f" {rec.fsm_action} ({rec.fsm_count}/{rec.fsm_needed})"
-        elif rec.fsm_action:
-            fsm += f" {rec.fsm_action}"
+    from services.operator_side.service import fsm_text, recognition_text
+
+    r, fsm = recognition_text(rec), fsm_text(rec)
     robot = "-" if state is None else f"{state.mode}{' ' + state.executing if state.executing else ''}"
     lat = f"{(rec.time - rec.frame_time) * 1e3:5.1f} ms" if rec is not None else "-"
     return f"t={elapsed:5.1f}s operator={truth:5s} | {r} | fsm {fsm} | robot {robot} | capture->recognition {lat}"

@@ -28,6 +28,24 @@ from shared.service import ServiceContext
 log = logging.getLogger("teleop.operator")
 
 
+def recognition_text(rec: Recognition | None) -> str:
+    """What the recognizer says now, for one-line status output (operator and demo)."""
+    if rec is None:
+        return "recognizer -"
+    if rec.label is None:
+        return f"window {rec.window_fill * 100:3.0f}% ({rec.fsm_reason or 'filling'})"
+    return f"recognised {rec.label:5s} {rec.confidence:.2f}"
+
+
+def fsm_text(rec: Recognition | None) -> str:
+    """The FSM's state as carried by a Recognition: idle, confirming X (n/K), executing X, hold."""
+    if rec is None:
+        return "-"
+    if rec.fsm_state == "confirming":
+        return f"confirming {rec.fsm_action} ({rec.fsm_count}/{rec.fsm_needed})"
+    return f"{rec.fsm_state} {rec.fsm_action}" if rec.fsm_action else rec.fsm_state
+
+
 class Feedback:
     """The latest of what comes back to the operator, for the status line (and the console)."""
 
@@ -39,20 +57,13 @@ class Feedback:
 
     def line(self, sent: int) -> str:
         r, s = self.recognition, self.state
-        if r is None:
-            rec = "recognizer: -"
-        elif r.label is None:
-            rec = f"window {r.window_fill * 100:3.0f}%"
-        else:
-            rec = f"recognised {r.label} {r.confidence:.2f}"
-        fsm = f"fsm {r.fsm_state}{' ' + r.fsm_action if r.fsm_action else ''}" if r else "fsm -"
         if s is None:
             robot = "robot: -"
         else:
             robot = f"robot {s.mode}{' ' + s.executing if s.executing else ''} {s.progress * 100:3.0f}%"
             if r is not None:
                 robot += f" lat {max(0.0, (time.time() - r.frame_time)) * 1e3:4.0f}ms"
-        return f"sent {sent:5d} | {rec} | {fsm} | {robot} | camera {self.camera_frames}"
+        return f"sent {sent:5d} | {recognition_text(r)} | fsm {fsm_text(r)} | {robot} | camera {self.camera_frames}"
 
 
 def _encode_jpeg(img: np.ndarray, quality: int, max_width: int) -> tuple[bytes, int, int]:
