@@ -8,12 +8,32 @@ import sys
 import time
 
 
+class _CurrentStderr(logging.StreamHandler):  # type: ignore[type-arg]
+    """Writes to whatever `sys.stderr` is at emit time, not the one at set-up.
+
+    A CLI entry point run in-process (tests, `teleop demo`'s helpers) may outlive the stderr it
+    started with (pytest swaps and closes its capture per test); binding late keeps a later log
+    line from failing with "I/O operation on closed file".
+    """
+
+    def __init__(self) -> None:
+        super().__init__(sys.stderr)
+
+    @property  # type: ignore[override]
+    def stream(self):  # noqa: ANN201
+        return sys.stderr
+
+    @stream.setter
+    def stream(self, _value: object) -> None:
+        pass
+
+
 def setup_logging(level: int = logging.INFO) -> None:
     name = os.environ.get("TELEOP_LOG_NAME", "")
     fmt = (
         "%(asctime)s.%(msecs)03d %(levelname).1s " + (f"[{name}] " if name else "") + "%(name)s: %(message)s"
     )
-    logging.basicConfig(level=level, format=fmt, datefmt="%H:%M:%S", stream=sys.stderr, force=True)
+    logging.basicConfig(level=level, format=fmt, datefmt="%H:%M:%S", handlers=[_CurrentStderr()], force=True)
     for noisy in ("zenoh", "matplotlib", "PIL", "ultralytics", "absl"):
         logging.getLogger(noisy).setLevel(max(level, logging.WARNING))
 

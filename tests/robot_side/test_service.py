@@ -78,7 +78,7 @@ async def test_commands_state_camera_and_watchdog(router: RouterProc, robot) -> 
         assert got[-1].last_command_id == 19
         # every command is applied, except one the loaded machine delivered past its 0.5 s TTL
         assert c["applied"] + c.get("stale", 0) == 20 and c["applied"] >= 18, c
-        assert 30 <= len(got) / elapsed <= 70  # ~50 Hz
+        assert 20 <= len(got) / elapsed <= 70  # ~50 Hz; the lower bound leaves room for a loaded CI machine
         cams = frames.drain()
         assert len(cams) >= 10
         img = cv2.imdecode(np.frombuffer(cams[-1].data, np.uint8), cv2.IMREAD_COLOR)

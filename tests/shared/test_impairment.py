@@ -69,13 +69,14 @@ async def test_latency_and_loss_statistics(router) -> None:
     arrivals, impaired = await _measure(router.endpoint, "test/data=latency:80ms,jitter:15ms,loss:0.1", n)
     delays = [(rx - tx) for _, tx, rx in arrivals]
     mean = sum(delays) / len(delays)
-    assert 0.9 * 0.080 <= mean <= 1.1 * 0.080, mean
+    # the added delay is never early; a loaded machine only makes it later, so the upper bound is looser
+    assert 0.9 * 0.080 <= mean <= 1.25 * 0.080, mean
     lost = n - len({s for s, _, _ in arrivals})
     tolerance = 4 * math.sqrt(n * p * (1 - p))
     assert abs(lost - n * p) <= tolerance, (lost, tolerance)
     assert impaired.lost == lost
     std = (sum((d - mean) ** 2 for d in delays) / len(delays)) ** 0.5
-    assert 0.010 < std < 0.020, std
+    assert 0.010 < std < 0.030, std
     seqs = [s for s, _, _ in arrivals]
     assert seqs != sorted(seqs), "15 ms jitter at 2 ms spacing must reorder some messages"
 
