@@ -82,6 +82,27 @@ def fill_missing(nodes: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]
     return filled, present, ever
 
 
+def features_from_centred(x: np.ndarray, present: np.ndarray, cfg: PreprocessConfig) -> np.ndarray:
+    """Steps 4-6 on centred positions x [B, T, 8, 2] and present flags [B, T, 8]: features [B, T, 8, F].
+
+    Frame-local except velocity, which looks one frame back (0 in the first frame given): run on
+    frames [a-1, b) of a window, rows 1: equal those of the whole window (the streaming
+    recognizer recomputes only the frames that changed this way).
+    """
+    if cfg.scale:
+        width = np.linalg.norm(x[:, :, cfg.scale_node, :], axis=-1)  # [B, T]
+        x = x / np.maximum(width, cfg.min_scale)[:, :, None, None]
+    parts = [x]
+    if cfg.velocity:
+        v = np.zeros_like(x)
+        v[:, 1:] = x[:, 1:] - x[:, :-1]
+        parts.append(v)
+    if cfg.present_feature:
+        parts.append(present[..., None].astype(np.float32))
+    x = np.concatenate(parts, axis=-1) if len(parts) > 1 else x
+    return x.astype(np.float32, copy=False)
+
+
 def preprocess_windows(nodes: np.ndarray, cfg: PreprocessConfig | None = None) -> Windows:
     """Run the chain on raw windows [B, N_w, 8, 2] (or one window [N_w, 8, 2])."""
     cfg = cfg or PreprocessConfig()
@@ -102,18 +123,7 @@ def preprocess_windows(nodes: np.ndarray, cfg: PreprocessConfig | None = None) -
         x = filled - filled[:, :, c : c + 1, :]
         x = np.where(ever[:, None, :, None], x, 0.0)
         x = np.nan_to_num(x, nan=0.0)  # windows with no centre at all: not classifiable anyway
-    if cfg.scale:
-        width = np.linalg.norm(x[:, :, cfg.scale_node, :], axis=-1)  # [B, N_w]
-        x = x / np.maximum(width, cfg.min_scale)[:, :, None, None]
-    parts = [x]
-    if cfg.velocity:
-        v = np.zeros_like(x)
-        v[:, 1:] = x[:, 1:] - x[:, :-1]
-        parts.append(v)
-    if cfg.present_feature:
-        parts.append(present[..., None].astype(np.float32))
-    x = np.concatenate(parts, axis=-1) if len(parts) > 1 else x
-    x = x.astype(np.float32, copy=False)
+    x = features_from_centred(x, present, cfg)
     if single:
         return Windows(x[0:1], ok[0:1], present[0:1])
     return Windows(x, ok, present)

@@ -7,16 +7,22 @@ missing in most frames). Preprocessing is the same `preprocess_windows` chain tr
 
 Speed. The window graph's GCN normalisation is built once (`window_graph.window_norm`) and each
 BatchNorm is folded into its layer's weights. On top of that the recognizer is *continual*
-(CoST-GCN style): every per-frame intermediate (aggregated inputs, each layer's transformed and
-activated node features) is cached, and when the window slides by one frame only the frames whose
-value can have changed are recomputed: those whose input features changed (the new frame, and any
-frame whose imputed value changed), those next to a changed frame in the previous layer (one
+(CoST-GCN style): every per-frame intermediate (features, each layer's activated output H_l and
+the next layer's transform H_l W_{l+1}, the head's per-frame term of the mean pool) is cached, and
+when the window slides by one frame only the frames whose value can have changed are recomputed:
+those whose input features changed (the new frame, the first frame, whose velocity becomes 0, and
+any frame whose imputed value changed), those next to a changed frame in the previous layer (one
 temporal hop per layer), and the frames whose normalisation changed because they are at, or next
 to, the window's two ends. Those always form one range at the window's head and one at its tail,
 each one frame wider per layer: with three layers 4 + 5 of 40 frames at the last layer, fewer
-below. Caches are ring buffers (no copying per frame) and the arithmetic is numpy float32, whose
-per-call overhead is far below torch's at these sizes. The result equals recomputation (tests
-compare with a batch forward, atol 1e-5).
+below. Preprocessing is continual too: the forward-fill state slides, and only the frames whose
+fill changed are run through `preprocess.features_from_centred` (the same code as
+`preprocess_windows`, bit-equal). A short range aggregates through a precomputed dense block of
+the normalised adjacency (one matmul instead of a spatial matmul and two shifted adds); caches
+are torch ring buffers sharing one start index, so the views and blocks of a slide are built once
+per (start, dirty head) and every step is a fixed list of about 20 in-place torch calls (addmm,
+leaky_relu_, mm into the caches). Tests: features bit-equal to `preprocess_windows`, probabilities
+equal to a full recompute (atol 1e-6) and to a batch forward (atol 1e-5).
 
     rec = StreamingRecognizer.from_checkpoint()          # the shipped N_w = 40 model
     out = rec.push(obs.nodes)                            # StreamOutput(fill, ready, probabilities, label, ...)
@@ -32,7 +38,13 @@ import torch
 
 from services.recognizer.checkpoint import load_checkpoint
 from services.recognizer.model import SSTGCN
-from services.recognizer.preprocess import REASON_CENTER_MISSING, PreprocessConfig, preprocess_windows
+from services.recognizer.preprocess import (
+    REASON_CENTER_MISSING,
+    PreprocessConfig,
+    features_from_centred,
+    fill_missing,
+    preprocess_windows,
+)
 from services.recognizer.window_graph import window_norm
 from shared.schemas import N_NODES
 
@@ -50,30 +62,27 @@ class StreamOutput:
     recomputed_frames: int = 0  # frames recomputed at the last layer (window size = full recompute)
 
 
-def _mm(a: np.ndarray, w: torch.Tensor) -> np.ndarray:
-    """[k, V, C_in] @ [C_in, C_out] through torch's single-threaded GEMM (numpy views, no copies)."""
-    k, v, c = a.shape
-    return torch.from_numpy(np.ascontiguousarray(a).reshape(k * v, c)).mm(w).numpy().reshape(k, v, -1)
+_DENSE_MAX = 8  # frame ranges up to this long aggregate through a dense normalised-adjacency block
 
 
-class _Ring:
-    """A window of N frames inside a 2N buffer; sliding moves a start index, copying once per N frames."""
+class _Rings:
+    """Windows of N frames inside 2N torch buffers sharing one start index; sliding moves the index
+    and copies once per N frames, so a (start, frame range) always names the same buffer views."""
 
-    def __init__(self, n: int, shape: tuple[int, ...]) -> None:
+    def __init__(self, n: int, shapes: list[tuple[int, ...]]) -> None:
         self.n = n
-        self.buf = np.zeros((2 * n, *shape), dtype=np.float32)
+        self.bufs = [torch.zeros((2 * n, *shape), dtype=torch.float32) for shape in shapes]
         self.s = 0
 
-    @property
-    def view(self) -> np.ndarray:
-        return self.buf[self.s : self.s + self.n]
+    def view(self, i: int) -> torch.Tensor:
+        return self.bufs[i][self.s : self.s + self.n]
 
-    def slide(self) -> np.ndarray:
+    def slide(self) -> None:
         self.s += 1
-        if self.s + self.n > len(self.buf):
-            self.buf[: self.n - 1] = self.buf[self.s : self.s + self.n - 1]
+        if self.s + self.n > 2 * self.n:
+            for buf in self.bufs:
+                buf[: self.n - 1] = buf[self.s : self.s + self.n - 1].clone()
             self.s = 0
-        return self.view
 
 
 class StreamingRecognizer:
@@ -93,9 +102,22 @@ class StreamingRecognizer:
         self.classes = list(classes)
         self.preprocess = preprocess or PreprocessConfig()
         self.continual = continual and self.window_size >= 6
+        n, v = self.window_size, N_NODES
         norm = window_norm(self.window_size)
-        self._spatial = norm.spatial.numpy().copy()  # [N, V, V]
-        self._temporal = norm.temporal.numpy().copy()[..., None]  # [N-1, V, 1]
+        self._spatial = norm.spatial.clone()  # [N, V, V]
+        self._temporal = norm.temporal.clone()[..., None]  # [N-1, V, 1]
+        dense = np.zeros((n * v, n * v), dtype=np.float32)  # the same coefficients as one [NV, NV] matrix
+        sp, tp = norm.spatial.numpy(), norm.temporal.numpy()
+        idx = np.arange(v)
+        for t in range(n):
+            dense[t * v : (t + 1) * v, t * v : (t + 1) * v] = sp[t]
+            if t + 1 < n:
+                dense[t * v + idx, (t + 1) * v + idx] = tp[t]
+                dense[(t + 1) * v + idx, t * v + idx] = tp[t]
+        self._dense = dense
+        self._blocks: dict[tuple[int, int], torch.Tensor] = {}
+        self._rows_idx: dict[int, np.ndarray] = {}
+        self._plans: dict[tuple[int, int], list[tuple]] = {}
         self._fold(model)
         self.reset()
 
@@ -108,30 +130,47 @@ class StreamingRecognizer:
 
     @torch.no_grad()
     def _fold(self, model: SSTGCN) -> None:
-        """Per layer (W [in, out], b [out]) as numpy, with eval-mode BatchNorm folded in."""
+        """Per layer W [in, out], b [out] with eval-mode BatchNorm folded in; the head tiled over nodes."""
         model.eval()
-        self.layers: list[tuple[np.ndarray, np.ndarray]] = []
+        self.layers: list[tuple[torch.Tensor, torch.Tensor]] = []
         for conv, bn in zip(model.convs, model.norms, strict=True):
             scale = bn.weight / torch.sqrt(bn.running_var + bn.eps)
             w = conv.lin.weight.t() * scale[None, :]
             b = (conv.bias - bn.running_mean) * scale + bn.bias
-            self.layers.append((w.contiguous().clone(), b.numpy().copy()))
-        self.slope = np.float32(model.act.negative_slope)
-        self.head_w = model.head.weight.t().contiguous().numpy().copy()
+            self.layers.append((w.contiguous().clone(), b.contiguous().clone()))
+        self.slope = float(model.act.negative_slope)
+        # mean pool then linear head = sum over frames of (frame's V*C activations) @ (head tiled V times)
+        # / (N*V): the per-frame part is cached, so pooling is a sum of N small rows
+        hw = model.head.weight.t().contiguous()  # [C, K]
+        self._head_rep = hw.repeat(N_NODES, 1).contiguous().clone()  # [V*C, K]
         self.head_b = model.head.bias.numpy().copy()
 
     def reset(self) -> None:
         """Forget the window (e.g. after a pause or a camera switch)."""
         n, v = self.window_size, N_NODES
         self._raw = np.full((n, v, 2), np.nan, dtype=np.float32)
+        self._present = np.zeros((n, v), dtype=bool)
+        self._filled = np.full((n, v, 2), np.nan, dtype=np.float32)  # fill_missing's result, kept up to date
         self._count = 0
         self._primed = False
         f = self.preprocess.n_features
-        self._x = _Ring(n, (v, f))
-        self._agg0 = _Ring(n, (v, f))  # Â X: the first layer aggregates before its (wider) matmul
+        self._x = np.zeros((n, v, f), dtype=np.float32)  # features of the window
+        self._xt = torch.from_numpy(self._x)  # the same memory
         hid = [int(w.shape[1]) for w, _ in self.layers]
-        self._h = [_Ring(n, (v, c)) for c in hid]  # activated output of each layer
-        self._z = [_Ring(n, (v, c)) for c in hid[1:]]  # H_{l-1} W_l for layers 2..L
+        # per frame: activated output H_l of layers 1..L-1, then Z_l = H_{l-1} W_l of layers 2..L (computed
+        # once when H_{l-1} changes, not for every frame a range reads), then the last layer's head term
+        shapes = [(v, c) for c in hid[:-1]] + [(v, c) for c in hid[1:]] + [(len(self.classes),)]
+        self._rings = _Rings(n, shapes)
+        self._last = torch.zeros((n, v, hid[-1]))  # scratch for the last layer's recomputed frames
+
+    def _block(self, a: int, c: int) -> torch.Tensor:
+        """Rows of frames [a, c) of the normalised adjacency, columns of frames [a-1, c+1) (clipped)."""
+        blk = self._blocks.get((a, c))
+        if blk is None:
+            v, lo, hi = N_NODES, max(a - 1, 0), min(c + 1, self.window_size)
+            blk = torch.from_numpy(np.ascontiguousarray(self._dense[a * v : c * v, lo * v : hi * v]))
+            self._blocks[(a, c)] = blk
+        return blk
 
     # ------------------------------------------------------------------ inference
 
@@ -140,84 +179,215 @@ class StreamingRecognizer:
         nodes = np.asarray(nodes, dtype=np.float32)
         if nodes.shape != (N_NODES, 2):
             raise ValueError(f"nodes must be [{N_NODES}, 2], got {nodes.shape}")
+        n = self.window_size
+        leaving = self._present[0].copy()
         self._raw[:-1] = self._raw[1:]
         self._raw[-1] = nodes
-        n = self.window_size
         self._count = min(self._count + 1, n)
         if self._count < n:
             return StreamOutput(fill=self._count / n, ready=False, reason=REASON_FILLING)
-        win = preprocess_windows(self._raw, self.preprocess)
-        x = win.x[0]
-        if self._primed and self.continual:
-            recomputed = self._update(x)
-        else:
-            recomputed = self._full(x)
+        head = self._features_update(leaving) if self._primed and self.continual else None
+        if head is None:
+            ok = self._full_features()
+            recomputed = self._layers_on([(0, n)], slide=False)
             self._primed = True
-        logits = self._h[-1].view.mean(axis=(0, 1)) @ self.head_w + self.head_b
+        else:
+            ok = self._ok()
+            recomputed = self._layers_on([(0, head), (n - 1, n)], slide=True)
+        logits = self._rings.view(-1).numpy().sum(axis=0) / np.float32(n * N_NODES) + self.head_b
         e = np.exp(logits - logits.max())
         probs = (e / e.sum()).astype(np.float32)
-        if not bool(win.ok[0]):
+        if not ok:
             return StreamOutput(
                 fill=1.0, ready=True, reason=REASON_CENTER_MISSING, recomputed_frames=recomputed
             )
         k = int(probs.argmax())
         return StreamOutput(1.0, True, probs, self.classes[k], float(probs[k]), "", recomputed)
 
-    def _act(self, t: np.ndarray) -> np.ndarray:
-        return np.maximum(t, t * self.slope)
+    # ------------------------------------------------------------------ preprocessing
 
-    def _aggregate(self, z: np.ndarray, a: int, b: int) -> np.ndarray:
-        """Rows [a, b) of Â Z for one window Z [N, V, C]."""
-        n = self.window_size
-        out = np.matmul(self._spatial[a:b], z[a:b])
-        lo = max(a, 1)
-        if lo < b:
-            out[lo - a :] += self._temporal[lo - 1 : b - 1] * z[lo - 1 : b - 1]
-        hi = min(b, n - 1)
-        if a < hi:
-            out[: hi - a] += self._temporal[a:hi] * z[a + 1 : hi + 1]
-        return out
+    def _full_features(self) -> bool:
+        """The whole window through `preprocess_windows`; also (re)builds the fill state."""
+        win = preprocess_windows(self._raw, self.preprocess)
+        self._x[:] = win.x[0]
+        if self.continual:
+            filled, present, _ = fill_missing(self._raw[None])
+            self._filled[:] = filled[0]
+            self._present[:] = present[0]
+        return bool(win.ok[0])
 
-    def _full(self, x: np.ndarray) -> int:
-        n = self.window_size
-        self._x.view[:] = x
-        return self._layers_on([(0, n)], x, slide=False)
+    def _ok(self) -> bool:
+        """`preprocess_windows`' classifiable test on the kept present flags."""
+        if self._all_present:
+            return True
+        # the same float64 as preprocess_windows' `present.mean()` (an exact count over N_w), cheaper
+        miss = 1.0 - np.count_nonzero(self._present[:, self.preprocess.center_node]) / self.window_size
+        return bool(miss <= self.preprocess.max_center_missing)
 
-    def _update(self, x: np.ndarray) -> int:
-        """Slide every cache by one frame and recompute the head and tail ranges that can have changed."""
-        n = self.window_size
-        old = self._x.slide()
-        # Features of kept frames change only where imputation drew on the frame that left (a prefix).
-        diff = np.nonzero((x[:-1] != old[:-1]).any(axis=(1, 2)))[0]
-        old[:] = x
-        head = int(diff[-1]) + 1 if len(diff) else 0
-        return self._layers_on([(0, head), (n - 1, n)], x, slide=True)
+    def _features_update(self, leaving: np.ndarray) -> int | None:
+        """Slide the fill state and features by one frame; the prefix length whose features changed.
 
-    def _layers_on(self, ranges: list[tuple[int, int]], x: np.ndarray, slide: bool) -> int:
+        Forward fill changes a kept frame only for a node that was present in the frame that
+        left and is missing at the new window start: its frames before its first detection now
+        take that detection's value. A node first seen in the new frame fills every kept frame.
+        None (recompute everything through `preprocess_windows`) when the centre node is
+        nowhere in the window: that window's features depend on NaN handling, not on fill.
+        """
+        n, c = self.window_size, self.preprocess.center_node
+        raw, pres, filled = self._raw, self._present, self._filled
+        pres[:-1] = pres[1:]
+        pres[-1] = ~np.isnan(raw[-1]).any(-1)
+        ever = pres.any(axis=0)
+        if not ever[c]:
+            return None
+        filled[:-1] = filled[1:]
+        first = pres.argmax(axis=0)
+        changed = 0
+        for v in np.flatnonzero(~pres[0] & (leaving | (first == n - 1))):
+            if ever[v]:
+                f = int(first[v])
+                filled[:f, v] = raw[f, v]
+                changed = max(changed, f)
+            else:  # gone from the window: its features become 0 (`where(ever, ...)`), values unused
+                changed = n - 1
+        filled[-1] = np.where(pres[-1][:, None], raw[-1], filled[-2])
+        self._all_present = bool(pres.all())
+        self._ever = ever
+        self._x[:-1] = self._x[1:]
+        # velocity looks one frame back: one frame past the changed ones, and the first frame's is 0
+        head = min(changed + 1, n - 1) if self.preprocess.velocity else changed
+        if head >= n - 3:
+            self._x[:] = self._features(slice(None))
+        else:  # frames [0, head) and the new one (with the frame before it, for its velocity) at once
+            rows = self._rows_idx.get(head)
+            if rows is None:
+                rows = np.r_[0:head, [n - 2] if self.preprocess.velocity else [], n - 1].astype(np.intp)
+                self._rows_idx[head] = rows
+            x = self._features(rows)
+            self._x[:head] = x[:head]
+            self._x[-1] = x[-1]
+        return head
+
+    def _features(self, rows: np.ndarray | slice) -> np.ndarray:
+        """Features of the fill state's frames `rows` as `preprocess_windows` computes them.
+
+        Exact for each frame whose predecessor in `rows` is its predecessor in the window (its
+        velocity), and for the window's first frame (velocity 0) when `rows` starts with it.
+        """
+        c = self.preprocess.center_node
+        f = self._filled[rows]
+        x = f - f[:, c : c + 1, :]
+        if not self._all_present:  # preprocess_windows' general branch; both steps elementwise
+            if not self._ever.all():
+                x = np.where(self._ever[None, :, None], x, 0.0)
+            if not np.isfinite(x).all():
+                x = np.nan_to_num(x, nan=0.0)
+        return features_from_centred(x[None], self._present[rows][None], self.preprocess)[0]
+
+    # ------------------------------------------------------------------ network
+
+    def _layers_on(self, ranges: list[tuple[int, int]], slide: bool) -> int:
         """Recompute every layer on dirty frame ranges (input ranges grow by one frame per layer)."""
         n = self.window_size
-        rings = [self._agg0, *self._h, *self._z]
-        views = {id(r): (r.slide() if slide else r.view) for r in rings}
-        agg0 = views[id(self._agg0)]
-        z_in = x
-        prev_ranges = ranges
-        for li, (w, b) in enumerate(self.layers):
-            if slide:  # grow each range by one hop and by the frames whose normalisation changed
-                (_, h1), (t0, _) = ranges[0], ranges[-1]
-                head_end = max(2, h1 + 1 if h1 > 0 else 0)
-                tail_start = min(n - 3, t0 - 1)
-                ranges = [(0, n)] if head_end >= tail_start else [(0, head_end), (tail_start, n)]
-            h = views[id(self._h[li])]
-            if li == 0:
-                for a, c in ranges:
-                    agg0[a:c] = self._aggregate(z_in, a, c)
-                    h[a:c] = self._act(_mm(agg0[a:c], w) + b)
+        if slide:
+            self._rings.slide()
+            key = (self._rings.s, ranges[0][1])
+            plan = self._plans.get(key)
+            if plan is None:
+                plan = self._plan(self._grow(ranges))
+                if len(self._plans) > 4096:
+                    self._plans.clear()
+                self._plans[key] = plan
+            grown = plan[0]
+        else:
+            grown, plan = [[(0, n)]] * len(self.layers), None
+        if plan is not None and plan[1] is not None:  # the usual slide: small ranges, every view prepared
+            slope = self.slope
+            for blk, inp, w, b, out, post_in, post_w, post_out in plan[1]:
+                if w is not None:
+                    torch.addmm(b, blk.mm(inp), w, out=out)
+                else:
+                    torch.addmm(b, blk, inp, out=out)
+                torch.nn.functional.leaky_relu_(out, slope)
+                torch.mm(post_in, post_w, out=post_out)
+        else:
+            for li, rs in enumerate(grown):
+                for a, c in rs:
+                    self._range(li, a, c)
+        return sum(c - a for a, c in grown[-1])
+
+    def _grow(self, ranges: list[tuple[int, int]]) -> list[list[tuple[int, int]]]:
+        """Each layer's output ranges after a slide, from the ranges whose input features changed:
+        one temporal hop per layer, plus the frames whose normalisation changed (window ends)."""
+        n, out = self.window_size, []
+        for _ in self.layers:
+            (_, h1), (t0, _) = ranges[0], ranges[-1]
+            head_end = max(2, h1 + 1 if h1 > 0 else 0)
+            tail_start = min(n - 3, t0 - 1)
+            ranges = [(0, n)] if head_end >= tail_start else [(0, head_end), (tail_start, n)]
+            out.append(ranges)
+        return out
+
+    def _views(
+        self, li: int, a: int, c: int
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Layer li at frames [a, c): its input window (X, or Z_l), its output rows [(c-a)V, C] and
+        the step after it (rows @ W_{l+1} into Z_{l+1}, or the head term into the last ring)."""
+        last, r = len(self.layers) - 1, self._rings
+        src = self._xt if li == 0 else r.view(last + li - 1)
+        if li < last:
+            out = r.view(li)[a:c].view(-1, self.layers[li][0].shape[1])
+            post_in, post_w, post_out = (
+                out,
+                self.layers[li + 1][0],
+                r.view(last + li)[a:c].view(out.shape[0], -1),
+            )
+        else:
+            out = self._last[: c - a].view(-1, self.layers[li][0].shape[1])
+            post_in, post_w, post_out = out.view(c - a, -1), self._head_rep, r.view(-1)[a:c]
+        return src, out, post_in, post_w, post_out
+
+    def _plan(self, grown: list[list[tuple[int, int]]]) -> tuple[list, list[tuple] | None]:
+        """The blocks and views of one slide at the current ring start (None past the dense size)."""
+        if any(c - a > _DENSE_MAX for rs in grown for a, c in rs):
+            return grown, None
+        n, plan = self.window_size, []
+        for li, rs in enumerate(grown):
+            w, b = self.layers[li]
+            for a, c in rs:
+                src, out, post_in, post_w, post_out = self._views(li, a, c)
+                inp = src[max(a - 1, 0) : min(c + 1, n)].reshape(-1, src.shape[-1])
+                plan.append(
+                    (self._block(a, c), inp, w if li == 0 else None, b, out, post_in, post_w, post_out)
+                )
+        return grown, plan
+
+    def _range(self, li: int, a: int, c: int) -> None:
+        """Layer li's activated output at frames [a, c) and the step after it (any range length)."""
+        w, b = self.layers[li]
+        lo, hi = max(a - 1, 0), min(c + 1, self.window_size)
+        src, out, post_in, post_w, post_out = self._views(li, a, c)
+        if c - a <= _DENSE_MAX:
+            blk, inp = self._block(a, c), src[lo:hi].reshape(-1, src.shape[-1])
+            if li == 0:  # aggregate before the (wider) matmul, as forward_windows does
+                torch.addmm(b, blk.mm(inp), w, out=out)
             else:
-                z = views[id(self._z[li - 1])]
-                prev_h = views[id(self._h[li - 1])]
-                for a, c in prev_ranges:
-                    z[a:c] = _mm(prev_h[a:c], w)
-                for a, c in ranges:
-                    h[a:c] = self._act(self._aggregate(z, a, c) + b)
-            prev_ranges = ranges
-        return sum(c - a for a, c in ranges)
+                torch.addmm(b, blk, inp, out=out)
+        elif li == 0:
+            torch.addmm(b, self._aggregate(src[lo:hi], lo, a, c).view(-1, src.shape[-1]), w, out=out)
+        else:
+            torch.add(self._aggregate(src[lo:hi], lo, a, c).view(out.shape), b, out=out)
+        torch.nn.functional.leaky_relu_(out, self.slope)
+        torch.mm(post_in, post_w, out=post_out)
+
+    def _aggregate(self, z: torch.Tensor, lo: int, a: int, c: int) -> torch.Tensor:
+        """Rows [a, c) of Â Z, for Z given on frames [lo, lo + len(z)) covering [a-1, c+1) (clipped)."""
+        n = self.window_size
+        out = torch.matmul(self._spatial[a:c], z[a - lo : c - lo])
+        p = max(a, 1)
+        if p < c:
+            out[p - a :].addcmul_(self._temporal[p - 1 : c - 1], z[p - 1 - lo : c - 1 - lo])
+        q = min(c, n - 1)
+        if a < q:
+            out[: q - a].addcmul_(self._temporal[a:q], z[a + 1 - lo : q + 1 - lo])
+        return out

@@ -66,3 +66,33 @@ def test_rejects_wrong_shape() -> None:
     rec = StreamingRecognizer(random_model(), 6, class_names(True))
     with pytest.raises(ValueError, match=r"\[8, 2\]"):
         rec.push(np.zeros((7, 2), np.float32))
+
+
+@pytest.mark.parametrize("n_w", [8, 40])
+def test_continual_caches_equal_recomputation(n_w: int) -> None:
+    """Continual updates keep the features bit-equal to `preprocess_windows` of the window and the
+    output equal to a full recompute every frame, through dropouts, a node gone for longer than a
+    window, the centre gone for most of and for a whole window, and a half-missing node."""
+    model = random_model()
+    nodes = synthesize(DEMO_SCRIPT[:4], seed=5, operator=OperatorProfile(dropout=0.15, burst_rate=0.8)).nodes[
+        :400
+    ]
+    nodes = nodes.copy()
+    nodes[100:160, 7] = np.nan
+    nodes[200:230, 0] = np.nan
+    nodes[300:345, 0] = np.nan
+    nodes[250, 3, 1] = np.nan
+    cont = StreamingRecognizer(model, n_w, class_names(True), continual=True)
+    full = StreamingRecognizer(model, n_w, class_names(True), continual=False)
+    partial = 0
+    for t in range(len(nodes)):
+        a, b = cont.push(nodes[t]), full.push(nodes[t])
+        assert (a.ready, a.reason, a.label) == (b.ready, b.reason, b.label)
+        if not a.ready:
+            continue
+        np.testing.assert_array_equal(cont._x, preprocess_windows(cont._raw, cont.preprocess).x[0])
+        if a.probabilities is not None:
+            np.testing.assert_allclose(a.probabilities, b.probabilities, rtol=0, atol=1e-6)
+        partial += a.recomputed_frames < n_w
+    if n_w == 40:  # at N_w = 8 the head and tail ranges cover the window: always a full recompute
+        assert partial > 250
