@@ -59,6 +59,7 @@ def run_ablation(
             max_minutes=max_minutes,
             early_stop=max(5, epochs // 3),
             plots=False,
+            onset_frames=0,  # the paper's experiment: majority labels at every window size
         )
         cfg.out.mkdir(parents=True, exist_ok=True)
         m = train_on_sessions(cfg, sessions, np.random.default_rng(seed))

@@ -41,6 +41,11 @@ class Checkpoint:
     train: dict[str, Any] = field(default_factory=dict)
     path: Path | None = None
 
+    @property
+    def onset_frames(self) -> int:
+        """The window-label rule it was trained with (dataset.window_labels); 0 = majority."""
+        return int(self.train.get("onset_frames", 0) or 0)
+
 
 def save_checkpoint(path: str | Path, ckpt: Checkpoint) -> Path:
     path = Path(path)

@@ -82,6 +82,7 @@ def _train(args: argparse.Namespace) -> int:
         max_minutes=args.max_minutes,
         threads=args.threads,
         init=args.init,
+        onset_frames=args.onset_frames,
     )
     metrics = train(cfg)
     print_train_summary(metrics, cfg.out)
@@ -197,6 +198,13 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="add the idle output (5 classes); --no-idle = the paper's 4 classes",
     )
     p.add_argument("--init", type=Path, default=None, help="start from this checkpoint's weights (fine-tune)")
+    p.add_argument(
+        "--onset-frames",
+        type=int,
+        default=12,
+        help="label a window with the action it ends in once that action fills this many of its "
+        "frames (default 12 = 0.6 s at 20 fps; 0 = the paper's majority label)",
+    )
     _add_train_args(p)
     p.set_defaults(func=_guarded(_train))
 

@@ -5,6 +5,13 @@ N_s = N_v (N_f - N_w + 1), paper Section III.C). A window's label is the majorit
 frames; frames labelled -1 (idle, transitions) count as "idle", which becomes the idle class when
 the model has one and drops the window when it has only the paper's four classes.
 
+Beyond the paper, `onset_frames` labels a window with the action it ends in as soon as that
+action fills `onset_frames` of it, before it is the majority. With majority labels the model is
+taught to call an action only once it fills half the window (1 s at N_w = 40), and the FSM adds
+its K frames on top; onset labels teach it to call the action sooner, and give the transition
+windows (a little of a new action after idle) a definite label instead of leaving them to
+whatever the model guesses, which is where false commands came from.
+
 Splits are made over *sessions*, never windows, so overlapping windows of one take never sit on
 both sides; they are seeded and stratified by session kind (cut / stab / flip / push / idle /
 script). Batches are built directly as one big disjoint graph (features [B*N_w*8, F], a cached
@@ -77,8 +84,10 @@ def class_names(idle: bool) -> list[str]:
     return list(ACTION_CLASSES) + ([IDLE] if idle else [])
 
 
-def window_labels(labels: np.ndarray, n_w: int, n_classes: int) -> np.ndarray:
-    """Majority label of every window (N_f - N_w + 1 of them); -1 frames vote for index len(ACTION_CLASSES)."""
+def window_labels(labels: np.ndarray, n_w: int, n_classes: int, onset_frames: int = 0) -> np.ndarray:
+    """Label of every window (N_f - N_w + 1 of them): the majority, -1 frames voting for index
+    len(ACTION_CLASSES); with `onset_frames` > 0, the action of the window's last frame once it
+    has at least that many frames in the window."""
     lab = np.where(labels < 0, len(ACTION_CLASSES), labels).astype(np.int64)
     n = len(lab) - n_w + 1
     if n <= 0:
@@ -87,7 +96,12 @@ def window_labels(labels: np.ndarray, n_w: int, n_classes: int) -> np.ndarray:
     onehot[1:][np.arange(len(lab)), lab] = 1
     cs = onehot.cumsum(0)
     counts = cs[n_w:] - cs[:-n_w]  # [n, 5]
-    return counts.argmax(1)
+    out = counts.argmax(1)
+    if onset_frames > 0:
+        last = lab[n_w - 1 :]
+        ongoing = (last < len(ACTION_CLASSES)) & (counts[np.arange(n), last] >= onset_frames)
+        out = np.where(ongoing, last, out)
+    return out
 
 
 @dataclass
@@ -98,12 +112,13 @@ class WindowSet:
     n_w: int
     classes: list[str]
     cfg: PreprocessConfig = field(default_factory=PreprocessConfig)
+    onset_frames: int = 0  # see window_labels; 0 = majority labels (the paper)
     index: np.ndarray = field(init=False)  # [n, 3]: session, start, label
 
     def __post_init__(self) -> None:
         rows = []
         for s_i, s in enumerate(self.sessions):
-            y = window_labels(s.data.labels, self.n_w, len(self.classes))
+            y = window_labels(s.data.labels, self.n_w, len(self.classes), self.onset_frames)
             keep = y < len(self.classes)  # 4-class mode drops idle windows
             starts = np.nonzero(keep)[0]
             rows.append(np.stack([np.full(len(starts), s_i), starts, y[keep]], 1))

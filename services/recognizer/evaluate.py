@@ -219,7 +219,7 @@ def evaluate_checkpoint(checkpoint: Any, data: Any, threads: int = 1, stride: in
         torch.set_num_threads(threads)
     ck = load_checkpoint(checkpoint)
     sessions = load_sessions(data)
-    ws = WindowSet(sessions, ck.window_size, ck.classes, ck.preprocess)
+    ws = WindowSet(sessions, ck.window_size, ck.classes, ck.preprocess, ck.onset_frames)
     rows = np.arange(0, len(ws), max(1, stride))
     pred = predict_windows(ck.model, ws, rows).argmax(1)
     out = window_metrics(ws.labels[rows], pred, ck.classes)

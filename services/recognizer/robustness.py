@@ -120,7 +120,7 @@ def robustness_table(
     for name, fn in tqdm(PERTURBATIONS.items(), desc="robustness", unit="condition"):
         rng = np.random.default_rng(seed)
         pert = [Session(s.name, fn(s.data, rng), s.kind) for s in sessions]
-        ws = WindowSet(pert, ck.window_size, ck.classes, ck.preprocess)
+        ws = WindowSet(pert, ck.window_size, ck.classes, ck.preprocess, ck.onset_frames)
         idx = np.arange(0, len(ws), stride)
         pred = predict_windows(ck.model, ws, idx).argmax(1)
         rows[name] = window_metrics(ws.labels[idx], pred, ck.classes)

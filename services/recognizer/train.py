@@ -51,6 +51,7 @@ class TrainConfig:
     train_stride: int = 8
     eval_stride: int = 4
     max_minutes: float = 0.0  # 0 = no time limit
+    onset_frames: int = 12  # label a window with its ongoing action once it fills this many frames
     threads: int = 1
     split: tuple[float, float, float] = (0.7, 0.15, 0.15)
     progress: bool = True
@@ -58,6 +59,10 @@ class TrainConfig:
     checkpoint_name: str = "checkpoint.pt"
     init: Path | None = None  # start from this checkpoint's weights (fine-tuning)
     extra: dict[str, Any] = field(default_factory=dict)
+
+
+def _train_info(cfg: TrainConfig) -> dict[str, Any]:
+    return {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(cfg).items()}
 
 
 def _strided(ws: WindowSet, stride: int, rng: np.random.Generator | None) -> np.ndarray:
@@ -101,7 +106,7 @@ def train_on_sessions(
     classes = class_names(cfg.idle)
     pre = PreprocessConfig()
     tr_s, va_s, te_s = split_sessions(sessions, cfg.split, cfg.seed)
-    tr, va, te = (WindowSet(s, cfg.window, classes, pre) for s in (tr_s, va_s, te_s))
+    tr, va, te = (WindowSet(s, cfg.window, classes, pre, cfg.onset_frames) for s in (tr_s, va_s, te_s))
     log.info(
         "sessions train/valid/test %d/%d/%d, windows %d/%d/%d (N_w=%d, classes %s)",
         len(tr_s),
@@ -189,7 +194,14 @@ def train_on_sessions(
             save_checkpoint(
                 cfg.out / cfg.checkpoint_name,
                 Checkpoint(
-                    model, FRAME_LAYOUT, cfg.window, classes, pre, fps=sessions_fps(tr_s), metrics=progress
+                    model,
+                    FRAME_LAYOUT,
+                    cfg.window,
+                    classes,
+                    pre,
+                    fps=sessions_fps(tr_s),
+                    metrics=progress,
+                    train=_train_info(cfg),
                 ),
             )
         elif epoch - best[1] >= cfg.early_stop:
@@ -214,7 +226,7 @@ def train_on_sessions(
             "n_windows": {"train": len(tr), "valid": len(va), "test": len(te)},
         }
     )
-    train_info = {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(cfg).items()}
+    train_info = _train_info(cfg)
     ckpt = Checkpoint(
         model,
         FRAME_LAYOUT,
@@ -330,11 +342,14 @@ def finish_checkpoint(checkpoint: Path, data: Path, out: Path) -> dict[str, Any]
         idle="idle" in ck.classes,
         seed=int(info.get("seed", 0)),
         eval_stride=int(info.get("eval_stride", 4)),
+        onset_frames=ck.onset_frames,
     )
     torch.set_num_threads(cfg.threads)
     sessions = load_sessions(data)
     tr_s, va_s, te_s = split_sessions(sessions, cfg.split, cfg.seed)
-    tr, va, te = (WindowSet(s, cfg.window, ck.classes, ck.preprocess) for s in (tr_s, va_s, te_s))
+    tr, va, te = (
+        WindowSet(s, cfg.window, ck.classes, ck.preprocess, ck.onset_frames) for s in (tr_s, va_s, te_s)
+    )
     val_rows = _strided(va, cfg.eval_stride, None)
     calibration = calibrate_best(ck.model, tr, va, val_rows, cfg.seed)
     metrics = _final_metrics(ck.model, cfg, ck.classes, ck.preprocess, tr, va, te, te_s)
