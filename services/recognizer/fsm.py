@@ -7,7 +7,11 @@ idle). Beyond the paper, so the robot never moves when nobody asks it to:
 
 - a confidence floor: a prediction below it counts as "no confident action" (unless it is the
   action already being executed, which it only confirms);
-- the idle output, or no confident action, recognised K times in a row leads to hold;
+- while executing, a run of idle and no-confident-action frames leads to hold once it is K
+  long and at least half of it is idle, or once it is `uncertain_hold` long (1 s at 20 fps)
+  with hardly any idle in it: an operator who stops is seen as idle within K frames, whereas a
+  model unsure between two actions mid-action (it happens when an action's rhythm changes) is
+  the paper's "inconsistent predictions are ignored", bounded so it cannot run on for ever;
 - no classifiable window (operator out of view, observations stopped) for longer than
   `lost_timeout_s` leads to hold.
 
@@ -33,10 +37,13 @@ class FSMConfig:
     k: int = 5
     confidence_floor: float = 0.6
     lost_timeout_s: float = 1.0
+    uncertain_hold: int = 20
 
     def __post_init__(self) -> None:
         if self.k < 1:
             raise ValueError(f"FSM k must be >= 1, got {self.k}")
+        if self.uncertain_hold < self.k:
+            raise ValueError(f"FSM uncertain_hold must be >= k ({self.k}), got {self.uncertain_hold}")
         if not 0.0 <= self.confidence_floor <= 1.0:
             raise ValueError(f"confidence floor must be in [0, 1], got {self.confidence_floor}")
 
@@ -68,6 +75,7 @@ class ActionFSM:
     current: str | None = None  # action being executed, None = idle/hold
     candidate: str | None = None
     count: int = 0
+    idle_votes: int = 0  # idle frames in the current hold-candidate run (the rest were uncertain)
     held: bool = False  # True once we went to hold (vs. never having acted)
     last_valid_time: float | None = None
     reason: str = "start"
@@ -114,13 +122,22 @@ class ActionFSM:
                 if group == self.candidate:
                     self.count += 1
                 else:
-                    self.candidate, self.count = group, 1
-                if self.count >= k:
-                    if target is None:
-                        why = "idle" if lab == IDLE else "no confident action"
-                        transition = self._switch(now, None, f"{why} recognised {k} times in a row")
+                    self.candidate, self.count, self.idle_votes = group, 1, 0
+                self.idle_votes += lab == IDLE
+                if target is not None and self.count >= k:
+                    transition = self._switch(now, target, f"{target} recognised {k} times in a row")
+                    self.candidate, self.count = None, 0
+                elif target is None and self.count >= k and 2 * self.idle_votes >= self.count:
+                    if self.idle_votes == self.count:
+                        why = f"idle recognised {self.count} times in a row"
                     else:
-                        transition = self._switch(now, target, f"{target} recognised {k} times in a row")
+                        why = f"idle or no confident action {self.count} times in a row ({self.idle_votes} idle)"
+                    transition = self._switch(now, None, why)
+                    self.candidate, self.count = None, 0
+                elif target is None and self.count >= self.config.uncertain_hold:
+                    transition = self._switch(
+                        now, None, f"no confident action recognised {self.count} times in a row"
+                    )
                     self.candidate, self.count = None, 0
         return self.decision(transition)
 

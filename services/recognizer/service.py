@@ -50,6 +50,7 @@ class RecognitionPipeline:
                 k=settings.k,
                 confidence_floor=settings.confidence_floor,
                 lost_timeout_s=settings.lost_timeout_s,
+                uncertain_hold=max(settings.uncertain_hold_frames, settings.k),
             )
         )
         self.decision: Decision = self.fsm.decision()

@@ -22,6 +22,12 @@ class RecognizerSettings(TeleopSettings):
     confidence_floor: float = Field(
         0.8, ge=0.0, le=1.0, description="FSM: an action below this probability counts as no confident action"
     )
+    uncertain_hold_frames: int = Field(
+        20,
+        ge=1,
+        le=1000,
+        description="FSM: while executing, frames of no confident action (mostly not idle) before hold",
+    )
     lost_timeout_s: float = Field(
         1.0, gt=0, description="FSM: hold after this long without a classifiable window"
     )

@@ -57,9 +57,11 @@ def test_confidence_floor() -> None:
     # confident cut never reached 5 in a row: the low-confidence ones break the streak
     _, out = run([("cut", 0.9), ("cut", 0.9), ("cut", 0.3), ("cut", 0.9), ("cut", 0.9), ("cut", 0.9)])
     assert set(out) == {"hold"}
-    # while executing, K low-confidence votes for other actions mean "no confident action" -> hold
-    fsm, out = run(["flip"] * 5 + [("push", 0.2)] * 2 + [("cut", 0.3)] * 3)
-    assert out[-1] == "hold" and "no confident action" in fsm.transitions[-1].reason
+    # while executing, low-confidence votes for other actions are ignored for a while (the model
+    # unsure mid-action), and mean "no confident action" -> hold once they last uncertain_hold frames
+    fsm, out = run(["flip"] * 5 + [("push", 0.2)] * 2 + [("cut", 0.3)] * 18)
+    assert set(out[4:-1]) == {"flip"}
+    assert out[-1] == "hold" and "no confident action recognised 20 times" in fsm.transitions[-1].reason
     # ... but weak votes for the running action keep it running, and interrupt a hold streak
     fsm, out = run(
         ["flip"] * 5 + [("flip", 0.3)] * 10 + [("cut", 0.3)] * 4 + [("flip", 0.2)] + [("cut", 0.3)] * 4
@@ -68,8 +70,16 @@ def test_confidence_floor() -> None:
 
 
 def test_low_confidence_and_idle_together_count_towards_hold() -> None:
-    _, out = run(["cut"] * 5 + ["idle", ("stab", 0.1), "idle", ("push", 0.2), "idle"])
-    assert out[-1] == "hold"
+    fsm, out = run(["cut"] * 5 + ["idle", ("stab", 0.1), "idle", ("push", 0.2), "idle"])
+    assert out[-1] == "hold" and "(3 idle)" in fsm.transitions[-1].reason
+    # mostly uncertain with a little idle: not yet a stop after K frames
+    _, out = run(["cut"] * 5 + [("stab", 0.1), ("push", 0.2), "idle", ("push", 0.2), ("stab", 0.1)])
+    assert out[-1] == "cut"
+
+
+def test_uncertain_hold_must_not_be_shorter_than_k() -> None:
+    with pytest.raises(ValueError, match="uncertain_hold"):
+        FSMConfig(k=5, uncertain_hold=4)
 
 
 def test_lost_observations_lead_to_hold() -> None:
