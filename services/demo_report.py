@@ -102,9 +102,30 @@ def robot_starts(states: list[RobotState], t0: float) -> list[Start]:
     return starts
 
 
+def segments_from_labels(labels: np.ndarray, fps: float) -> list[Segment]:
+    """The same segments as `segments_from_observations`, from a session's per-frame labels."""
+    segments: list[Segment] = []
+    current: int | None = None
+    for i, raw in enumerate(np.asarray(labels).tolist()):
+        label = raw if raw >= 0 else -1
+        t = i / fps
+        if not segments or label != current:
+            if segments:
+                segments[-1].end_s = t
+            segments.append(Segment(ACTION_CLASSES[label] if label >= 0 else None, t, t))
+            current = label
+    if segments:
+        segments[-1].end_s = (len(labels) - 1) / fps
+    return segments
+
+
 def score(observations: list[Observation], states: list[RobotState]) -> Report:
     segments, t0 = segments_from_observations(observations)
-    starts = robot_starts(states, t0)
+    return score_starts(segments, robot_starts(states, t0), t0)
+
+
+def score_starts(segments: list[Segment], starts: list[Start], t0: float = 0.0) -> Report:
+    """Attribute each robot start to the segment it fell in (or the action just ahead of it)."""
     false_commands = 0
     for st in starts:
         target = None
