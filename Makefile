@@ -36,6 +36,7 @@ bench: $(STAMP)
 	$(PY) bench/gnn.py
 	$(PY) bench/robot.py
 	$(PY) bench/perception.py
+	$(PY) bench/recognition.py
 	$(PY) bench/e2e.py
 
 clean-venv:
