@@ -9,10 +9,13 @@ raises `CodecError`, whose message says what was wrong. Subscribers count and dr
 
 from __future__ import annotations
 
-from typing import TypeVar, overload
+import threading
+import types
+import typing
+from typing import Literal, TypeVar, Union, overload
 
 import msgpack
-from pydantic import ValidationError
+from pydantic import PlainSerializer, ValidationError, WrapSerializer
 
 from shared.schemas import BY_SCHEMA, Message
 
@@ -31,13 +34,50 @@ class CodecError(ValueError):
         self.detail = detail
 
 
+_SCALARS = (str, int, float, bool, bytes, type(None))
+_flat: dict[type, bool] = {}
+_tls = threading.local()
+
+
+def _is_flat(cls: type[Message]) -> bool:
+    """True when every field is a plain scalar (str/int/float/bool/bytes/None, a Literal of
+    those, or a union of them) with no custom serializer: `model_dump` of such a model is its
+    `__dict__`, so `encode` can skip pydantic's serializer (ActionCommand, Frame, ...)."""
+    for field in cls.model_fields.values():
+        ann = field.annotation
+        args = typing.get_args(ann) if typing.get_origin(ann) in (Union, types.UnionType) else (ann,)
+        for a in args:
+            if a in _SCALARS:
+                continue
+            if typing.get_origin(a) is Literal and all(type(v) in _SCALARS for v in typing.get_args(a)):
+                continue
+            return False
+        if any(isinstance(m, PlainSerializer | WrapSerializer) for m in field.metadata):
+            return False
+    return True
+
+
+def _packer() -> msgpack.Packer:
+    # One Packer per thread (encode runs on the event loop and, for callback subscribers that
+    # publish, on zenoh's threads): packb would build one, and grow its buffer, on every call.
+    p = getattr(_tls, "packer", None)
+    if p is None:
+        p = _tls.packer = msgpack.Packer(use_bin_type=True)
+    return p
+
+
 def encode(msg: Message) -> bytes:
     """Serialise a message (validated at construction) to msgpack bytes."""
-    body = msg.model_dump(mode="python")
+    cls = type(msg)
+    flat = _flat.get(cls)
+    if flat is None:
+        flat = _flat[cls] = _is_flat(cls)
+    body = dict(msg.__dict__) if flat else msg.model_dump(mode="python")
     body["schema"] = msg.SCHEMA
     try:
-        return msgpack.packb(body, use_bin_type=True)
+        return _packer().pack(body)
     except (OverflowError, TypeError, ValueError) as exc:  # e.g. an int beyond 64 bits in a free-form dict
+        _tls.packer = None  # a failed pack may leave a partial buffer behind
         raise CodecError("unencodable", f"{msg.SCHEMA}: {exc}") from None
 
 
@@ -85,6 +125,6 @@ def decode(
     if expected is not None and cls is not expected:
         raise CodecError("wrong_schema", f"got {schema}, expected {expected.SCHEMA}")
     try:
-        return cls.model_validate(body)
+        return cls.__pydantic_validator__.validate_python(body)  # model_validate minus its Python wrapper
     except ValidationError as exc:
         raise CodecError("invalid", f"{schema}: {_describe(exc)}") from None
