@@ -8,7 +8,12 @@
 
 Zenoh calls our callbacks on its own threads; they only copy the payload, decode and validate
 it (microseconds), and hand the message to the event loop with `call_soon_threadsafe`. Each
-subscription has a bounded queue and an explicit overflow policy: `latest` keeps the newest
+subscription gets its own zenoh-python callback thread (`indirect=True`, fed through a 256-slot
+channel) rather than running Python on zenoh's network receive thread: the round trip in
+bench/transport.py measured 10-25% faster that way, on both the asyncio and the callback side. A
+consumer that need not run on the event loop (a relay, or a hand-off to another thread) can
+skip the wake-up and take messages on that zenoh thread with `Transport.on_message`. Each
+asyncio subscription has a bounded queue and an explicit overflow policy: `latest` keeps the newest
 `maxsize` messages and counts what it drops (frames, observations, state, camera); `fifo` keeps
 everything up to a large bound and logs every overflow loudly (commands). A payload that fails
 to decode is counted, logged (rate-limited) and dropped; the subscriber keeps running.
@@ -164,7 +169,7 @@ class Subscription(Generic[M], AsyncIterator[M]):
         self.key = key
         origin = zenoh.Locality.REMOTE if remote_only else zenoh.Locality.ANY
         self._sub = transport.session.declare_subscriber(
-            key, zenoh.handlers.Callback(self._on_sample, indirect=False), allowed_origin=origin
+            key, zenoh.handlers.Callback(self._on_sample, indirect=True), allowed_origin=origin
         )
 
     # zenoh thread -------------------------------------------------------------------------
@@ -207,17 +212,22 @@ class Subscription(Generic[M], AsyncIterator[M]):
 
     async def get(self, timeout: float | None = None) -> M:
         """Next message; raises TimeoutError after `timeout`, StopAsyncIteration once closed."""
+        if self._buf:
+            return self._buf.popleft()
+        # One future and (with a timeout) one timer: asyncio.wait_for would add a second future,
+        # a done-callback and an extra loop iteration to every message's hand-off.
+        deadline = None if timeout is None else self._loop.time() + timeout
         while not self._buf:
             if self._closed:
                 raise StopAsyncIteration
-            self._waiter = self._loop.create_future()
+            waiter = self._waiter = self._loop.create_future()
+            timer = None if deadline is None else self._loop.call_at(deadline, _expire, waiter)
             try:
-                if timeout is None:
-                    await self._waiter
-                else:
-                    await asyncio.wait_for(self._waiter, timeout)
+                await waiter
             finally:
                 self._waiter = None
+                if timer is not None:
+                    timer.cancel()
         return self._buf.popleft()
 
     def __aiter__(self) -> Subscription[M]:
@@ -237,6 +247,77 @@ class Subscription(Generic[M], AsyncIterator[M]):
             self._waiter.set_result(None)
 
 
+def _expire(waiter: asyncio.Future[None]) -> None:
+    if not waiter.done():
+        waiter.set_exception(TimeoutError())
+
+
+class CallbackSubscription(Generic[M]):
+    """Messages of one type from one stream, passed to `handler(msg)` on a zenoh thread.
+
+    No asyncio queue and no event-loop wake-up: decode, validate and the handler run on the
+    subscription's own zenoh-python callback thread (see the module docstring), one message at
+    a time, holding the GIL. The handler must be short and must not block or touch asyncio
+    objects directly (use `loop.call_soon_threadsafe`); putting the message on a thread-safe
+    queue or publishing it (a relay) is what it is for. A handler that raises is counted and logged (rate-limited);
+    delivery carries on.
+    """
+
+    policy = "callback"
+    maxsize = 0
+    dropped = 0  # nothing is queued, so nothing is dropped
+
+    def __init__(
+        self,
+        transport: Transport,
+        stream: str,
+        msg_type: type[M] | None,
+        handler: Callable[[M], object],
+        any_session: bool = False,
+        remote_only: bool = False,
+    ) -> None:
+        self.stream = stream
+        self.msg_type = msg_type
+        self.handler = handler
+        self.received = 0
+        self.bad = 0
+        self.failed = 0
+        self.last_error = ""
+        self._closed = False
+        self._badlog = RateLimitedLog(log, 5.0)
+        self._faillog = RateLimitedLog(log, 5.0)
+        self.key = transport.key(stream) if not any_session else f"{keys.ROOT}/*/{stream}"
+        origin = zenoh.Locality.REMOTE if remote_only else zenoh.Locality.ANY
+        self._sub = transport.session.declare_subscriber(
+            self.key, zenoh.handlers.Callback(self._on_sample, indirect=True), allowed_origin=origin
+        )
+
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        if self._closed or sample.kind != zenoh.SampleKind.PUT:
+            return
+        try:
+            msg = decode(sample.payload.to_bytes(), self.msg_type)
+        except CodecError as exc:
+            self.bad += 1
+            self.last_error = str(exc)
+            self._badlog.warning("dropped bad payload on %s (%d so far): %s", self.key, self.bad, exc)
+            return
+        self.received += 1
+        try:
+            self.handler(msg)
+        except Exception as exc:
+            self.failed += 1
+            self._faillog.warning("handler for %s failed (%d so far): %r", self.key, self.failed, exc)
+
+    def stats(self) -> dict[str, int]:
+        return {"received": self.received, "dropped": 0, "bad": self.bad, "failed": self.failed}
+
+    def close(self) -> None:
+        self._closed = True
+        with contextlib.suppress(zenoh.ZError):
+            self._sub.undeclare()
+
+
 RequestHandler = Callable[[Request], Reply | Awaitable[Reply]]
 
 
@@ -252,7 +333,7 @@ class Transport:
         self.session_id = settings.session_id
         self.loop = loop
         self.impair_rules = parse_spec(settings.impair) if settings.impair else []
-        self._subs: list[Subscription] = []
+        self._subs: list[Subscription | CallbackSubscription] = []
         self._pubs: list[Publisher] = []
         self._others: list[object] = []
         self._token: zenoh.LivelinessToken | None = None
@@ -283,6 +364,25 @@ class Transport:
     ) -> Subscription[M]:
         size = maxsize if maxsize is not None else (1 if policy == "latest" else 4096)
         sub: Subscription[M] = Subscription(self, stream, msg_type, policy, size, any_session, remote_only)
+        self._subs.append(sub)
+        return sub
+
+    def on_message(
+        self,
+        stream: str,
+        msg_type: type[M] | None,
+        handler: Callable[[M], object],
+        *,
+        any_session: bool = False,
+        remote_only: bool = False,
+    ) -> CallbackSubscription[M]:
+        """Call `handler(msg)` on zenoh's thread for each valid message (see CallbackSubscription).
+
+        For latency-critical consumers that do not need the event loop: it saves the
+        cross-thread wake-up that `subscribe` pays per message (bench/transport.py's relay)."""
+        sub: CallbackSubscription[M] = CallbackSubscription(
+            self, stream, msg_type, handler, any_session, remote_only
+        )
         self._subs.append(sub)
         return sub
 
@@ -394,6 +494,8 @@ class Transport:
             out[f"{name}_received"] = sub.received
             out[f"{name}_dropped"] = sub.dropped
             out[f"{name}_bad"] = sub.bad
+            if isinstance(sub, CallbackSubscription):
+                out[f"{name}_failed"] = sub.failed
         for pub in self._pubs:
             name = pub.stream.replace("/", "_")
             out[f"{name}_published"] = pub.published

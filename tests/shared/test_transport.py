@@ -1,0 +1,166 @@
+"""In-process transport checks through the embedded router: callback subscriptions
+(`Transport.on_message`), `Subscription.get` timeouts and close, and the codec's flat fast path."""
+
+from __future__ import annotations
+
+import asyncio
+import os
+import threading
+import time
+
+import msgpack
+import pytest
+
+from shared import keys
+from shared.codec import _is_flat, decode, encode
+from shared.schemas import ALL_MESSAGES, ActionCommand, Frame, Heartbeat, Observation
+from shared.settings import NetworkSettings
+from shared.transport import CallbackSubscription, open_transport
+from tests.conftest import RouterProc
+
+STREAM = "test/cb"
+
+
+def _cmd(i: int) -> ActionCommand:
+    return ActionCommand(session="t", command_id=i, action="cut", issued_time=time.time())
+
+
+async def _until(cond, timeout: float = 5.0) -> bool:
+    deadline = time.monotonic() + timeout
+    while not cond() and time.monotonic() < deadline:
+        await asyncio.sleep(0.01)
+    return cond()
+
+
+async def _routed(pub, probe, seen, timeout: float = 10.0) -> None:
+    """Publish `probe` until the subscriber sees something (routes take a moment to exist)."""
+    deadline = time.monotonic() + timeout
+    while not seen() and time.monotonic() < deadline:
+        pub.put(probe)
+        await asyncio.sleep(0.05)
+    assert seen(), "subscription never saw the probe"
+
+
+async def test_on_message_runs_handler_off_the_loop_in_order(router: RouterProc) -> None:
+    net = NetworkSettings(connect=[router.endpoint], session_id="t")
+    async with open_transport(net, "rx", alive=False) as rx, open_transport(net, "tx", alive=False) as tx:
+        got: list[ActionCommand] = []
+        threads: set[int] = set()
+
+        def handler(msg: ActionCommand) -> None:
+            threads.add(threading.get_ident())
+            got.append(msg)
+
+        sub = rx.on_message(STREAM, ActionCommand, handler)
+        assert isinstance(sub, CallbackSubscription)
+        pub = tx.publisher(STREAM, reliable=True)
+        await _routed(pub, _cmd(10_000), lambda: bool(got))
+        got.clear()
+        for i in range(200):
+            pub.put(_cmd(i))
+        assert await _until(lambda: len(got) >= 200)
+        assert [m.command_id for m in got if m.command_id < 10_000] == list(range(200))
+        assert all(isinstance(m, ActionCommand) for m in got)
+        assert threading.get_ident() not in threads  # zenoh's thread, not the event loop's
+        assert sub.stats()["received"] >= 200 and sub.bad == 0 and sub.failed == 0
+        counters = rx.counters()
+        assert counters["test_cb_received"] == sub.received and counters["test_cb_failed"] == 0
+
+
+async def test_on_message_counts_bad_payloads_and_handler_errors(router: RouterProc) -> None:
+    net = NetworkSettings(connect=[router.endpoint], session_id="t")
+    async with open_transport(net, "rx", alive=False) as rx, open_transport(net, "tx", alive=False) as tx:
+        got: list[int] = []
+
+        def handler(msg: ActionCommand) -> None:
+            if msg.command_id % 2:
+                raise RuntimeError("odd ids fail")
+            got.append(msg.command_id)
+
+        sub = rx.on_message(STREAM, ActionCommand, handler)
+        pub = tx.publisher(STREAM, reliable=True)
+        await _routed(pub, _cmd(10_000), lambda: bool(got))
+        key = keys.key("t", STREAM)
+        for junk in (
+            b"\xc1garbage",
+            b"\x93\x01\x02\x03",
+            encode(Heartbeat(session="t", service="x", pid=1, seq=0, time=0.0, started_time=0.0)),
+        ):
+            tx.session.put(key, junk)
+        for i in range(10):
+            pub.put(_cmd(i))
+        assert await _until(lambda: 8 in got and sub.failed >= 5)
+        assert [i for i in got if i < 10_000] == [0, 2, 4, 6, 8]
+        assert sub.bad == 3  # not msgpack, not a map, wrong schema
+        assert sub.failed == 5
+        sub.close()
+        n = len(got)
+        pub.put(_cmd(20))
+        await asyncio.sleep(0.3)
+        assert len(got) == n  # closed: no more deliveries
+
+
+async def test_on_message_relay_publishes_from_the_callback(router: RouterProc) -> None:
+    """The bench's relay shape: decode on zenoh's thread, publish the message straight back."""
+    net = NetworkSettings(connect=[router.endpoint], session_id="t")
+    async with (
+        open_transport(net, "pong", alive=False) as pong,
+        open_transport(net, "ping", alive=False) as ping,
+    ):
+        back_pub = pong.publisher("test/back", reliable=True)
+        pong.on_message(STREAM, None, back_pub.put)
+        back = ping.subscribe("test/back", Frame, policy="fifo")
+        pub = ping.publisher(STREAM, reliable=True)
+        data = os.urandom(40_000)
+        frame = Frame(session="t", seq=0, capture_time=1.0, width=640, height=480, data=data)
+        await _routed(pub, frame, lambda: back.received > 0)
+        back.drain()
+        for i in range(1, 21):
+            pub.put(frame.model_copy(update={"seq": i}))
+            msg = await back.get(timeout=5.0)
+            assert msg.seq == i and msg.data == data
+
+
+async def test_get_times_out_and_close_wakes_a_waiting_get(router: RouterProc) -> None:
+    net = NetworkSettings(connect=[router.endpoint], session_id="t")
+    async with open_transport(net, "rx", alive=False) as rx:
+        sub = rx.subscribe(STREAM, ActionCommand, policy="fifo")
+        t0 = time.monotonic()
+        with pytest.raises(TimeoutError):
+            await sub.get(timeout=0.2)
+        assert 0.15 < time.monotonic() - t0 < 2.0
+        assert sub._waiter is None
+        waiting = asyncio.create_task(sub.get(timeout=5.0))
+        await asyncio.sleep(0.05)
+        sub._push(_cmd(7))  # what the zenoh callback schedules on the loop
+        assert (await waiting).command_id == 7
+        waiting = asyncio.create_task(sub.get())
+        await asyncio.sleep(0.05)
+        sub.close()
+        with pytest.raises(StopAsyncIteration):
+            await waiting
+        cancelled = asyncio.create_task(rx.subscribe("test/other", ActionCommand).get(timeout=5.0))
+        await asyncio.sleep(0.05)
+        cancelled.cancel()
+        with pytest.raises(asyncio.CancelledError):
+            await cancelled
+
+
+def test_flat_messages_encode_exactly_like_model_dump() -> None:
+    assert _is_flat(ActionCommand) and _is_flat(Frame)
+    assert not _is_flat(Observation)  # ndarray fields need their serializer
+    assert not _is_flat(Heartbeat)  # dict field
+    msgs = [
+        _cmd(3),
+        ActionCommand(session="s", command_id=1, action="stop", issued_time=2, recognition_seq=None, epoch=5),
+        Frame(session="s", seq=1, capture_time=3.5, width=2, height=2, data=b"\x00\x01", truth=-1),
+    ]
+    for msg in msgs:
+        body = msg.model_dump(mode="python")
+        body["schema"] = msg.SCHEMA
+        assert encode(msg) == msgpack.packb(body, use_bin_type=True)
+        assert decode(encode(msg), type(msg)) == msg
+    for cls in ALL_MESSAGES:  # a flat class has no field whose dump differs from its value
+        if _is_flat(cls):
+            for name, field in cls.model_fields.items():
+                assert "ndarray" not in str(field.annotation) and "dict" not in str(field.annotation), name
