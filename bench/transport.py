@@ -1,11 +1,22 @@
 """Round-trip latency through the project's transport against raw zenoh-python, same topology.
 
-    .venv/bin/python bench/transport.py [--n 2000] [--warmup 200]
+    .venv/bin/python bench/transport.py [--n 4000] [--rounds 20] [--warmup 200]
 
-Topology for both: an embedded router process, a "pong" process and this "ping" process, both
-clients of the router on loopback. The project path covers encode, publish, route, decode,
-validate and the asyncio hand-off on both ends; the raw path puts and receives bytes with zenoh
-callbacks and a threading.Event. Prints p50/p99 in microseconds and the ratio project/raw.
+Topology for all: an embedded router process, one "pong" process per path and this "ping"
+process, all clients of the router on loopback; each path has its own pair of keys. The raw
+path puts and receives bytes with zenoh callbacks and a threading.Event. The project paths
+encode, publish, route, decode and validate on both ends, and the ping side always takes the
+answer as an asyncio consumer (`Subscription.get`, on uvloop via run_loop, as the services do).
+They differ in the pong relay:
+
+  project           relays from a callback subscription (`Transport.on_message`): decode,
+                    validate, encode and publish on zenoh's callback thread, no event loop;
+  project-asyncio   relays from an asyncio `subscribe` loop, the style every service uses
+                    today, so it pays the cross-thread wake-up to the event loop on both ends.
+
+The three paths run in short alternating chunks (`--rounds`, order rotated each round) so the
+load of a shared machine hits them alike. Prints p50/p99 in microseconds and the p50 ratio
+project/raw (the targets apply to `project`).
 """
 
 from __future__ import annotations
@@ -13,6 +24,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import os
+import socket
 import statistics
 import subprocess
 import sys
@@ -26,12 +38,23 @@ sys.path.insert(0, str(ROOT))
 import numpy as np  # noqa: E402
 import zenoh  # noqa: E402
 
+from shared.codec import encode  # noqa: E402
 from shared.schemas import ActionCommand, Frame  # noqa: E402
 from shared.service import run_loop  # noqa: E402
 from shared.settings import NetworkSettings  # noqa: E402
 from shared.transport import open_transport, zenoh_config  # noqa: E402
 
-PING, PONG = "bench/ping", "bench/pong"
+MODES = ("raw", "project", "project-asyncio")
+KINDS = (("command", "ActionCommand (~150 B)", 1.5), ("frame", "Frame (40 KB)", 1.3))
+PAYLOAD_40K = os.urandom(40_000)
+
+
+def ping_key(mode: str) -> str:
+    return f"bench/ping/{mode}"
+
+
+def pong_key(mode: str) -> str:
+    return f"bench/pong/{mode}"
 
 
 def make_msg(kind: str, i: int):
@@ -42,16 +65,15 @@ def make_msg(kind: str, i: int):
     return ActionCommand(session="bench", command_id=i, action="cut", issued_time=time.time())
 
 
-PAYLOAD_40K = os.urandom(40_000)
-
-
 # ------------------------------------------------------------------------------------- pong side
 def pong_raw(endpoint: str) -> None:
     with zenoh.open(zenoh_config("client", connect=[endpoint])) as s:
         pub = s.declare_publisher(
-            f"teleop/bench/{PONG}", express=True, congestion_control=zenoh.CongestionControl.BLOCK
+            f"teleop/bench/{pong_key('raw')}", express=True, congestion_control=zenoh.CongestionControl.BLOCK
         )
-        s.declare_subscriber(f"teleop/bench/{PING}", lambda sample: pub.put(sample.payload.to_bytes()))
+        s.declare_subscriber(
+            f"teleop/bench/{ping_key('raw')}", lambda sample: pub.put(sample.payload.to_bytes())
+        )
         print("PONG READY", flush=True)
         sys.stdin.read()
 
@@ -59,63 +81,111 @@ def pong_raw(endpoint: str) -> None:
 def pong_project(endpoint: str) -> None:
     async def main() -> None:
         async with open_transport(NetworkSettings(connect=[endpoint], session_id="bench"), "pong") as t:
-            pub = t.publisher(PONG, reliable=True)
-            subs = [t.subscribe(PING, None, policy="fifo")]  # any schema: frames and commands
+            pub = t.publisher(pong_key("project"), reliable=True)
+            t.on_message(ping_key("project"), None, pub.put)  # any schema: frames and commands
             print("PONG READY", flush=True)
-            waiter = asyncio.create_task(asyncio.to_thread(sys.stdin.read))
-
-            async def relay(sub):
-                async for msg in sub:
-                    pub.put(msg)
-
-            tasks = [asyncio.create_task(relay(s)) for s in subs]
-            await waiter
-            for task in tasks:
-                task.cancel()
+            await asyncio.to_thread(sys.stdin.read)
 
     run_loop(main())
 
 
-# ------------------------------------------------------------------------------------- ping side
-def ping_raw(endpoint: str, kind: str, n: int, warmup: int) -> list[float]:
-    from shared.codec import encode
+def pong_project_asyncio(endpoint: str) -> None:
+    async def main() -> None:
+        net = NetworkSettings(connect=[endpoint], session_id="bench")
+        async with open_transport(net, "pong-asyncio") as t:
+            pub = t.publisher(pong_key("project-asyncio"), reliable=True)
+            sub = t.subscribe(ping_key("project-asyncio"), None, policy="fifo")  # any schema
+            print("PONG READY", flush=True)
+            waiter = asyncio.create_task(asyncio.to_thread(sys.stdin.read))
 
-    payload = encode(make_msg(kind, 0))
-    got = threading.Event()
-    with zenoh.open(zenoh_config("client", connect=[endpoint])) as s:
-        pub = s.declare_publisher(
-            f"teleop/bench/{PING}", express=True, congestion_control=zenoh.CongestionControl.BLOCK
+            async def relay() -> None:
+                async for msg in sub:
+                    pub.put(msg)
+
+            task = asyncio.create_task(relay())
+            await waiter
+            task.cancel()
+
+    run_loop(main())
+
+
+PONGS = {"raw": pong_raw, "project": pong_project, "project-asyncio": pong_project_asyncio}
+
+
+# ------------------------------------------------------------------------------------- ping side
+class RawPing:
+    """Raw zenoh-python: precomputed payload, callback subscriber, threading.Event."""
+
+    def __init__(self, session: zenoh.Session) -> None:
+        self.got = threading.Event()
+        self.pub = session.declare_publisher(
+            f"teleop/bench/{ping_key('raw')}", express=True, congestion_control=zenoh.CongestionControl.BLOCK
         )
-        s.declare_subscriber(f"teleop/bench/{PONG}", lambda sample: (sample.payload.to_bytes(), got.set()))
-        time.sleep(0.5)
+        self.sub = session.declare_subscriber(
+            f"teleop/bench/{pong_key('raw')}", lambda sample: (sample.payload.to_bytes(), self.got.set())
+        )
+        self.payloads = {kind: encode(make_msg(kind, 0)) for kind, _, _ in KINDS}
+
+    def run(self, kind: str, n: int) -> list[float]:
+        payload, got, pub = self.payloads[kind], self.got, self.pub
         out = []
-        for i in range(n + warmup):
+        for _ in range(n):
             got.clear()
             t0 = time.perf_counter()
             pub.put(payload)
             if not got.wait(2.0):
                 raise RuntimeError("raw pong did not answer")
-            if i >= warmup:
-                out.append(time.perf_counter() - t0)
+            out.append(time.perf_counter() - t0)
         return out
 
 
-async def ping_project(endpoint: str, kind: str, n: int, warmup: int) -> list[float]:
-    msg_type = Frame if kind == "frame" else ActionCommand
-    async with open_transport(NetworkSettings(connect=[endpoint], session_id="bench"), "ping") as t:
-        pub = t.publisher(PING, reliable=True)
-        sub = t.subscribe(PONG, msg_type, policy="fifo")
-        await asyncio.sleep(0.5)
+class ProjectPing:
+    """The project's transport: typed publisher, asyncio subscription, validated messages."""
+
+    def __init__(self, t, mode: str) -> None:
+        self.pub = t.publisher(ping_key(mode), reliable=True)
+        self.sub = t.subscribe(pong_key(mode), None, policy="fifo")  # one queue for both kinds
+        self.i = 0
+
+    async def run(self, kind: str, n: int) -> list[float]:
+        msg_type = Frame if kind == "frame" else ActionCommand
         out = []
-        for i in range(n + warmup):
-            msg = make_msg(kind, i)
+        for _ in range(n):
+            self.i += 1
+            msg = make_msg(kind, self.i)
             t0 = time.perf_counter()
-            pub.put(msg)
-            back = await sub.get(timeout=2.0)
-            if i >= warmup:
-                out.append(time.perf_counter() - t0)
-            assert back.seq == i if kind == "frame" else back.command_id == i
+            self.pub.put(msg)
+            back = await self.sub.get(timeout=2.0)
+            out.append(time.perf_counter() - t0)
+            assert type(back) is msg_type and (back.seq if kind == "frame" else back.command_id) == self.i
         return out
+
+
+async def ping_all(endpoint: str, n: int, rounds: int, warmup: int) -> dict[tuple[str, str], list[float]]:
+    net = NetworkSettings(connect=[endpoint], session_id="bench")
+    results: dict[tuple[str, str], list[float]] = {(m, k): [] for m in MODES for k, _, _ in KINDS}
+    with zenoh.open(zenoh_config("client", connect=[endpoint])) as raw_session:
+        async with open_transport(net, "ping") as t:
+            runners = {"raw": RawPing(raw_session)}
+            runners.update({m: ProjectPing(t, m) for m in MODES[1:]})
+            await asyncio.sleep(0.5)
+
+            async def run(mode: str, kind: str, count: int) -> list[float]:
+                r = runners[mode]
+                # The raw ping blocks this thread on its Event while the event loop sits idle.
+                return r.run(kind, count) if mode == "raw" else await r.run(kind, count)
+
+            for mode in MODES:
+                for kind, _, _ in KINDS:
+                    await run(mode, kind, warmup)
+            per_round = max(1, n // rounds)
+            for r in range(rounds):
+                order = MODES[r % 3 :] + MODES[: r % 3]
+                for kind, _, _ in KINDS:
+                    for mode in order:
+                        await run(mode, kind, 10)  # re-warm after the other paths ran
+                        results[(mode, kind)].extend(await run(mode, kind, per_round))
+    return results
 
 
 def pct(values: list[float], q: float) -> float:
@@ -124,16 +194,15 @@ def pct(values: list[float], q: float) -> float:
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--n", type=int, default=2000)
+    ap.add_argument("--n", type=int, default=4000, help="timed round trips per path and message")
+    ap.add_argument("--rounds", type=int, default=20, help="chunks the paths alternate in")
     ap.add_argument("--warmup", type=int, default=200)
-    ap.add_argument("--pong", choices=["raw", "project"], help=argparse.SUPPRESS)
+    ap.add_argument("--pong", choices=list(PONGS), help=argparse.SUPPRESS)
     ap.add_argument("--endpoint", help=argparse.SUPPRESS)
     a = ap.parse_args()
     if a.pong:
-        (pong_raw if a.pong == "raw" else pong_project)(a.endpoint)
+        PONGS[a.pong](a.endpoint)
         return 0
-
-    import socket
 
     with socket.socket() as sock:
         sock.bind(("127.0.0.1", 0))
@@ -146,42 +215,41 @@ def main() -> int:
         text=True,
     )
     router.stdout.readline()
-    results: dict[tuple[str, str], list[float]] = {}
+    pongs = []
     try:
-        # Interleave raw and project runs (twice each) so machine noise hits both alike.
-        for _rep in range(2):
-            for mode in ("raw", "project"):
-                pong = subprocess.Popen(
-                    [sys.executable, __file__, "--pong", mode, "--endpoint", endpoint],
-                    cwd=ROOT,
-                    stdin=subprocess.PIPE,
-                    stdout=subprocess.PIPE,
-                    text=True,
-                )
-                assert "PONG READY" in pong.stdout.readline()
-                try:
-                    for kind in ("command", "frame"):
-                        if mode == "raw":
-                            r = ping_raw(endpoint, kind, a.n, a.warmup)
-                        else:
-                            r = run_loop(ping_project(endpoint, kind, a.n, a.warmup))
-                        results.setdefault((mode, kind), []).extend(r)
-                finally:
-                    pong.stdin.close()
-                    pong.wait(5)
+        for mode in MODES:
+            pong = subprocess.Popen(
+                [sys.executable, __file__, "--pong", mode, "--endpoint", endpoint],
+                cwd=ROOT,
+                stdin=subprocess.PIPE,
+                stdout=subprocess.PIPE,
+                text=True,
+            )
+            pongs.append(pong)
+            assert "PONG READY" in pong.stdout.readline()
+        results = run_loop(ping_all(endpoint, a.n, a.rounds, a.warmup))
     finally:
+        for pong in pongs:
+            pong.stdin.close()
+            pong.wait(5)
         router.terminate()
         router.wait(5)
 
-    print(f"round trip through router, {a.n}x2 samples each (us)        p50      p99")
-    for kind, label, target in (("command", "ActionCommand (~120 B)", 1.5), ("frame", "Frame (40 KB)", 1.3)):
-        raw, proj = results[("raw", kind)], results[("project", kind)]
-        ratio = statistics.median(proj) / statistics.median(raw)
+    n = len(results[("raw", "command")])
+    print(f"round trip through router, {n} samples each in {a.rounds} alternating chunks (us)   p50      p99")
+    for kind, label, target in KINDS:
+        raw = results[("raw", kind)]
         print(f"  {label:24s} raw zenoh-python   {pct(raw, 50):8.0f} {pct(raw, 99):8.0f}")
-        print(
-            f"  {label:24s} project transport  {pct(proj, 50):8.0f} {pct(proj, 99):8.0f}"
-            f"   p50 ratio {ratio:.2f}x (target <= {target}x) {'OK' if ratio <= target else 'MISSED'}"
-        )
+        for mode in MODES[1:]:
+            proj = results[(mode, kind)]
+            ratio = statistics.median(proj) / statistics.median(raw)
+            verdict = (
+                f"(target <= {target}x) {'OK' if ratio <= target else 'MISSED'}" if mode == "project" else ""
+            )
+            print(
+                f"  {label:24s} {mode:18s} {pct(proj, 50):8.0f} {pct(proj, 99):8.0f}"
+                f"   p50 ratio {ratio:.2f}x {verdict}"
+            )
     return 0
 
 
