@@ -115,6 +115,9 @@ def _extract(args: argparse.Namespace) -> int:
     from services.recognizer.perception.extract import ExtractError, extract
 
     s = load_settings(PerceptionSettings, args)
+    if "detect_every" not in s.model_fields_set:
+        # offline there is no frame budget: detect on every frame unless flag, env or config says otherwise
+        s = s.model_copy(update={"detect_every": 1})
     try:
         written = extract(args.inputs, args.out, s, args.label, args.fps, args.preview, not args.no_progress)
     except ExtractError as exc:

@@ -5,18 +5,31 @@
         observation = to_observation(result, session="default")
 
 Pose runs in the calling thread and detection in one worker thread; both spend their time in
-native code that releases the GIL, so a frame costs about max(pose, detect) rather than their
-sum. Each stage uses one thread (torch / onnxruntime), which on two cores is as fast as more and
-avoids oversubscription. With `detect_every` k > 1 the detector runs on every k-th frame and its
-box is carried in between. Frames that cannot be used are counted in `rejections`, never raised
-by `process_frame`.
+native code that releases the GIL, so with a free core a frame costs about max(pose, detect)
+rather than their sum (on a loaded machine, where the two share about one core, it is nearer
+the sum: hence the stride below). Each stage uses one thread (torch / onnxruntime), which on two cores is as fast as more and
+avoids oversubscription.
+
+With `detect_every` k > 1 the detector runs on every k-th frame and its result is reused in
+between: the sponge lies on the table and moves little, and the object node is only its box
+centre. A detection that finds nothing clears the box (the reused frames get NaN too), and a
+result is never reused once it is older than `detect_max_age_s` (capture time to capture time)
+or when capture times go backwards: that frame is detected afresh whatever the stride. Each
+result says how old its box is (`object_age_frames`, and `timings_ms["object_age"]` in ms;
+0 = detected on this very frame).
+
+With `detect_async` the frame does not wait for the detector: a detection is sent off (every
+k-th frame, when none is in flight) and its result is picked up by the first frame after it
+finished, so the box is a frame or two older and no frame's latency includes a whole detection.
+The max age still holds: a frame whose last result is too old waits for a fresh one. Frames
+that cannot be used are counted in `rejections`, never raised by `process_frame`.
 """
 
 from __future__ import annotations
 
 import logging
 import time
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -43,10 +56,18 @@ class PerceptionResult:
     timings_ms: dict[str, float] = field(default_factory=dict)
     person: bool = False
     detector_ran: bool = True
+    object_age_frames: int | None = None  # frames since the box was detected (0 = this frame); None: no box
 
     @property
     def object_found(self) -> bool:
         return self.object_box is not None
+
+
+@dataclass(frozen=True)
+class _Detection:
+    box: Box | None  # the best box of the target class; None: the detector found none
+    capture_time: float  # of the frame it was run on
+    frame: int  # index of that frame
 
 
 class Perceiver:
@@ -68,14 +89,19 @@ class Perceiver:
             s.visibility_floor, s.drop_outside, s.pose_detection_confidence, s.pose_tracking_confidence
         )
         self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="perception-detect")
-        self._count = 0
-        self._carried: Box | None = None
+        self._frame = 0  # index of the next frame
+        self._result: _Detection | None = None  # the last detection collected (its box may be None)
+        self._pending: tuple[Future[tuple[Box | None, float]], float, int] | None = None
+        self._last_submit: int | None = None  # frame index last sent to the detector
         self.rejections = RejectionCounter(log)
         self._closed = False
         log.info(
-            "perception: MediaPipe Pose (full, video mode) + %s detector, detect every %d frame(s)",
+            "perception: MediaPipe Pose (full, video mode) + %s detector, detect every %d frame(s)%s "
+            "(a result reused up to %.2f s)",
             getattr(detector, "name", type(detector).__name__),
             s.detect_every,
+            ", in the background" if s.detect_async else "",
+            s.detect_max_age_s,
         )
 
     # ------------------------------------------------------------------ frames
@@ -97,16 +123,32 @@ class Perceiver:
             raise RuntimeError("Perceiver is closed")
         check_image(image_bgr)
         t0 = time.perf_counter()
-        run_detector = self._count % self.settings.detect_every == 0
-        self._count += 1
-        future = self._pool.submit(self._detect, image_bgr) if run_detector else None
+        s = self.settings
+        idx = self._frame
+        self._frame += 1
+        detect_ms = 0.0
+        if s.detect_async and self._pending is not None and self._pending[0].done():
+            detect_ms += self._collect()
+        submitted = False
+        if self._pending is None and (self._stride_due(idx) or not self._usable(capture_time)):
+            self._submit(image_bgr, capture_time, idx)
+            submitted = True
         pose_nodes, pose_conf = self.pose.process(image_bgr)
         pose_ms = (time.perf_counter() - t0) * 1000
-        if future is not None:
-            self._carried, detect_ms = future.result()
-        else:
-            detect_ms = 0.0
-        best = self._carried
+        if not s.detect_async and self._pending is not None:
+            detect_ms += self._collect()
+        if not self._usable(capture_time):
+            # never reuse a result past its age: wait for the detection in flight, and if that one
+            # is too old as well (background mode only), detect this frame and wait for it
+            if self._pending is not None:
+                detect_ms += self._collect()
+            if not self._usable(capture_time):
+                self._submit(image_bgr, capture_time, idx)
+                submitted = True
+                detect_ms += self._collect()
+        r = self._result
+        assert r is not None
+        best = r.box
         nodes = np.full((N_NODES, 2), np.nan, np.float32)
         conf = np.full(N_NODES, np.nan, np.float32)
         nodes[:OBJECT_NODE], conf[:OBJECT_NODE] = pose_nodes, pose_conf
@@ -114,16 +156,42 @@ class Perceiver:
             nodes[OBJECT_NODE] = best.center
             conf[OBJECT_NODE] = best.score
         total_ms = (time.perf_counter() - t0) * 1000
+        timings = {"pose": pose_ms, "detect": detect_ms, "total": total_ms}
+        if best is not None:
+            timings["object_age"] = (capture_time - r.capture_time) * 1000
         return PerceptionResult(
             seq=seq,
             capture_time=capture_time,
             nodes=nodes,
             confidence=conf,
             object_box=best.as_tuple() if best is not None else None,
-            timings_ms={"pose": pose_ms, "detect": detect_ms, "total": total_ms},
+            timings_ms=timings,
             person=bool(np.isfinite(pose_conf).any()),
-            detector_ran=run_detector,
+            detector_ran=submitted,
+            object_age_frames=idx - r.frame if best is not None else None,
         )
+
+    def _stride_due(self, idx: int) -> bool:
+        return self._last_submit is None or idx - self._last_submit >= self.settings.detect_every
+
+    def _usable(self, capture_time: float) -> bool:
+        """The last result may stand for this frame: there is one, not older than the max age, not from the future."""
+        r = self._result
+        return r is not None and 0.0 <= capture_time - r.capture_time <= self.settings.detect_max_age_s
+
+    def _submit(self, image_bgr: np.ndarray, capture_time: float, idx: int) -> None:
+        assert self._pending is None
+        self._pending = (self._pool.submit(self._detect, image_bgr), capture_time, idx)
+        self._last_submit = idx
+
+    def _collect(self) -> float:
+        """Wait for the detection in flight and keep its result; its run time, ms."""
+        assert self._pending is not None
+        future, capture_time, idx = self._pending
+        self._pending = None
+        box, ms = future.result()
+        self._result = _Detection(box, capture_time, idx)
+        return ms
 
     def _detect(self, image_bgr: np.ndarray) -> tuple[Box | None, float]:
         t0 = time.perf_counter()

@@ -36,7 +36,22 @@ class PerceptionSettings(TeleopSettings):
     conf: float = Field(0.25, ge=0.0, le=1.0, description="minimum detector score for the object node")
     target_class: int = Field(0, ge=0, description="detector class index of the target object")
     detect_every: int = Field(
-        1, ge=1, description="run the detector every k-th frame and carry its box between"
+        3,
+        ge=1,
+        le=30,
+        description="run the detector on every k-th frame and reuse its result (box or none) in between "
+        "(3: ~1.35x the frame rate of every frame on two loaded cores, bench/perception.py; "
+        "`teleop extract` detects every frame unless this is set)",
+    )
+    detect_async: bool = Field(
+        False,
+        description="run the detector in the background: frames take its latest finished result and "
+        "never wait for it (measured: same frame rate, p99 within noise, boxes a frame or two older)",
+    )
+    detect_max_age_s: float = Field(
+        0.25,
+        ge=0.0,
+        description="never reuse a detection older than this (capture time), s: detect afresh instead",
     )
     visibility_floor: float = Field(
         0.05,
