@@ -3,21 +3,29 @@
     .venv/bin/python bench/perception.py                 # ~1 minute
     .venv/bin/python bench/perception.py --frames 300 --camera-fps 30 --torch-weights runs/detector/train/run/weights/best.pt
 
-What it measures, all in the same run so the ratios compare like with like:
+What it measures, all in the same run so the ratios compare like with like (cases 2, 3, 6, 7 and
+8 run interleaved, --block frames each in turn, so a change of load hits them all alike):
 - back-to-back throughput (frames/s) and per-frame latency p50/p99 with per-stage times for
   1. baseline: pose then detector, one after the other in one thread,
   2. full perception: pose and detector concurrently (the `Perceiver`),
   3. pose alone, 4. detector alone (ONNX), and optionally 5. the ultralytics/torch detector,
-  6. full perception with the colour backend, 7. full perception with detect_every=2;
+  6. full perception with the colour backend, 7. full perception with detect_every=k for each k
+     of --detect-every (the detector on every k-th frame, its box reused in between), with the
+     latency of the frames that ran the detector ("det p99") apart from the reused ones, and
+     8. the same with detect_async (the detector in the background, frames never wait for it)
+     for each k of --async-every;
 - live: a camera thread at --camera-fps feeding a LatestFrameSlot, perception taking the newest
-  frame: sustained fps, capture-to-result latency p50/p99 and the frames dropped.
+  frame: sustained fps, capture-to-result latency p50/p99 and the frames dropped, for the old
+  configuration (detect_every=1, in step) and for the settings' default when that differs.
 Ratios are against the baseline's fps. The first frames of each case are a warm-up and not timed.
+The load average is printed at the start and the end: the machine's two cores are shared.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import threading
 import time
@@ -61,22 +69,54 @@ def stats(ms: list[float]) -> dict[str, float]:
     return {"p50": float(np.percentile(a, 50)), "p99": float(np.percentile(a, 99)), "mean": float(a.mean())}
 
 
-def run_perceiver(perceiver: Perceiver, frames: list[np.ndarray], warmup: int) -> dict:
-    for i, img in enumerate(frames[:warmup]):
-        perceiver.process(img, i, time.time())
-    stages: dict[str, list[float]] = {"pose": [], "detect": [], "total": []}
-    t0 = time.perf_counter()
-    for i, img in enumerate(frames[warmup:]):
-        r = perceiver.process(img, i, time.time())
-        for k in stages:
-            stages[k].append(r.timings_ms[k])
-    wall = time.perf_counter() - t0
-    n = len(frames) - warmup
-    return {
+def summarise(n: int, wall: float, stages: dict[str, list[float]], ran: list[bool]) -> dict:
+    total = np.asarray(stages["total"])
+    out = {
         "fps": n / wall,
         "latency_ms": stats(stages["total"]),
         "stages_ms": {k: stats(v)["mean"] for k, v in stages.items() if k != "total"},
+        "detected_frames": int(sum(ran)),
     }
+    if any(ran) and not all(ran):
+        out["latency_ms_detected"] = stats(total[np.asarray(ran)].tolist())
+        out["latency_ms_reused"] = stats(total[~np.asarray(ran)].tolist())
+    return out
+
+
+def run_interleaved(
+    perceivers: dict[str, Perceiver], frames: list[np.ndarray], warmup: int, block: int
+) -> dict:
+    """The same frames through each perceiver, `block` frames at a time in turn (the order rotating
+    every round), so that the machine's changing load falls on every configuration alike.
+
+    Each perceiver's capture clock only runs while it works (the time the others take is taken out),
+    so a reused box's age is what it would be on a stream of its own.
+    """
+    names = list(perceivers)
+    for name in names:
+        for i, img in enumerate(frames[:warmup]):
+            perceivers[name].process(img, i, time.time())
+    timed = frames[warmup:]
+    stages = {n: {"pose": [], "detect": [], "total": []} for n in names}
+    ran: dict[str, list[bool]] = {n: [] for n in names}
+    wall = dict.fromkeys(names, 0.0)
+    paused = dict.fromkeys(names, 0.0)
+    last_end: dict[str, float] = {}
+    for r_i, start in enumerate(range(0, len(timed), block)):
+        order = names[r_i % len(names) :] + names[: r_i % len(names)]
+        for name in order:
+            p = perceivers[name]
+            now = time.time()
+            paused[name] += now - last_end.get(name, now)
+            t0 = time.perf_counter()
+            for i, img in enumerate(timed[start : start + block], start):
+                r = p.process(img, i, time.time() - paused[name])
+                for k in stages[name]:
+                    stages[name][k].append(r.timings_ms[k])
+                ran[name].append(r.detector_ran)
+            wall[name] += time.perf_counter() - t0
+            last_end[name] = time.time()
+    return {n: summarise(len(timed), wall[n], stages[n], ran[n]) for n in names}
 
 
 def run_sequential(pose: PoseEstimator, detector, frames: list[np.ndarray], warmup: int) -> dict:
@@ -176,6 +216,19 @@ def main() -> int:
     )
     ap.add_argument("--weights", type=Path, default=PerceptionSettings().weights, help="ONNX detector")
     ap.add_argument("--torch-weights", type=Path, default=None, help="also time this .pt through ultralytics")
+    ap.add_argument(
+        "--detect-every",
+        default="2,3",
+        help="comma-separated strides k of the detect_every cases (default 2,3)",
+    )
+    ap.add_argument(
+        "--async-every",
+        default="2,3",
+        help="comma-separated strides k of the background-detection cases (default 2,3)",
+    )
+    ap.add_argument(
+        "--block", type=int, default=20, help="frames per turn of the interleaved cases (default 20)"
+    )
     ap.add_argument("--json", type=Path, default=None, help="write the figures here too")
     args = ap.parse_args()
     import logging
@@ -187,48 +240,80 @@ def main() -> int:
             file=sys.stderr,
         )
         return 2
+    strides = [int(k) for k in args.detect_every.split(",") if k.strip()]
+    async_strides = [int(k) for k in args.async_every.split(",") if k.strip()]
+    load_start = os.getloadavg()
     frames = stream(args.frames + args.warmup)
-    base = PerceptionSettings(weights=args.weights, backend="yolo")
+    defaults = PerceptionSettings()
+    default_k, default_async = defaults.detect_every, defaults.detect_async
+    base = PerceptionSettings(weights=args.weights, backend="yolo", detect_every=1, detect_async=False)
     results: dict[str, dict] = {}
 
     yolo = make_detector("yolo", args.weights)
     with PoseEstimator(base.visibility_floor) as pose:
         results["baseline: pose then detector, one thread"] = run_sequential(pose, yolo, frames, args.warmup)
-    with Perceiver(base) as p:
-        results["full: pose || detector (Perceiver)"] = run_perceiver(p, frames, args.warmup)
-    with Perceiver(base, detector=NoDetector()) as p:
-        results["pose alone"] = run_perceiver(p, frames, args.warmup)
     results["detector alone (onnxruntime)"] = run_detector(yolo, frames, args.warmup)
     if args.torch_weights is not None:
         results["detector alone (ultralytics/torch)"] = run_detector(
             make_detector("yolo", args.torch_weights, imgsz=base.imgsz), frames, args.warmup
         )
     results["colour detector alone"] = run_detector(make_detector("color", args.weights), frames, args.warmup)
-    with Perceiver(base.model_copy(update={"backend": "color"})) as p:
-        results["full, colour backend"] = run_perceiver(p, frames, args.warmup)
-    with Perceiver(base.model_copy(update={"detect_every": 2})) as p:
-        results["full, detect_every=2"] = run_perceiver(p, frames, args.warmup)
-    with Perceiver(base) as p:
-        live = run_live(p, frames, args.camera_fps, args.warmup)
+    configs: dict[str, PerceptionSettings | None] = {
+        "pose alone": None,
+        "full: pose || detector (Perceiver), every frame": base,
+        "full, colour backend": base.model_copy(update={"backend": "color"}),
+    }
+    for k in strides:
+        configs[f"full, detect_every={k}"] = base.model_copy(update={"detect_every": k})
+    for k in async_strides:
+        configs[f"full, detect_every={k}, background"] = base.model_copy(
+            update={"detect_every": k, "detect_async": True}
+        )
+    perceivers = {
+        name: Perceiver(base, detector=NoDetector()) if cfg is None else Perceiver(cfg)
+        for name, cfg in configs.items()
+    }
+    try:
+        results.update(run_interleaved(perceivers, frames, args.warmup, args.block))
+    finally:
+        for p in perceivers.values():
+            p.close()
+    lives: dict[str, dict] = {}
+    for k, bg in dict.fromkeys([(1, False), (default_k, default_async)]):
+        with Perceiver(base.model_copy(update={"detect_every": k, "detect_async": bg})) as p:
+            name = f"detect_every={k}" + (", background" if bg else "")
+            lives[name] = run_live(p, frames, args.camera_fps, args.warmup)
+    load_end = os.getloadavg()
 
     ref = results["baseline: pose then detector, one thread"]["fps"]
-    print(f"perception on {len(frames) - args.warmup} frames of 640x480, detector {args.weights.name}")
-    print(f"{'case':44s} {'fps':>7s} {'x base':>7s} {'p50 ms':>7s} {'p99 ms':>7s}  stages (mean ms)")
+    print(
+        f"perception on {len(frames) - args.warmup} frames of 640x480, detector {args.weights.name}, "
+        f"settings default detect_every={default_k}{', background' if default_async else ''}; load average {load_start[0]:.2f} at the start, "
+        f"{load_end[0]:.2f} at the end ({os.cpu_count()} cores)"
+    )
+    print(
+        f"{'case':44s} {'fps':>7s} {'x base':>7s} {'p50 ms':>7s} {'p99 ms':>7s} {'det p99':>7s}  "
+        "stages (mean ms)"
+    )
     for name, r in results.items():
         st = ", ".join(f"{k} {v:.1f}" for k, v in r["stages_ms"].items())
+        det = f"{r['latency_ms_detected']['p99']:7.1f}" if "latency_ms_detected" in r else f"{'':7s}"
         print(
             f"{name:44s} {r['fps']:7.1f} {r['fps'] / ref:7.2f} {r['latency_ms']['p50']:7.1f} "
-            f"{r['latency_ms']['p99']:7.1f}  {st}"
+            f"{r['latency_ms']['p99']:7.1f} {det}  {st}"
         )
-    print(
-        f"live, camera at {live['camera_fps']:.0f} fps, latest-frame-wins: sustained {live['fps']:.1f} fps, "
-        f"capture-to-result p50 {live['latency_ms']['p50']:.1f} ms, p99 {live['latency_ms']['p99']:.1f} ms, "
-        f"dropped {live['dropped']} of {live['frames_sent']} ({live['dropped'] / live['frames_sent']:.0%}); "
-        f"stages pose {live['stages_ms']['pose']:.1f} ms, detect {live['stages_ms']['detect']:.1f} ms"
-    )
+    for name, live in lives.items():
+        print(
+            f"live {name}, camera at {live['camera_fps']:.0f} fps, latest-frame-wins: sustained "
+            f"{live['fps']:.1f} fps, capture-to-result p50 {live['latency_ms']['p50']:.1f} ms, "
+            f"p99 {live['latency_ms']['p99']:.1f} ms, dropped {live['dropped']} of {live['frames_sent']} "
+            f"({live['dropped'] / live['frames_sent']:.0%}); stages pose {live['stages_ms']['pose']:.1f} ms, "
+            f"detect {live['stages_ms']['detect']:.1f} ms"
+        )
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps({"cases": results, "live": live}, indent=2) + "\n")
+        doc = {"cases": results, "live": lives, "load_average": {"start": load_start, "end": load_end}}
+        args.json.write_text(json.dumps(doc, indent=2) + "\n")
     return 0
 
 
