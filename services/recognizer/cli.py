@@ -83,6 +83,7 @@ def _train(args: argparse.Namespace) -> int:
         threads=args.threads,
         init=args.init,
         onset_frames=args.onset_frames,
+        schedule=args.schedule,
     )
     metrics = train(cfg)
     print_train_summary(metrics, cfg.out)
@@ -204,6 +205,12 @@ def register(sub: argparse._SubParsersAction) -> None:
         default=12,
         help="label a window with the action it ends in once that action fills this many of its "
         "frames (default 12 = 0.6 s at 20 fps; 0 = the paper's majority label)",
+    )
+    p.add_argument(
+        "--schedule",
+        choices=["plateau", "cosine"],
+        default="plateau",
+        help="learning rate: plateau = the paper's ReduceLROnPlateau; cosine = decay to 0 over --epochs",
     )
     _add_train_args(p)
     p.set_defaults(func=_guarded(_train))

@@ -5,12 +5,13 @@ N_s = N_v (N_f - N_w + 1), paper Section III.C). A window's label is the majorit
 frames; frames labelled -1 (idle, transitions) count as "idle", which becomes the idle class when
 the model has one and drops the window when it has only the paper's four classes.
 
-Beyond the paper, `onset_frames` labels a window with the action it ends in as soon as that
-action fills `onset_frames` of it, before it is the majority. With majority labels the model is
-taught to call an action only once it fills half the window (1 s at N_w = 40), and the FSM adds
-its K frames on top; onset labels teach it to call the action sooner, and give the transition
-windows (a little of a new action after idle) a definite label instead of leaving them to
-whatever the model guesses, which is where false commands came from.
+Beyond the paper, `onset_frames` labels a window with what the operator is doing at its end
+(the last frame's action, or idle) as soon as that fills `onset_frames` of it, before it is the
+majority. With majority labels the model is taught to call an action only once it fills half the
+window (1 s at N_w = 40), the FSM adds its K frames on top, and after the operator stops it is
+taught to keep calling the action for another second; in between, around the 50 % crossing, it
+flickers, and the flicker is where false commands came from. Onset labels teach it to follow the
+operator 0.6 s behind instead of 1 s, and give those transition windows a definite label.
 
 Splits are made over *sessions*, never windows, so overlapping windows of one take never sit on
 both sides; they are seeded and stratified by session kind (cut / stab / flip / push / idle /
@@ -86,8 +87,8 @@ def class_names(idle: bool) -> list[str]:
 
 def window_labels(labels: np.ndarray, n_w: int, n_classes: int, onset_frames: int = 0) -> np.ndarray:
     """Label of every window (N_f - N_w + 1 of them): the majority, -1 frames voting for index
-    len(ACTION_CLASSES); with `onset_frames` > 0, the action of the window's last frame once it
-    has at least that many frames in the window."""
+    len(ACTION_CLASSES); with `onset_frames` > 0, the label of the window's last frame (an action
+    or idle) once it has at least that many frames in the window."""
     lab = np.where(labels < 0, len(ACTION_CLASSES), labels).astype(np.int64)
     n = len(lab) - n_w + 1
     if n <= 0:
@@ -99,7 +100,7 @@ def window_labels(labels: np.ndarray, n_w: int, n_classes: int, onset_frames: in
     out = counts.argmax(1)
     if onset_frames > 0:
         last = lab[n_w - 1 :]
-        ongoing = (last < len(ACTION_CLASSES)) & (counts[np.arange(n), last] >= onset_frames)
+        ongoing = counts[np.arange(n), last] >= onset_frames
         out = np.where(ongoing, last, out)
     return out
 

@@ -1,7 +1,9 @@
 """Training of the S-ST-GCN with the paper's recipe (Section III.C), seeded and with early stopping.
 
 AdamW (lr 1e-3, weight decay 1e-2), ReduceLROnPlateau on validation accuracy (factor 0.5,
-patience 10), cross-entropy. Sessions are split 70/15/15 by session (stratified by kind). Because
+patience 10), cross-entropy; or (`schedule="cosine"`, beyond the paper) a cosine decay of the
+learning rate to zero over the epochs, which converges without relying on the validation figure
+(noisy here: BatchNorm's running statistics lag the weights until the final recalibration). Sessions are split 70/15/15 by session (stratified by kind). Because
 neighbouring windows differ by one frame out of N_w, an epoch visits one window in
 `train_stride` of each session, from a fresh random offset each epoch, which keeps an epoch
 cheap on a CPU while every window is still seen over the run. Validation uses every
@@ -46,6 +48,7 @@ class TrainConfig:
     weight_decay: float = 1e-2
     lr_factor: float = 0.5
     lr_patience: int = 10
+    schedule: str = "plateau"  # plateau (the paper's) | cosine
     early_stop: int = 12
     seed: int = 0
     train_stride: int = 8
@@ -128,9 +131,14 @@ def train_on_sessions(
         model.load_state_dict(start.model.state_dict())
         log.info("starting from the weights of %s", cfg.init)
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
-    sched = torch.optim.lr_scheduler.ReduceLROnPlateau(
-        opt, mode="max", factor=cfg.lr_factor, patience=cfg.lr_patience
-    )
+    if cfg.schedule == "cosine":
+        sched: Any = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=max(1, cfg.epochs))
+    elif cfg.schedule == "plateau":
+        sched = torch.optim.lr_scheduler.ReduceLROnPlateau(
+            opt, mode="max", factor=cfg.lr_factor, patience=cfg.lr_patience
+        )
+    else:
+        raise ValueError(f"unknown learning-rate schedule {cfg.schedule!r} (plateau | cosine)")
     val_rows = _strided(va, cfg.eval_stride, None)
     history: list[dict[str, float]] = []
     best = (-1.0, 0)
@@ -165,7 +173,7 @@ def train_on_sessions(
             bar.set_postfix(loss=f"{loss_sum / seen:.3f}", acc=f"{correct / seen:.3f}")
         bar.close()
         val_acc = _accuracy(model, va, val_rows)
-        sched.step(val_acc)
+        sched.step(val_acc) if cfg.schedule == "plateau" else sched.step()
         lr = opt.param_groups[0]["lr"]
         history.append(
             {

@@ -28,12 +28,29 @@ def test_onset_rule_labels_the_ongoing_action_once_it_fills_enough_frames() -> N
     assert y.tolist() == [IDLE_INDEX, IDLE_INDEX, IDLE_INDEX, 2, 2, 2, 2, 2, 2, 2, 2]
 
 
-def test_onset_rule_leaves_a_finished_action_to_the_majority() -> None:
-    # cut, then idle: the last frame is idle, so the onset rule does not apply
-    lab = _labels((0, 10), (-1, 10))
-    assert np.array_equal(
-        window_labels(lab, 10, 5, onset_frames=3), window_labels(lab, 10, 5, onset_frames=0)
-    )
+def test_onset_rule_labels_idle_once_the_operator_has_stopped_long_enough() -> None:
+    lab = _labels((0, 10), (-1, 10))  # cut, then idle
+    y = window_labels(lab, n_w=10, n_classes=5, onset_frames=3)
+    assert y.tolist() == [
+        0,
+        0,
+        0,
+        IDLE_INDEX,
+        IDLE_INDEX,
+        IDLE_INDEX,
+        IDLE_INDEX,
+        IDLE_INDEX,
+        IDLE_INDEX,
+        IDLE_INDEX,
+        IDLE_INDEX,
+    ]
+    assert window_labels(lab, 10, 5)[3] == 0  # the majority rule still says cut
+
+
+def test_onset_rule_needs_the_frames_inside_the_window() -> None:
+    # a window that is too short to hold onset_frames of anything falls back to the majority
+    lab = _labels((0, 2), (1, 1))
+    assert window_labels(lab, n_w=3, n_classes=5, onset_frames=5).tolist() == [0]
 
 
 def test_onset_rule_switches_between_actions() -> None:
