@@ -139,7 +139,56 @@ class Publisher(Generic[M]):
             self._pub.undeclare()
 
 
-class Subscription(Generic[M], AsyncIterator[M]):
+class _Receiver(Generic[M]):
+    """A zenoh subscriber that decodes and validates each sample, counting and dropping bad ones.
+
+    Subclasses say where a good message goes (`_deliver`, called on the zenoh callback thread).
+    """
+
+    def __init__(
+        self,
+        transport: Transport,
+        stream: str,
+        msg_type: type[M] | None,
+        any_session: bool = False,
+        remote_only: bool = False,
+    ) -> None:
+        self.stream = stream
+        self.msg_type = msg_type
+        self.received = 0
+        self.bad = 0
+        self.last_error = ""
+        self._closed = False
+        self._badlog = RateLimitedLog(log, 5.0)
+        self.key = transport.key(stream) if not any_session else f"{keys.ROOT}/*/{stream}"
+        origin = zenoh.Locality.REMOTE if remote_only else zenoh.Locality.ANY
+        self._sub = transport.session.declare_subscriber(
+            self.key, zenoh.handlers.Callback(self._on_sample, indirect=True), allowed_origin=origin
+        )
+
+    # zenoh thread -------------------------------------------------------------------------
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        if self._closed or sample.kind != zenoh.SampleKind.PUT:
+            return
+        try:
+            msg = decode(sample.payload.to_bytes(), self.msg_type)
+        except CodecError as exc:
+            self.bad += 1
+            self.last_error = str(exc)
+            self._badlog.warning("dropped bad payload on %s (%d so far): %s", self.key, self.bad, exc)
+            return
+        self._deliver(msg)
+
+    def _deliver(self, msg: M) -> None:
+        raise NotImplementedError
+
+    def close(self) -> None:
+        self._closed = True
+        with contextlib.suppress(zenoh.ZError):
+            self._sub.undeclare()
+
+
+class Subscription(_Receiver[M], AsyncIterator[M]):
     """Messages of one type from one stream, delivered into asyncio with an overflow policy."""
 
     def __init__(
@@ -152,37 +201,16 @@ class Subscription(Generic[M], AsyncIterator[M]):
         any_session: bool = False,
         remote_only: bool = False,
     ) -> None:
-        self.stream = stream
-        self.msg_type = msg_type
         self.policy = policy
         self.maxsize = maxsize
-        self.received = 0
         self.dropped = 0
-        self.bad = 0
-        self.last_error = ""
         self._loop = transport.loop
         self._buf: collections.deque[M] = collections.deque()
         self._waiter: asyncio.Future[None] | None = None
-        self._closed = False
-        self._badlog = RateLimitedLog(log, 5.0)
-        key = transport.key(stream) if not any_session else f"{keys.ROOT}/*/{stream}"
-        self.key = key
-        origin = zenoh.Locality.REMOTE if remote_only else zenoh.Locality.ANY
-        self._sub = transport.session.declare_subscriber(
-            key, zenoh.handlers.Callback(self._on_sample, indirect=True), allowed_origin=origin
-        )
+        super().__init__(transport, stream, msg_type, any_session, remote_only)
 
     # zenoh thread -------------------------------------------------------------------------
-    def _on_sample(self, sample: zenoh.Sample) -> None:
-        if sample.kind != zenoh.SampleKind.PUT:
-            return
-        try:
-            msg = decode(sample.payload.to_bytes(), self.msg_type)
-        except CodecError as exc:
-            self.bad += 1
-            self.last_error = str(exc)
-            self._badlog.warning("dropped bad payload on %s (%d so far): %s", self.key, self.bad, exc)
-            return
+    def _deliver(self, msg: M) -> None:
         try:
             self._loop.call_soon_threadsafe(self._push, msg)
         except RuntimeError:
@@ -240,9 +268,7 @@ class Subscription(Generic[M], AsyncIterator[M]):
         return {"received": self.received, "dropped": self.dropped, "bad": self.bad}
 
     def close(self) -> None:
-        self._closed = True
-        with contextlib.suppress(zenoh.ZError):
-            self._sub.undeclare()
+        super().close()
         if self._waiter is not None and not self._waiter.done():
             self._waiter.set_result(None)
 
@@ -252,7 +278,7 @@ def _expire(waiter: asyncio.Future[None]) -> None:
         waiter.set_exception(TimeoutError())
 
 
-class CallbackSubscription(Generic[M]):
+class CallbackSubscription(_Receiver[M]):
     """Messages of one type from one stream, passed to `handler(msg)` on a zenoh thread.
 
     No asyncio queue and no event-loop wake-up: decode, validate and the handler run on the
@@ -276,32 +302,12 @@ class CallbackSubscription(Generic[M]):
         any_session: bool = False,
         remote_only: bool = False,
     ) -> None:
-        self.stream = stream
-        self.msg_type = msg_type
         self.handler = handler
-        self.received = 0
-        self.bad = 0
         self.failed = 0
-        self.last_error = ""
-        self._closed = False
-        self._badlog = RateLimitedLog(log, 5.0)
         self._faillog = RateLimitedLog(log, 5.0)
-        self.key = transport.key(stream) if not any_session else f"{keys.ROOT}/*/{stream}"
-        origin = zenoh.Locality.REMOTE if remote_only else zenoh.Locality.ANY
-        self._sub = transport.session.declare_subscriber(
-            self.key, zenoh.handlers.Callback(self._on_sample, indirect=True), allowed_origin=origin
-        )
+        super().__init__(transport, stream, msg_type, any_session, remote_only)
 
-    def _on_sample(self, sample: zenoh.Sample) -> None:
-        if self._closed or sample.kind != zenoh.SampleKind.PUT:
-            return
-        try:
-            msg = decode(sample.payload.to_bytes(), self.msg_type)
-        except CodecError as exc:
-            self.bad += 1
-            self.last_error = str(exc)
-            self._badlog.warning("dropped bad payload on %s (%d so far): %s", self.key, self.bad, exc)
-            return
+    def _deliver(self, msg: M) -> None:
         self.received += 1
         try:
             self.handler(msg)
@@ -311,11 +317,6 @@ class CallbackSubscription(Generic[M]):
 
     def stats(self) -> dict[str, int]:
         return {"received": self.received, "dropped": 0, "bad": self.bad, "failed": self.failed}
-
-    def close(self) -> None:
-        self._closed = True
-        with contextlib.suppress(zenoh.ZError):
-            self._sub.undeclare()
 
 
 RequestHandler = Callable[[Request], Reply | Awaitable[Reply]]

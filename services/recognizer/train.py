@@ -68,6 +68,21 @@ def _train_info(cfg: TrainConfig) -> dict[str, Any]:
     return {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(cfg).items()}
 
 
+def _checkpoint(
+    model: SSTGCN,
+    cfg: TrainConfig,
+    classes: list[str],
+    pre: PreprocessConfig,
+    train_sessions: list[Session],
+    metrics: dict[str, Any],
+) -> Checkpoint:
+    """What this run writes, mid-run (best so far) or at the end: always with its settings."""
+    fps = sessions_fps(train_sessions)
+    return Checkpoint(
+        model, FRAME_LAYOUT, cfg.window, classes, pre, fps=fps, metrics=metrics, train=_train_info(cfg)
+    )
+
+
 def _strided(ws: WindowSet, stride: int, rng: np.random.Generator | None) -> np.ndarray:
     """Rows whose start is congruent to a per-session offset modulo `stride`."""
     if stride <= 1:
@@ -200,17 +215,7 @@ def train_on_sessions(
             # keep the best weights on disk as training goes, so a stopped run still leaves a model
             progress = {"best_epoch": epoch, "valid_accuracy": val_acc, "history": history}
             save_checkpoint(
-                cfg.out / cfg.checkpoint_name,
-                Checkpoint(
-                    model,
-                    FRAME_LAYOUT,
-                    cfg.window,
-                    classes,
-                    pre,
-                    fps=sessions_fps(tr_s),
-                    metrics=progress,
-                    train=_train_info(cfg),
-                ),
+                cfg.out / cfg.checkpoint_name, _checkpoint(model, cfg, classes, pre, tr_s, progress)
             )
         elif epoch - best[1] >= cfg.early_stop:
             stop_reason = f"early stop: no validation gain for {cfg.early_stop} epochs"
@@ -234,18 +239,8 @@ def train_on_sessions(
             "n_windows": {"train": len(tr), "valid": len(va), "test": len(te)},
         }
     )
-    train_info = _train_info(cfg)
-    ckpt = Checkpoint(
-        model,
-        FRAME_LAYOUT,
-        cfg.window,
-        classes,
-        pre,
-        fps=sessions_fps(tr_s),
-        metrics={k: v for k, v in metrics.items() if k != "history"},
-        train=train_info,
-    )
-    save_checkpoint(cfg.out / cfg.checkpoint_name, ckpt)
+    kept = {k: v for k, v in metrics.items() if k != "history"}
+    save_checkpoint(cfg.out / cfg.checkpoint_name, _checkpoint(model, cfg, classes, pre, tr_s, kept))
     (cfg.out / "metrics.json").write_text(json.dumps(metrics, indent=2, default=float))
     if cfg.plots:
         plot_confusion(
