@@ -98,7 +98,10 @@ def main() -> int:
         seed = a.seed + i
         script = random_script(np.random.default_rng(seed))
         data = synthesize(script, fps=FPS, seed=seed)
-        segments_truth = segments_from_labels(data.labels, FPS)
+        idle_minutes = (
+            sum(s.end_s - s.onset_s for s in segments_from_labels(data.labels, FPS) if s.expected is None)
+            / 60
+        )
         for out, (_, (k, floor, smooth)) in zip(outcomes, configs, strict=True):
             settings = RecognizerSettings(
                 checkpoint=a.checkpoint, k=k, confidence_floor=floor, smooth_frames=smooth
@@ -109,7 +112,7 @@ def main() -> int:
             out.scripts += 1
             out.scripts_ok += rep.ok
             out.false_commands += rep.false_commands
-            out.idle_minutes += sum(s.end_s - s.onset_s for s in segments_truth if s.expected is None) / 60
+            out.idle_minutes += idle_minutes
             for s in rep.segments:
                 if s.expected is None:
                     continue

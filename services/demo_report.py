@@ -75,18 +75,23 @@ def segments_from_observations(observations: list[Observation]) -> tuple[list[Se
     if not obs:
         return [], 0.0
     t0 = obs[0].frame_time
+    return _segments([o.frame_time - t0 for o in obs], [int(o.truth) for o in obs]), t0  # type: ignore[arg-type]
+
+
+def _segments(times: list[float], labels: list[int]) -> list[Segment]:
+    """Contiguous runs of `labels` (negative = idle) at `times`, each ending where the next begins."""
     segments: list[Segment] = []
     current: int | None = None
-    for o in obs:
-        label = o.truth if o.truth is not None and o.truth >= 0 else -1
+    for t, raw in zip(times, labels, strict=True):
+        label = raw if raw >= 0 else -1
         if not segments or label != current:
-            name = ACTION_CLASSES[label] if label >= 0 else None
             if segments:
-                segments[-1].end_s = o.frame_time - t0
-            segments.append(Segment(name, o.frame_time - t0, o.frame_time - t0))
+                segments[-1].end_s = t
+            segments.append(Segment(ACTION_CLASSES[label] if label >= 0 else None, t, t))
             current = label
-    segments[-1].end_s = obs[-1].frame_time - t0
-    return segments, t0
+    if segments:
+        segments[-1].end_s = times[-1]
+    return segments
 
 
 def robot_starts(states: list[RobotState], t0: float) -> list[Start]:
@@ -104,19 +109,7 @@ def robot_starts(states: list[RobotState], t0: float) -> list[Start]:
 
 def segments_from_labels(labels: np.ndarray, fps: float) -> list[Segment]:
     """The same segments as `segments_from_observations`, from a session's per-frame labels."""
-    segments: list[Segment] = []
-    current: int | None = None
-    for i, raw in enumerate(np.asarray(labels).tolist()):
-        label = raw if raw >= 0 else -1
-        t = i / fps
-        if not segments or label != current:
-            if segments:
-                segments[-1].end_s = t
-            segments.append(Segment(ACTION_CLASSES[label] if label >= 0 else None, t, t))
-            current = label
-    if segments:
-        segments[-1].end_s = (len(labels) - 1) / fps
-    return segments
+    return _segments([i / fps for i in range(len(labels))], np.asarray(labels).tolist())
 
 
 def score(observations: list[Observation], states: list[RobotState]) -> Report:

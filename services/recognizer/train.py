@@ -3,8 +3,8 @@
 AdamW (lr 1e-3, weight decay 1e-2), ReduceLROnPlateau on validation accuracy (factor 0.5,
 patience 10), cross-entropy; or (`schedule="cosine"`, beyond the paper) a cosine decay of the
 learning rate to zero over the epochs, which converges without relying on the validation figure
-(noisy here: BatchNorm's running statistics lag the weights until the final recalibration). Sessions are split 70/15/15 by session (stratified by kind). Because
-neighbouring windows differ by one frame out of N_w, an epoch visits one window in
+(noisy here: BatchNorm's running statistics lag the weights until the final recalibration).
+Sessions are split 70/15/15 by session (stratified by kind). Because neighbouring windows differ by one frame out of N_w, an epoch visits one window in
 `train_stride` of each session, from a fresh random offset each epoch, which keeps an epoch
 cheap on a CPU while every window is still seen over the run. Validation uses every
 `eval_stride`-th window (training accuracy every 4x that); the final test uses all of them. The
@@ -188,7 +188,10 @@ def train_on_sessions(
             bar.set_postfix(loss=f"{loss_sum / seen:.3f}", acc=f"{correct / seen:.3f}")
         bar.close()
         val_acc = _accuracy(model, va, val_rows)
-        sched.step(val_acc) if cfg.schedule == "plateau" else sched.step()
+        if cfg.schedule == "plateau":
+            sched.step(val_acc)
+        else:
+            sched.step()
         lr = opt.param_groups[0]["lr"]
         history.append(
             {
@@ -371,7 +374,7 @@ def finish_checkpoint(checkpoint: Path, data: Path, out: Path) -> dict[str, Any]
     )
     out.mkdir(parents=True, exist_ok=True)
     train_info = ck.train or {
-        **{k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(cfg).items()},
+        **_train_info(cfg),
         "note": "settings of `teleop calibrate`; the checkpoint came from a run stopped by hand",
     }
     keep = {k: v for k, v in metrics.items() if k != "history"}
