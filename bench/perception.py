@@ -16,7 +16,8 @@ What it measures, all in the same run so the ratios compare like with like (case
      for each k of --async-every;
 - live: a camera thread at --camera-fps feeding a LatestFrameSlot, perception taking the newest
   frame: sustained fps, capture-to-result latency p50/p99 and the frames dropped, for the old
-  configuration (detect_every=1, in step) and for the settings' default when that differs.
+  configuration (detect_every=1, in step), for the settings' default when that differs, and for
+  the default stride with background detection.
 Ratios are against the baseline's fps. The first frames of each case are a warm-up and not timed.
 The load average is printed at the start and the end: the machine's two cores are shared.
 """
@@ -279,7 +280,7 @@ def main() -> int:
         for p in perceivers.values():
             p.close()
     lives: dict[str, dict] = {}
-    for k, bg in dict.fromkeys([(1, False), (default_k, default_async)]):
+    for k, bg in dict.fromkeys([(1, False), (default_k, default_async), (default_k, True)]):
         with Perceiver(base.model_copy(update={"detect_every": k, "detect_async": bg})) as p:
             name = f"detect_every={k}" + (", background" if bg else "")
             lives[name] = run_live(p, frames, args.camera_fps, args.warmup)
