@@ -62,6 +62,16 @@ def _synth(args: argparse.Namespace) -> int:
     return 0
 
 
+def _tempo_range(text: str) -> tuple[float, float]:
+    try:
+        low, high = (float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected LOW,HIGH (two numbers), got {text!r}") from None
+    if not 0 < low <= high:
+        raise argparse.ArgumentTypeError(f"need 0 < LOW <= HIGH, got {text!r}")
+    return low, high
+
+
 def _train(args: argparse.Namespace) -> int:
     from services.recognizer.report import print_train_summary
     from services.recognizer.train import TrainConfig, train
@@ -84,6 +94,7 @@ def _train(args: argparse.Namespace) -> int:
         init=args.init,
         onset_frames=args.onset_frames,
         schedule=args.schedule,
+        tempo_augment=args.tempo_augment,
     )
     metrics = train(cfg)
     print_train_summary(metrics, cfg.out)
@@ -205,6 +216,14 @@ def register(sub: argparse._SubParsersAction) -> None:
         default=12,
         help="label a window with the action it ends in once that action fills this many of its "
         "frames (default 12 = 0.6 s at 20 fps; 0 = the paper's majority label)",
+    )
+    p.add_argument(
+        "--tempo-augment",
+        type=_tempo_range,
+        default=None,
+        metavar="LOW,HIGH",
+        help="add one copy of each training session resampled to a tempo drawn from [LOW, HIGH] "
+        "(e.g. 0.6,1.0: slower operators than the synthetic ones; default off)",
     )
     p.add_argument(
         "--schedule",

@@ -24,6 +24,7 @@ from typing import Any
 
 import numpy as np
 
+from services.recognizer.augment import resample_tempo
 from services.recognizer.checkpoint import load_checkpoint
 from services.recognizer.dataset import Session, WindowSet, load_sessions
 from services.recognizer.evaluate import predict_windows, window_metrics
@@ -86,12 +87,8 @@ def tempo(speed: float) -> Perturb:
     """Resample time: speed < 1 = a slower operator (more frames for the same motion)."""
 
     def f(d: SessionData, rng: np.random.Generator) -> SessionData:
-        t = len(d.nodes)
-        src = np.arange(0, t - 1, speed)
-        i = np.floor(src).astype(int)
-        w = (src - i)[:, None, None]
-        nodes = d.nodes[i] * (1 - w) + d.nodes[np.minimum(i + 1, t - 1)] * w  # NaN where either is NaN
-        return _with_nodes(d, nodes, d.labels[np.rint(src).astype(int)])
+        r = resample_tempo(d, speed)
+        return _with_nodes(d, r.nodes, r.labels)
 
     return f
 

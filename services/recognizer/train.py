@@ -25,6 +25,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from services.recognizer.augment import tempo_copies
 from services.recognizer.calibrate import recalibrate_batchnorm
 from services.recognizer.checkpoint import Checkpoint, load_checkpoint, save_checkpoint
 from services.recognizer.dataset import Session, WindowSet, class_names, load_sessions, split_sessions
@@ -61,6 +62,7 @@ class TrainConfig:
     plots: bool = True
     checkpoint_name: str = "checkpoint.pt"
     init: Path | None = None  # start from this checkpoint's weights (fine-tuning)
+    tempo_augment: tuple[float, float] | None = None  # add a copy of each training session at U(lo, hi) tempo
     extra: dict[str, Any] = field(default_factory=dict)
 
 
@@ -124,6 +126,11 @@ def train_on_sessions(
     classes = class_names(cfg.idle)
     pre = PreprocessConfig()
     tr_s, va_s, te_s = split_sessions(sessions, cfg.split, cfg.seed)
+    if cfg.tempo_augment is not None:
+        # Training sessions only, after the split: no resampled copy of a held-out session leaks in.
+        lo, hi = cfg.tempo_augment
+        tr_s = tr_s + tempo_copies(tr_s, lo, hi, np.random.default_rng([cfg.seed, 7]))
+        log.info("tempo augmentation: one copy of each training session at %.2f-%.2fx", lo, hi)
     tr, va, te = (WindowSet(s, cfg.window, classes, pre, cfg.onset_frames) for s in (tr_s, va_s, te_s))
     log.info(
         "sessions train/valid/test %d/%d/%d, windows %d/%d/%d (N_w=%d, classes %s)",

@@ -1,0 +1,100 @@
+"""Tempo augmentation: what a slower or faster operator would have recorded, training copies only."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from services.operator_side.synthetic import Segment, synthesize
+from services.recognizer.augment import resample_tempo, tempo_copies
+from services.recognizer.dataset import Session
+from services.recognizer.robustness import tempo
+from services.recognizer.train import TrainConfig, train_on_sessions
+from shared.schemas import ACTION_CLASSES
+from shared.sessions import SessionData
+
+
+def _ramp(t: int = 21) -> SessionData:
+    nodes = np.zeros((t, 8, 2), np.float32)
+    nodes[:, :, 0] = np.linspace(0.0, 1.0, t)[:, None]  # x moves 0.05 a frame
+    nodes[:, :, 1] = 0.5
+    labels = np.full(t, -1, np.int16)
+    labels[10:] = 2
+    conf = np.tile(np.linspace(0, 1, t, dtype=np.float32)[:, None], (1, 8))
+    return SessionData(nodes=nodes, labels=labels, confidence=conf)
+
+
+def test_half_speed_doubles_frames_and_interpolates() -> None:
+    d = _ramp()
+    slow = resample_tempo(d, 0.5)
+    assert slow.n_frames == 40  # source times 0, 0.5, ..., 19.5
+    np.testing.assert_allclose(slow.nodes[:, 0, 0], np.arange(40) * 0.025, atol=1e-6)
+    assert (slow.nodes[:, :, 1] == 0.5).all()
+    # labels from the nearest frame: the action starts at source frame 10 = slow frame 19 (9.5 -> 10)
+    assert (slow.labels[:19] == -1).all() and (slow.labels[19:] == 2).all()
+    assert slow.confidence is not None and slow.confidence.shape == (40, 8)
+    assert slow.fps == d.fps and slow.classes == d.classes
+
+
+def test_lost_landmark_stays_lost_and_unit_speed_is_identity() -> None:
+    d = _ramp()
+    d.nodes[5, 3] = np.nan
+    slow = resample_tempo(d, 0.5)
+    # source times 4.5, 5.0 and 5.5 touch frame 5; 4.0 and 6.0 do not
+    assert np.nonzero(np.isnan(slow.nodes[:, 3, 0]))[0].tolist() == [9, 10, 11]
+    assert not np.isnan(slow.nodes[:, 2]).any()
+    same = resample_tempo(d, 1.0)
+    np.testing.assert_array_equal(same.nodes, d.nodes[:-1])
+    np.testing.assert_array_equal(same.labels, d.labels[:-1])
+
+
+def test_robustness_rows_use_the_same_resampling() -> None:
+    d = _ramp()
+    np.testing.assert_array_equal(tempo(0.7)(d, np.random.default_rng(0)).nodes, resample_tempo(d, 0.7).nodes)
+
+
+@pytest.mark.parametrize("speed", [0.0, -1.0])
+def test_bad_speed_is_refused(speed: float) -> None:
+    with pytest.raises(ValueError, match="speed"):
+        resample_tempo(_ramp(), speed)
+
+
+def test_tempo_copies_one_per_session_in_range() -> None:
+    sessions = [Session(f"s{i}", _ramp(101), "flip") for i in range(20)]
+    copies = tempo_copies(sessions, 0.6, 1.0, np.random.default_rng(3))
+    assert [c.name.split("@")[0] for c in copies] == [s.name for s in sessions]
+    assert all(c.kind == "flip" for c in copies)
+    lengths = np.array([c.data.n_frames for c in copies])
+    assert (lengths >= 100).all() and (lengths <= 100 / 0.6 + 1).all()
+    assert len(set(lengths.tolist())) > 5  # drawn, not one fixed tempo
+    again = tempo_copies(sessions, 0.6, 1.0, np.random.default_rng(3))
+    assert [c.name for c in again] == [c.name for c in copies]
+    with pytest.raises(ValueError, match="tempo range"):
+        tempo_copies(sessions, 1.2, 0.8, np.random.default_rng(0))
+
+
+def test_training_adds_copies_to_the_training_split_only(tmp_path: Path) -> None:
+    sessions = [
+        Session(f"{a}_{i}", synthesize([Segment(a, 1.5)], seed=300 + i), a)
+        for i in range(4)
+        for a in ACTION_CLASSES
+    ]
+    common = dict(
+        data=tmp_path, window=10, idle=False, epochs=1, batch_size=16, train_stride=4, eval_stride=4,
+        split=(0.5, 0.25, 0.25), progress=False, plots=False, seed=0,
+    )  # fmt: skip
+    plain = train_on_sessions(
+        TrainConfig(out=tmp_path / "plain", **common), sessions, np.random.default_rng(0)
+    )
+    aug = train_on_sessions(
+        TrainConfig(out=tmp_path / "aug", tempo_augment=(0.6, 0.8), **common),
+        sessions,
+        np.random.default_rng(0),
+    )
+    assert aug["n_sessions"]["train"] == 2 * plain["n_sessions"]["train"]
+    # slower copies are longer: more than twice the windows
+    assert aug["n_windows"]["train"] > 2 * plain["n_windows"]["train"]
+    assert aug["n_sessions"]["valid"] == plain["n_sessions"]["valid"]
+    assert aug["n_windows"]["test"] == plain["n_windows"]["test"]
