@@ -213,9 +213,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--onset-frames",
         type=int,
-        default=12,
+        default=8,
         help="label a window with the action it ends in once that action fills this many of its "
-        "frames (default 12 = 0.6 s at 20 fps; 0 = the paper's majority label)",
+        "frames (default 8 = 0.4 s at 20 fps; 0 = the paper's majority label)",
     )
     p.add_argument(
         "--tempo-augment",

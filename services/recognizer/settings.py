@@ -20,7 +20,10 @@ class RecognizerSettings(TeleopSettings):
         5, ge=1, le=100, description="FSM: consecutive identical recognitions needed to act or switch"
     )
     confidence_floor: float = Field(
-        0.8, ge=0.0, le=1.0, description="FSM: an action below this probability counts as no confident action"
+        0.85,
+        ge=0.0,
+        le=1.0,
+        description="FSM: an action below this probability counts as no confident action",
     )
     uncertain_hold_frames: int = Field(
         20,
@@ -32,7 +35,7 @@ class RecognizerSettings(TeleopSettings):
         1.0, gt=0, description="FSM: hold after this long without a classifiable window"
     )
     smooth_frames: int = Field(
-        3,
+        1,
         ge=1,
         le=40,
         description="average the class probabilities of this many frames before the FSM (1 = off)",

@@ -55,7 +55,7 @@ class TrainConfig:
     train_stride: int = 8
     eval_stride: int = 4
     max_minutes: float = 0.0  # 0 = no time limit
-    onset_frames: int = 12  # label a window with its ongoing action once it fills this many frames
+    onset_frames: int = 8  # label a window with its ongoing action once it fills this many frames
     threads: int = 1
     split: tuple[float, float, float] = (0.7, 0.15, 0.15)
     progress: bool = True
@@ -128,9 +128,16 @@ def train_on_sessions(
     tr_s, va_s, te_s = split_sessions(sessions, cfg.split, cfg.seed)
     if cfg.tempo_augment is not None:
         # Training sessions only, after the split: no resampled copy of a held-out session leaks in.
+        # Scripted sessions too: copying only the single-action and idle clips was measured worse
+        # on both the slower-operator row (89.3 vs 94.2 %) and random scripts (docs/model.md).
         lo, hi = cfg.tempo_augment
         tr_s = tr_s + tempo_copies(tr_s, lo, hi, np.random.default_rng([cfg.seed, 7]))
-        log.info("tempo augmentation: one copy of each training session at %.2f-%.2fx", lo, hi)
+        log.info(
+            "tempo augmentation: one copy of each of the %d training sessions at %.2f-%.2fx",
+            len(tr_s) // 2,
+            lo,
+            hi,
+        )
     tr, va, te = (WindowSet(s, cfg.window, classes, pre, cfg.onset_frames) for s in (tr_s, va_s, te_s))
     log.info(
         "sessions train/valid/test %d/%d/%d, windows %d/%d/%d (N_w=%d, classes %s)",

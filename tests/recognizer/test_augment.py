@@ -9,7 +9,7 @@ import pytest
 
 from services.operator_side.synthetic import Segment, synthesize
 from services.recognizer.augment import resample_tempo, tempo_copies
-from services.recognizer.dataset import Session
+from services.recognizer.dataset import Session, split_sessions
 from services.recognizer.robustness import tempo
 from services.recognizer.train import TrainConfig, train_on_sessions
 from shared.schemas import ACTION_CLASSES
@@ -81,6 +81,8 @@ def test_training_adds_copies_to_the_training_split_only(tmp_path: Path) -> None
         for i in range(4)
         for a in ACTION_CLASSES
     ]
+    script = [Segment(None, 1.0), Segment("cut", 1.5), Segment(None, 1.0)]
+    sessions += [Session(f"script_{i}", synthesize(script, seed=400 + i), "script") for i in range(4)]
     common = dict(
         data=tmp_path, window=10, idle=False, epochs=1, batch_size=16, train_stride=4, eval_stride=4,
         split=(0.5, 0.25, 0.25), progress=False, plots=False, seed=0,
@@ -93,7 +95,9 @@ def test_training_adds_copies_to_the_training_split_only(tmp_path: Path) -> None
         sessions,
         np.random.default_rng(0),
     )
-    assert aug["n_sessions"]["train"] == 2 * plain["n_sessions"]["train"]
+    train_split = split_sessions(sessions, common["split"], 0)[0]
+    assert any(s.is_scripted for s in train_split)
+    assert aug["n_sessions"]["train"] == 2 * len(train_split) == 2 * plain["n_sessions"]["train"]
     # slower copies are longer: more than twice the windows
     assert aug["n_windows"]["train"] > 2 * plain["n_windows"]["train"]
     assert aug["n_sessions"]["valid"] == plain["n_sessions"]["valid"]
