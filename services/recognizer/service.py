@@ -50,7 +50,7 @@ class RecognitionPipeline:
                 k=settings.k,
                 confidence_floor=settings.confidence_floor,
                 lost_timeout_s=settings.lost_timeout_s,
-                uncertain_hold=max(settings.uncertain_hold_frames, settings.k),
+                uncertain_hold=settings.uncertain_hold,
             )
         )
         self.decision: Decision = self.fsm.decision()

@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import ClassVar
 
-from pydantic import Field
+from pydantic import Field, model_validator
 from pydantic_settings import SettingsConfigDict
 
 from shared.settings import TeleopSettings
@@ -25,11 +25,12 @@ class RecognizerSettings(TeleopSettings):
         le=1.0,
         description="FSM: an action below this probability counts as no confident action",
     )
-    uncertain_hold_frames: int = Field(
-        20,
+    uncertain_hold_frames: int | None = Field(
+        None,
         ge=1,
         le=1000,
-        description="FSM: while executing, frames of no confident action (mostly not idle) before hold",
+        description="FSM: while executing, frames of no confident action (mostly not idle) before hold; "
+        "at least k (none = max(20, k))",
     )
     lost_timeout_s: float = Field(
         1.0, gt=0, description="FSM: hold after this long without a classifiable window"
@@ -55,3 +56,15 @@ class RecognizerSettings(TeleopSettings):
     perception: bool = Field(
         True, description="run perception on incoming camera Frames (else keypoints only)"
     )
+
+    @model_validator(mode="after")
+    def _uncertain_hold_not_shorter_than_k(self) -> RecognizerSettings:
+        # Shorter than K would hold the robot on uncertainty before K idle frames could.
+        if self.uncertain_hold_frames is not None and self.uncertain_hold_frames < self.k:
+            raise ValueError(f"uncertain_hold_frames ({self.uncertain_hold_frames}) must be >= k ({self.k})")
+        return self
+
+    @property
+    def uncertain_hold(self) -> int:
+        """The FSM's uncertain-hold length: the setting, or max(20, k) when unset."""
+        return self.uncertain_hold_frames if self.uncertain_hold_frames is not None else max(20, self.k)

@@ -110,3 +110,14 @@ def test_decision_reports_confirmation_progress() -> None:
     for i in range(3):
         d = fsm.step("flip", 0.9, i * 0.05)
     assert (d.state, d.candidate, d.count, d.needed) == ("confirming", "flip", 3, 5)
+
+
+def test_recognizer_settings_uncertain_hold_follows_k_or_is_refused() -> None:
+    from services.recognizer.settings import RecognizerSettings
+    from shared.settings import SettingsError, load_settings
+
+    assert RecognizerSettings().uncertain_hold == 20
+    assert RecognizerSettings(k=30).uncertain_hold == 30  # unset: never shorter than K
+    assert RecognizerSettings(k=5, uncertain_hold_frames=8).uncertain_hold == 8
+    with pytest.raises(SettingsError, match=r"uncertain_hold_frames \(3\) must be >= k \(5\)"):
+        load_settings(RecognizerSettings, uncertain_hold_frames=3)
