@@ -131,13 +131,14 @@ def train_on_sessions(
         # Scripted sessions too: copying only the single-action and idle clips was measured worse
         # on both the slower-operator row (89.3 vs 94.2 %) and random scripts (docs/model.md).
         lo, hi = cfg.tempo_augment
-        tr_s = tr_s + tempo_copies(tr_s, lo, hi, np.random.default_rng([cfg.seed, 7]))
+        copies = tempo_copies(tr_s, lo, hi, np.random.default_rng([cfg.seed, 7]))
         log.info(
             "tempo augmentation: one copy of each of the %d training sessions at %.2f-%.2fx",
-            len(tr_s) // 2,
+            len(copies),
             lo,
             hi,
         )
+        tr_s = tr_s + copies
     tr, va, te = (WindowSet(s, cfg.window, classes, pre, cfg.onset_frames) for s in (tr_s, va_s, te_s))
     log.info(
         "sessions train/valid/test %d/%d/%d, windows %d/%d/%d (N_w=%d, classes %s)",
