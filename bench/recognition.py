@@ -19,7 +19,8 @@ from __future__ import annotations
 
 import argparse
 import sys
-from dataclasses import dataclass
+from collections import Counter
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -46,6 +47,15 @@ class Outcome:
     false_commands: int = 0
     idle_minutes: float = 0.0
     delays: list[float] | None = None
+    # where the false commands were: starts in idle stretches, and wrong actions (expected -> started)
+    idle_false: int = 0
+    wrong: Counter[tuple[str, str]] = field(default_factory=Counter)
+    per_action: dict[str, list[float]] = field(default_factory=dict)
+
+    def breakdown(self) -> str:
+        wrong = ", ".join(f"{e}->{x} {n}" for (e, x), n in self.wrong.most_common())
+        per = "  ".join(f"{a} {np.median(d):.2f}" for a, d in sorted(self.per_action.items()) if d)
+        return f"{'':28s} false: in idle {self.idle_false}, wrong action {wrong or '-'};  median delay: {per}"
 
     def line(self) -> str:
         d = np.array(self.delays or [np.nan])
@@ -115,17 +125,21 @@ def main() -> int:
             out.idle_minutes += idle_minutes
             for s in rep.segments:
                 if s.expected is None:
+                    out.idle_false += len(s.executed)
                     continue
                 out.segments += 1
                 out.segments_right += bool(s.executed) and all(x == s.expected for x in s.executed)
+                out.wrong.update((s.expected, x) for x in s.executed if x != s.expected)
                 if s.delay_s is not None:
                     out.delays.append(s.delay_s)  # type: ignore[union-attr]
+                    out.per_action.setdefault(s.expected, []).append(s.delay_s)
             if a.verbose:
                 print(f"script {seed} [{out.name}]\n{rep.table()}")
         print(f"\r{i + 1}/{a.scripts} scripts", end="", file=sys.stderr, flush=True)
     print(file=sys.stderr)
     for out in outcomes:
         print(out.line())
+        print(out.breakdown())
     return 0
 
 

@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
 
 from services.recognizer.perception.cli import main as perception_main
 
@@ -64,6 +65,8 @@ def test_tiny_training_offline_then_onnx_runs(
             "64",
             "--workers",
             "0",
+            "--warmup-epochs",
+            "0",
         ]
     )
     assert rc == 0
@@ -71,6 +74,8 @@ def test_tiny_training_offline_then_onnx_runs(
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["epochs_run"] == 1
     assert metrics["config"]["optimizer"] == "AdamW" and metrics["config"]["lr0"] == 0.001
+    # the flag reaches ultralytics (its own record of the run's arguments)
+    assert yaml.safe_load((out / "run" / "args.yaml").read_text())["warmup_epochs"] == 0
     for split in ("val", "test"):
         assert 0.0 <= metrics[split]["map50_95"] <= 1.0
     onnx = Path(metrics["onnx"])

@@ -56,6 +56,7 @@ def _train(args: argparse.Namespace) -> int:
         workers=s.workers,
         patience=s.patience,
         time_hours=s.time_hours,
+        warmup_epochs=s.warmup_epochs,
         export_onnx=s.export_onnx,
     )
     try:

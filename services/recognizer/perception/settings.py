@@ -113,5 +113,10 @@ class TrainSettings(TeleopSettings):
     workers: int = Field(2, ge=0, description="dataloader worker processes")
     patience: int = Field(100, ge=1, description="early-stopping patience, epochs")
     time_hours: float | None = Field(None, gt=0, description="wall-clock budget in hours; overrides epochs")
+    warmup_epochs: float = Field(
+        3.0,
+        ge=0,
+        description="LR warm-up epochs (ultralytics' default 3; 0 when fine-tuning a trained model)",
+    )
     export_onnx: bool = Field(True, description="export a static ONNX model after training")
     install: bool = Field(False, description="copy the detector into the package's weights/ folder")

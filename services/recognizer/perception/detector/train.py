@@ -39,6 +39,9 @@ class TrainConfig:
     workers: int = 2
     patience: int = 100
     time_hours: float | None = None  # ultralytics' `time`: a wall-clock budget that overrides epochs
+    # ultralytics warms the bias LR up from 0.1 over these epochs: right from scratch, but it
+    # knocks a trained model back (a fine-tune of the committed one fell 0.52 -> 0.45 in 4 epochs)
+    warmup_epochs: float = 3.0
     cache: bool = True
     export_onnx: bool = True
     onnx_shape: tuple[int, int] = (256, 320)  # (h, w) of the run-time letterboxed 640x480 frame
@@ -137,6 +140,7 @@ def train(cfg: TrainConfig) -> TrainResult:
         pretrained=cfg.model.endswith(".pt"),
         verbose=False,
         deterministic=False,
+        warmup_epochs=cfg.warmup_epochs,
     )
     if cfg.time_hours:
         kwargs["time"] = cfg.time_hours
