@@ -118,10 +118,15 @@ def test_stride_reuses_the_onnx_box_and_says_how_old_it_is(onnx_detector: Counti
 
 
 def test_a_detection_that_finds_nothing_clears_the_box(onnx_detector: CountingOnnx) -> None:
-    with_sponge, empty = operator_frame(), operator_frame(sponge=None)
+    with_sponge = operator_frame().image
+    # a bare grey table: nothing sponge-like at all (the astronaut photo without its sponge is
+    # not that: the committed detector scores 0.36 on a region at the top of it, docs/perception.md)
+    empty = np.full_like(with_sponge, 128)
+    assert onnx_detector.detect(empty) == []
+    onnx_detector.calls = 0
     seq = [with_sponge, with_sponge, empty, empty, with_sponge, with_sponge]
     with stride_perceiver(onnx_detector, 2) as p:
-        results = [p.process(f.image, i, 10.0 + 0.04 * i) for i, f in enumerate(seq)]
+        results = [p.process(f, i, 10.0 + 0.04 * i) for i, f in enumerate(seq)]
     found = [r.object_found for r in results]
     assert found == [True, True, False, False, True, True]
     for r in results[2:4]:
