@@ -47,15 +47,15 @@ class Outcome:
     false_commands: int = 0
     idle_minutes: float = 0.0
     delays: list[float] | None = None
-    # where the false commands were: starts in idle stretches, and wrong actions (expected -> started)
-    idle_false: int = 0
+    # wrong actions (expected -> started); every other false command was a start in an idle stretch
     wrong: Counter[tuple[str, str]] = field(default_factory=Counter)
     per_action: dict[str, list[float]] = field(default_factory=dict)
 
     def breakdown(self) -> str:
+        idle = self.false_commands - sum(self.wrong.values())
         wrong = ", ".join(f"{e}->{x} {n}" for (e, x), n in self.wrong.most_common())
         per = "  ".join(f"{a} {np.median(d):.2f}" for a, d in sorted(self.per_action.items()) if d)
-        return f"{'':28s} false: in idle {self.idle_false}, wrong action {wrong or '-'};  median delay: {per}"
+        return f"{'':28s} false: in idle {idle}, wrong action {wrong or '-'};  median delay: {per}"
 
     def line(self) -> str:
         d = np.array(self.delays or [np.nan])
@@ -125,7 +125,6 @@ def main() -> int:
             out.idle_minutes += idle_minutes
             for s in rep.segments:
                 if s.expected is None:
-                    out.idle_false += len(s.executed)
                     continue
                 out.segments += 1
                 out.segments_right += bool(s.executed) and all(x == s.expected for x in s.executed)
