@@ -19,6 +19,8 @@ import sys
 from collections.abc import Callable
 from pathlib import Path
 
+from services.recognizer.train_config import TrainConfig
+
 log = logging.getLogger(__name__)
 
 
@@ -74,7 +76,7 @@ def _tempo_range(text: str) -> tuple[float, float]:
 
 def _train(args: argparse.Namespace) -> int:
     from services.recognizer.report import print_train_summary
-    from services.recognizer.train import TrainConfig, train
+    from services.recognizer.train import train
 
     cfg = TrainConfig(
         data=args.data,
@@ -148,23 +150,50 @@ def _robustness(args: argparse.Namespace) -> int:
     return 0
 
 
+# the flags' defaults are the library's: one place for them
+_TRAIN = TrainConfig(data=Path(), out=Path())
+
+
 def _add_train_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--epochs", type=int, default=40, help="maximum epochs (default 40)")
-    p.add_argument("--batch-size", type=int, default=64, help="windows per batch (default 64)")
-    p.add_argument("--lr", type=float, default=1e-3, help="AdamW learning rate (paper: 1e-3)")
-    p.add_argument("--weight-decay", type=float, default=1e-2, help="AdamW weight decay (paper: 1e-2)")
+    p.add_argument("--epochs", type=int, default=_TRAIN.epochs, help="maximum epochs (default %(default)s)")
     p.add_argument(
-        "--early-stop", type=int, default=12, help="stop after this many epochs without validation gain"
+        "--batch-size", type=int, default=_TRAIN.batch_size, help="windows per batch (default %(default)s)"
     )
-    p.add_argument("--seed", type=int, default=0, help="seed of split, init and sampling")
+    p.add_argument("--lr", type=float, default=_TRAIN.lr, help="AdamW learning rate (paper: 1e-3)")
     p.add_argument(
-        "--train-stride", type=int, default=8, help="an epoch visits one window in this many per session"
+        "--weight-decay", type=float, default=_TRAIN.weight_decay, help="AdamW weight decay (paper: 1e-2)"
     )
-    p.add_argument("--eval-stride", type=int, default=4, help="validation uses every k-th window")
     p.add_argument(
-        "--max-minutes", type=float, default=0.0, help="stop training after this many minutes (0 = none)"
+        "--early-stop",
+        type=int,
+        default=_TRAIN.early_stop,
+        help="stop after this many epochs without validation gain (default %(default)s)",
     )
-    p.add_argument("--threads", type=int, default=1, help="torch threads (default 1: the machine is shared)")
+    p.add_argument("--seed", type=int, default=_TRAIN.seed, help="seed of split, init and sampling")
+    p.add_argument(
+        "--train-stride",
+        type=int,
+        default=_TRAIN.train_stride,
+        help="an epoch visits one window in this many per session (default %(default)s)",
+    )
+    p.add_argument(
+        "--eval-stride",
+        type=int,
+        default=_TRAIN.eval_stride,
+        help="validation uses every k-th window (default %(default)s)",
+    )
+    p.add_argument(
+        "--max-minutes",
+        type=float,
+        default=_TRAIN.max_minutes,
+        help="stop training after this many minutes (0 = none)",
+    )
+    p.add_argument(
+        "--threads",
+        type=int,
+        default=_TRAIN.threads,
+        help="torch threads (default %(default)s: the machine is shared)",
+    )
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -202,20 +231,20 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--out", type=Path, required=True, help="output directory (checkpoint, metrics.json, PNGs)"
     )
-    p.add_argument("--window", type=int, default=40, help="N_w, frames per window (paper: 40)")
+    p.add_argument("--window", type=int, default=_TRAIN.window, help="N_w, frames per window (paper: 40)")
     p.add_argument(
         "--idle",
         action=argparse.BooleanOptionalAction,
-        default=True,
+        default=_TRAIN.idle,
         help="add the idle output (5 classes); --no-idle = the paper's 4 classes",
     )
     p.add_argument("--init", type=Path, default=None, help="start from this checkpoint's weights (fine-tune)")
     p.add_argument(
         "--onset-frames",
         type=int,
-        default=8,
+        default=_TRAIN.onset_frames,
         help="label a window with the action it ends in once that action fills this many of its "
-        "frames (default 8 = 0.4 s at 20 fps; 0 = the paper's majority label)",
+        "frames (default %(default)s, 0.4 s at 20 fps; 0 = the paper's majority label)",
     )
     p.add_argument(
         "--tempo-augment",
@@ -228,7 +257,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--schedule",
         choices=["plateau", "cosine"],
-        default="plateau",
+        default=_TRAIN.schedule,
         help="learning rate: plateau = the paper's ReduceLROnPlateau; cosine = decay to 0 over --epochs",
     )
     _add_train_args(p)

@@ -13,6 +13,7 @@ from typing import ClassVar, Literal
 from pydantic import Field
 from pydantic_settings import SettingsConfigDict
 
+from services.recognizer.perception.detector.train import TrainConfig
 from shared.settings import TeleopSettings
 
 WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
@@ -93,30 +94,36 @@ class SynthSettings(TeleopSettings):
     height: int = Field(480, ge=32, le=4096, description="image height, px")
 
 
+# the training job's defaults are the trainer's (torch-free to import): one place for them
+_TRAIN = TrainConfig(data=Path("runs/detector/synth/data.yaml"))
+
+
 class TrainSettings(TeleopSettings):
     """`teleop detector train`: ultralytics training of YOLO11n (defaults: the paper's settings)."""
 
     model_config = SettingsConfigDict(env_prefix="TELEOP_DETECTOR_")
     toml_table: ClassVar[str] = "detector"
 
-    data: Path = Field(Path("runs/detector/synth/data.yaml"), description="YOLO dataset yaml")
+    data: Path = Field(_TRAIN.data, description="YOLO dataset yaml")
     model: str = Field(
-        "yolo11n.yaml", description="start from: yolo11n.yaml (untrained) or a .pt on disk to fine-tune"
+        _TRAIN.model, description="start from: yolo11n.yaml (untrained) or a .pt on disk to fine-tune"
     )
-    out: Path = Field(Path("runs/detector/train"), description="training folder")
-    epochs: int = Field(100, ge=1, description="epochs (paper: 100)")
-    lr0: float = Field(0.001, gt=0, description="initial learning rate (paper: 0.001)")
-    batch: int = Field(16, ge=1, description="batch size (paper: 16)")
-    optimizer: str = Field("AdamW", description="optimizer (paper: AdamW)")
-    imgsz: int = Field(320, ge=32, le=1280, description="training input size: the run-time one")
-    seed: int = Field(0, description="training seed")
-    workers: int = Field(2, ge=0, description="dataloader worker processes")
-    patience: int = Field(100, ge=1, description="early-stopping patience, epochs")
-    time_hours: float | None = Field(None, gt=0, description="wall-clock budget in hours; overrides epochs")
+    out: Path = Field(_TRAIN.out, description="training folder")
+    epochs: int = Field(_TRAIN.epochs, ge=1, description="epochs (paper: 100)")
+    lr0: float = Field(_TRAIN.lr0, gt=0, description="initial learning rate (paper: 0.001)")
+    batch: int = Field(_TRAIN.batch, ge=1, description="batch size (paper: 16)")
+    optimizer: str = Field(_TRAIN.optimizer, description="optimizer (paper: AdamW)")
+    imgsz: int = Field(_TRAIN.imgsz, ge=32, le=1280, description="training input size: the run-time one")
+    seed: int = Field(_TRAIN.seed, description="training seed")
+    workers: int = Field(_TRAIN.workers, ge=0, description="dataloader worker processes")
+    patience: int = Field(_TRAIN.patience, ge=1, description="early-stopping patience, epochs")
+    time_hours: float | None = Field(
+        _TRAIN.time_hours, gt=0, description="wall-clock budget in hours; overrides epochs"
+    )
     warmup_epochs: float = Field(
-        3.0,
+        _TRAIN.warmup_epochs,
         ge=0,
         description="LR warm-up epochs (ultralytics' default 3; 0 when fine-tuning a trained model)",
     )
-    export_onnx: bool = Field(True, description="export a static ONNX model after training")
+    export_onnx: bool = Field(_TRAIN.export_onnx, description="export a static ONNX model after training")
     install: bool = Field(False, description="copy the detector into the package's weights/ folder")
