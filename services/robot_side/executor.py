@@ -17,7 +17,9 @@ Rules:
   starts from the controller's current setpoint and velocity (no jump), lifts the fork to a safe
   height if it is low, then enters the new preset. `hold` decelerates and holds in place; `stop`
   decelerates, lifts the fork clear of the sponge and holds there. The operator's console
-  (origin "operator", stream operator/control) latches a `stop` that only its `resume` releases.
+  (origin "operator", stream operator/control) latches a `stop` that only its `resume` releases
+  (a recognizer's `resume` does not), that is obeyed however old it is, and that refuses and
+  halts API motions while it holds.
 - Watchdog: once armed by a first valid command, losing the recognizer for more than `watchdog_s`
   (no valid command, liveliness token gone, or heartbeats silent) decelerates the arm and holds
   it (mode "watchdog"); nothing new starts until a valid command arrives again.
@@ -117,7 +119,8 @@ class Executor:
             return self._count("duplicate")
         if cmd.command_id < track[1]:
             return self._count("out_of_order")
-        if now - cmd.issued_time > cmd.ttl_s:
+        # An operator stop is never too old to obey: a late or clock-skewed stop still stops.
+        if now - cmd.issued_time > cmd.ttl_s and not (cmd.origin == "operator" and cmd.action == "stop"):
             self._warn.warning(
                 "stale command %d (%s): %.3f s old, ttl %.3f s",
                 cmd.command_id,
@@ -148,9 +151,7 @@ class Executor:
         self.peer_alive, self.peer_lost_at = True, None
         if self.last_heartbeat is not None:
             self.last_heartbeat = max(self.last_heartbeat, now)
-        if cmd.action == "resume":
-            self.operator_stopped = False
-        else:
+        if cmd.action != "resume":  # only the operator's own resume releases its stop (on_control)
             self.desired = cmd.action
         return self._count("applied")
 
@@ -222,7 +223,9 @@ class Executor:
                 self._halt(now, "watchdog")
                 return
         if self.operator_stopped:
-            if self.mode != "stopped":
+            # Halt again if anything else took the arm while the stop is latched.
+            p = self.plan
+            if self.mode != "stopped" or p is None or self.sim.motion is not p.motion:
                 self._halt(now, "stop")
             return
         if self.tripped:

@@ -162,8 +162,8 @@ class RobotApi:
     send_trajectory(trajectory: MotionTrajectory.to_dict(), wait_for_result=True, timeout=None);
     stop_trajectory(); reset_sponge(position=None).
 
-    Motions are refused while a commanded action executes (send hold first); a recognizer action
-    command in turn preempts an API motion.
+    Motions are refused while a commanded action executes (send hold first) and while the
+    operator's stop is latched; a recognizer action command in turn preempts an API motion.
     """
 
     MOTIONS = {"set_joint_positions", "move_to_joint_positions", "move_to_neutral", "send_trajectory"}
@@ -183,6 +183,9 @@ class RobotApi:
         if fn is None:
             methods = sorted(n[2:] for n in dir(self) if n.startswith("m_"))
             return self._reply(False, error=f"unknown method {req.method!r}; methods: {methods}")
+        if req.method in self.MOTIONS and self.rt.executor.operator_stopped:
+            self.refused += 1
+            return self._reply(False, error="operator stop latched: resume from the operator console first")
         if req.method in self.MOTIONS and self.rt.executor.busy():
             self.refused += 1
             return self._reply(

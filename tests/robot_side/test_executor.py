@@ -145,6 +145,41 @@ def test_operator_stop_latches_until_resume(script) -> None:
     assert script.ex.state().executing == "cut"
 
 
+def test_only_the_operator_releases_its_stop(script) -> None:
+    script.run(0.5, "cut")
+    script.ex.on_control(script.cmd("stop", cid=0, epoch=7, origin="operator"))
+    assert script.send("resume") == "applied"  # a recognizer's resume is not the operator's
+    script.run(1.0, "cut")
+    assert script.ex.operator_stopped and script.ex.state().mode == "stopped"
+
+
+def test_a_late_operator_stop_is_still_obeyed(script) -> None:
+    script.run(0.5, "cut")
+    late = script.cmd("stop", cid=0, epoch=7, origin="operator", age=5.0, ttl=2.0)  # e.g. clock skew
+    assert script.ex.on_control(late) == "control"
+    script.run(1.5, "cut")
+    assert script.ex.state().mode == "stopped"
+    # ... while a late resume is stale like any other command
+    late_resume = script.cmd("resume", cid=1, epoch=7, origin="operator", age=5.0, ttl=2.0)
+    assert script.ex.on_control(late_resume) == "stale" and script.ex.operator_stopped
+
+
+def test_an_api_motion_during_the_operator_stop_is_halted(script) -> None:
+    from services.robot_side.intera.limb import Limb
+
+    script.run(0.5, "stab")
+    script.ex.on_control(script.cmd("stop", cid=0, epoch=7, origin="operator"))
+    script.run(2.5)
+    q_stopped = script.ex.state().positions.copy()
+    limb = Limb(script.sim)
+    far = {n: float(q) + 0.4 for n, q in zip(limb.joint_names(), q_stopped, strict=True)}
+    limb.set_joint_positions(far)  # bypassing the service's refusal
+    script.run(1.0)
+    st = script.ex.state()
+    assert st.mode == "stopped" and np.max(np.abs(st.velocities)) < 0.02
+    assert np.max(np.abs(st.positions - q_stopped)) < 0.1  # halted within its deceleration
+
+
 def test_watchdog_when_commands_stop_then_resume(script) -> None:
     script.run(1.0, "push")
     script.run(0.9)  # silence shorter than watchdog_s: keeps going
@@ -185,3 +220,24 @@ def test_nothing_moves_before_the_first_command(script) -> None:
     st = script.ex.state()
     assert st.mode == "idle" and st.counters["watchdog"] == 0
     assert np.allclose(script.sim.setpoint()[0], q)
+
+
+def test_the_api_refuses_motions_while_the_operator_stop_holds(sim) -> None:
+    import asyncio
+
+    from services.robot_side.service import RobotApi, RobotRuntime
+    from services.robot_side.settings import RobotSettings
+    from shared.schemas import Request
+
+    rt = RobotRuntime(RobotSettings(realtime=False), "t", clock=lambda: T0 + sim.sim_time, sim=sim)
+    api = RobotApi(rt)
+    stop = ActionCommand(
+        session="t", command_id=0, action="stop", issued_time=rt.executor.clock(), origin="operator"
+    )
+    rt.executor.on_control(stop)
+    rt.executor.tick()
+    names = rt.limb.joint_names()
+    req = Request(session="t", method="set_joint_positions", args={"positions": dict.fromkeys(names, 0.1)})
+    reply = asyncio.run(api.handle(req))
+    assert not reply.ok and "operator stop" in reply.error and api.refused == 1
+    assert asyncio.run(api.handle(Request(session="t", method="joint_names"))).ok  # getters still answer
