@@ -16,7 +16,8 @@ idle). Beyond the paper, so the robot never moves when nobody asks it to:
   `lost_timeout_s` leads to hold.
 
 The machine is pure: it is fed (label, confidence, time) and returns a `Decision`; every
-transition is logged with its reason. The service turns decisions into ActionCommands.
+transition is logged with its reason. Times are the caller's monotonic clock (the service's
+`time.monotonic()`), so a wall-clock step cannot stretch or cut the lost-observation timeout. The service turns decisions into ActionCommands.
 """
 
 from __future__ import annotations
@@ -112,6 +113,8 @@ class ActionFSM:
         if lab is None:
             transition = self.tick(now)
         else:
+            if self.last_valid_time is not None and now - self.last_valid_time > self.config.lost_timeout_s:
+                self.candidate, self.count = None, 0  # "K in a row" does not span a gap in the stream
             self.last_valid_time = now
             # idle and "no confident action" both argue for hold: they count as one candidate
             group = IDLE if lab in (IDLE, UNCERTAIN) else lab
@@ -143,15 +146,15 @@ class ActionFSM:
 
     def tick(self, now: float) -> Transition | None:
         """Advance time without a recognition; holds when nothing valid came for too long."""
-        if self.current is None or self.last_valid_time is None:
+        if self.last_valid_time is None:
             return None
         gap = now - self.last_valid_time
-        if gap > self.config.lost_timeout_s:
-            self.candidate, self.count = None, 0
-            return self._switch(
-                now, None, f"no classifiable observation for {gap:.1f} s (operator out of view?)"
-            )
-        return None
+        if gap <= self.config.lost_timeout_s:
+            return None
+        self.candidate, self.count = None, 0  # a run of recognitions does not span the gap
+        if self.current is None:
+            return None
+        return self._switch(now, None, f"no classifiable observation for {gap:.1f} s (operator out of view?)")
 
     def decision(self, transition: Transition | None = None) -> Decision:
         if self.candidate is not None:

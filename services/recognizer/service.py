@@ -66,6 +66,8 @@ class RecognitionPipeline:
         )
 
     def push(self, obs: Observation, now: float | None = None) -> Recognition:
+        """`now` (tests) stands for both clocks; by default the FSM runs on the monotonic one."""
+        fsm_now = time.monotonic() if now is None else now
         now = time.time() if now is None else now
         t0 = time.perf_counter()
         out = self.recognizer.push(np.asarray(obs.nodes, dtype=np.float32))
@@ -82,7 +84,7 @@ class RecognitionPipeline:
             self._recent.clear()
         if label is not None and label != IDLE and label not in self.classes:
             label = None
-        self.decision = self.fsm.step(label if out.ready else None, confidence, now)
+        self.decision = self.fsm.step(label if out.ready else None, confidence, fsm_now)
         d = self.decision
         timings = dict(obs.timings_ms)
         timings["gcn"] = gcn_ms
@@ -215,7 +217,7 @@ async def run_recognizer(
         pacer = Pacer("commands", s.command_hz)
         while not ctx.stop.is_set():
             if time.monotonic() - last_obs_time[0] > s.lost_timeout_s:
-                tr = pipeline.fsm.tick(time.time())
+                tr = pipeline.fsm.tick(time.monotonic())
                 if tr is not None:
                     pipeline.decision = pipeline.fsm.decision(tr)
                     issuer.set(pipeline.decision.desired, tr.reason, None)

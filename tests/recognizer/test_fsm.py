@@ -93,6 +93,25 @@ def test_lost_observations_lead_to_hold() -> None:
     assert t is not None and fsm.decision().desired == "hold" and "no classifiable observation" in t.reason
 
 
+def test_k_in_a_row_does_not_span_a_gap_in_the_stream() -> None:
+    fsm = ActionFSM(FSMConfig(k=5, lost_timeout_s=1.0))
+    for i in range(4):
+        fsm.step("cut", 0.9, i * 0.05)
+    fsm.tick(2.0)  # observations stopped for longer than lost_timeout_s
+    assert fsm.decision().candidate is None
+    fsm.step("cut", 0.9, 10.0)
+    assert fsm.current is None and fsm.decision().count == 1
+    # the same without any tick in between: the gap is seen at the next recognition
+    fsm = ActionFSM(FSMConfig(k=5, lost_timeout_s=1.0))
+    for i in range(4):
+        fsm.step("cut", 0.9, i * 0.05)
+    fsm.step("cut", 0.9, 10.0)
+    assert fsm.current is None and fsm.decision().count == 1
+    for i in range(1, 5):
+        fsm.step("cut", 0.9, 10.0 + i * 0.05)
+    assert fsm.current == "cut"
+
+
 def test_idle_while_idle_is_not_a_transition() -> None:
     fsm, out = run(["idle"] * 20)
     assert set(out) == {"hold"} and fsm.transitions == [] and fsm.decision().state == "idle"
