@@ -50,7 +50,7 @@ def _array_validator(dtype: str, shape: tuple[int | None, ...] | None, allow_nan
                 src = np.dtype(value["dtype"])
                 dims = tuple(int(d) for d in value["shape"])
                 buf = value["data"]
-            except (KeyError, TypeError) as exc:
+            except (KeyError, TypeError, ValueError, OverflowError) as exc:  # e.g. a shape entry inf
                 raise ValueError(f"array needs dtype, shape and data ({exc})") from None
             if not isinstance(buf, bytes | bytearray | memoryview):
                 raise ValueError("array data must be bytes")

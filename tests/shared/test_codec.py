@@ -222,6 +222,8 @@ _DROP = object()
             _obs_body(nodes={"dtype": "<f4", "shape": [8, 2], "data": np.full(16, np.inf, "<f4").tobytes()}),
             "invalid",
         ),
+        (_obs_body(nodes={"dtype": "<f4", "shape": [float("inf"), 2], "data": b""}), "invalid"),
+        (_obs_body(nodes={"dtype": "bogus", "shape": [8, 2], "data": b""}), "invalid"),
     ],
 )
 def test_bad_payloads_raise_codec_error(payload: bytes, kind: str) -> None:
