@@ -25,6 +25,7 @@ import random
 import re
 import threading
 import time
+import zlib
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -85,6 +86,11 @@ def _probability(text: str, where: str) -> float:
     if not 0.0 <= p <= 1.0:
         raise ImpairmentSpecError(f"{where}: probability {p} outside [0, 1]")
     return p
+
+
+def stream_seed(seed: int, stream: str) -> int:
+    """The seed of one stream's draws: from the text, since `hash` of a str is salted per process."""
+    return zlib.crc32(f"{seed}:{stream}".encode())
 
 
 def parse_spec(spec: str) -> list[Rule]:

@@ -20,7 +20,7 @@ import typing
 from pathlib import Path
 from typing import Any, ClassVar, Literal, TypeVar
 
-from pydantic import Field, ValidationError, model_validator
+from pydantic import Field, ValidationError, field_validator, model_validator
 from pydantic.fields import FieldInfo
 from pydantic_settings import (
     BaseSettings,
@@ -105,6 +105,16 @@ class NetworkSettings(TeleopSettings):
         " (see docs/protocol.md)",
     )
     impair_seed: int = Field(0, description="seed of the impairment's random draws")
+
+    @field_validator("impair")
+    @classmethod
+    def _impair_spec_parses(cls, spec: str) -> str:
+        """A bad spec is a settings error at start-up, before any session is opened."""
+        if spec:
+            from shared.impairment import parse_spec
+
+            parse_spec(spec)  # ImpairmentSpecError is a ValueError: pydantic reports it on this field
+        return spec
 
 
 class RouterSettings(TeleopSettings):

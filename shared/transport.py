@@ -39,7 +39,7 @@ import zenoh
 
 from shared import keys
 from shared.codec import CodecError, decode, encode
-from shared.impairment import ImpairedSender, parse_spec, rule_for
+from shared.impairment import ImpairedSender, parse_spec, rule_for, stream_seed
 from shared.logs import RateLimitedLog
 from shared.schemas import Message, Reply, Request
 from shared.settings import NetworkSettings
@@ -119,7 +119,7 @@ class Publisher(Generic[M]):
         imp = rule_for(transport.impair_rules, stream)
         self.impaired: ImpairedSender | None = None
         if imp is not None:
-            seed = hash((transport.settings.impair_seed, stream)) & 0xFFFFFFFF
+            seed = stream_seed(transport.settings.impair_seed, stream)
             self.impaired = ImpairedSender(self._raw_put, imp, seed)
             log.info("impairment on %s: %s", stream, imp)
 
@@ -541,7 +541,11 @@ async def open_transport(
     session = await asyncio.to_thread(open_session, settings, stop)
     if session is None:
         raise asyncio.CancelledError("stopped before the router was reached")
-    transport = Transport(session, settings, service, loop)
+    try:
+        transport = Transport(session, settings, service, loop)
+    except BaseException:
+        await asyncio.to_thread(session.close)  # a session left open hangs the process at exit
+        raise
     try:
         if alive:
             transport.declare_alive()

@@ -93,3 +93,24 @@ async def test_no_rule_means_no_impairment(router) -> None:
     arrivals, impaired = await _measure(router.endpoint, "robot/command=loss:1.0", 100)
     assert impaired is None
     assert [s for s, _, _ in arrivals] == list(range(100))
+
+
+def test_a_bad_spec_is_a_settings_error_naming_the_field() -> None:
+    from pydantic import ValidationError
+
+    with pytest.raises(ValidationError, match="impair"):
+        NetworkSettings(impair="robot/command=latency:soon")
+    assert NetworkSettings(impair="robot/command=latency:150ms").impair
+
+
+def test_the_stream_seed_is_the_same_in_every_process() -> None:
+    """Reproducible impaired runs: the per-stream seed must not depend on str hash salting."""
+    import subprocess
+    import sys
+
+    code = "from shared.impairment import stream_seed; print(stream_seed(0, 'robot/command'))"
+    runs = {
+        subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+        for _ in range(3)
+    }
+    assert len(runs) == 1
