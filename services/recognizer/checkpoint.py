@@ -20,6 +20,7 @@ import torch
 from services.recognizer.layout import LAYOUTS, FrameLayout
 from services.recognizer.model import SSTGCN, ModelConfig
 from services.recognizer.preprocess import PreprocessConfig
+from shared.schemas import ACTION_CLASSES, IDLE
 
 FORMAT = "teleop.sstgcn/1"
 SHIPPED_CHECKPOINT = Path(__file__).resolve().parent / "checkpoints" / "sstgcn_w40.pt"
@@ -86,30 +87,51 @@ def load_checkpoint(path: str | Path | None = None) -> Checkpoint:
     for key in ("state_dict", "model", "layout", "window_size", "classes", "preprocess"):
         if key not in blob:
             raise CheckpointError(f"{path}: key '{key}' missing")
+    def bad(key: str, why: str) -> CheckpointError:
+        return CheckpointError(f"{path}: key '{key}' {why}")
+
     lay = blob["layout"]
-    layout = LAYOUTS.get(lay.get("name"))
+    layout = LAYOUTS.get(lay.get("name")) if isinstance(lay, dict) else None
     if (
         layout is None
         or [list(e) for e in layout.edges] != lay.get("edges")
         or list(layout.nodes) != lay.get("nodes")
     ):
-        raise CheckpointError(f"{path}: key 'layout' does not match a known layout ({lay.get('name')!r})")
+        name = lay.get("name") if isinstance(lay, dict) else lay
+        raise bad("layout", f"does not match a known layout ({name!r})")
+    classes = blob["classes"]
+    if not isinstance(classes, list | tuple) or not all(isinstance(c, str) for c in classes):
+        raise bad("classes", f"must be a list of class names, got {classes!r}")
+    unknown = [c for c in classes if c not in (*ACTION_CLASSES, IDLE)]
+    if unknown or len(set(classes)) != len(classes):
+        raise bad("classes", f"must be distinct names among {[*ACTION_CLASSES, IDLE]}, got {list(classes)}")
+    try:
+        window_size = int(blob["window_size"])
+    except (TypeError, ValueError):
+        raise bad("window_size", f"must be an integer, got {blob['window_size']!r}") from None
+    if window_size < 1:
+        raise bad("window_size", f"must be >= 1, got {window_size}")
+    for key, make in (("model", ModelConfig), ("preprocess", PreprocessConfig)):
+        if not isinstance(blob[key], dict):
+            raise bad(key, f"must be a table of settings, got {type(blob[key]).__name__}")
+        try:
+            make(**blob[key])
+        except (TypeError, ValueError) as exc:
+            raise bad(key, f"does not fit {make.__name__} ({exc})") from None
     cfg = ModelConfig(**blob["model"])
-    if cfg.n_classes != len(blob["classes"]):
-        raise CheckpointError(
-            f"{path}: key 'classes' has {len(blob['classes'])} names, model has {cfg.n_classes} outputs"
-        )
+    if cfg.n_classes != len(classes):
+        raise bad("classes", f"has {len(classes)} names, model has {cfg.n_classes} outputs")
     model = SSTGCN(cfg)
     try:
         model.load_state_dict(blob["state_dict"])
-    except RuntimeError as exc:
-        raise CheckpointError(f"{path}: key 'state_dict' does not fit the model ({exc})") from None
+    except (RuntimeError, TypeError, AttributeError) as exc:
+        raise bad("state_dict", f"does not fit the model ({exc})") from None
     model.eval()
     return Checkpoint(
         model=model,
         layout=layout,
-        window_size=int(blob["window_size"]),
-        classes=list(blob["classes"]),
+        window_size=window_size,
+        classes=list(classes),
         preprocess=PreprocessConfig(**blob["preprocess"]),
         fps=float(blob.get("fps", 20.0)),
         metrics=dict(blob.get("metrics", {})),
