@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import json
 import zipfile
+import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -104,10 +105,16 @@ def load_session(path: str | Path) -> SessionData:
         for key in REQUIRED_KEYS:
             if key not in npz.files:
                 raise SessionFileError(path, key, f"required key missing (file has {sorted(npz.files)})")
-        try:
-            raw = {k: npz[k] for k in npz.files}
-        except ValueError as exc:  # e.g. an object array that would need pickle
-            raise SessionFileError(path, None, f"unreadable array ({exc})") from None
+        raw: dict[str, np.ndarray] = {}
+        for k in npz.files:
+            try:
+                value = npz[k]
+            except (ValueError, OSError, EOFError, zipfile.BadZipFile, zlib.error) as exc:
+                # an object array that would need pickle, a corrupt member, a truncated file
+                raise SessionFileError(path, k, f"unreadable array ({exc})") from None
+            if not isinstance(value, np.ndarray):  # a member that is not in .npy format
+                raise SessionFileError(path, k, "not a .npy array")
+            raw[k] = value
     nodes = raw["nodes"]
     if nodes.dtype.kind != "f":
         raise SessionFileError(path, "nodes", f"dtype {nodes.dtype}, expected float32")
@@ -119,7 +126,10 @@ def load_session(path: str | Path) -> SessionData:
         raise SessionFileError(
             path, "classes", f"expected a 1-D string array, got {classes_arr.dtype} {classes_arr.shape}"
         )
-    classes = [str(c) for c in classes_arr.tolist()]
+    try:  # a bytes (S) array holds ASCII names: decode them, never keep "b'cut'"
+        classes = [c.decode("ascii") if isinstance(c, bytes) else str(c) for c in classes_arr.tolist()]
+    except UnicodeDecodeError as exc:
+        raise SessionFileError(path, "classes", f"names are not ASCII ({exc})") from None
     fps_arr = raw["fps"]
     if fps_arr.shape not in ((), (1,)) or fps_arr.dtype.kind not in "fiu":
         raise SessionFileError(path, "fps", f"expected a numeric scalar, got {fps_arr.dtype} {fps_arr.shape}")
@@ -136,6 +146,10 @@ def load_session(path: str | Path) -> SessionData:
         if not isinstance(meta, dict):
             raise SessionFileError(path, "meta", "JSON must be an object")
     nodes = nodes.astype(np.float32, copy=False)
+    if labels.size and (int(labels.min()) < -1 or int(labels.max()) > np.iinfo(np.int16).max):
+        raise SessionFileError(
+            path, "labels", f"values {int(labels.min())}..{int(labels.max())}, expected -1 or a class index"
+        )
     labels = labels.astype(np.int16, copy=False)
     if confidence is not None:
         confidence = confidence.astype(np.float32, copy=False)

@@ -52,6 +52,7 @@ def _write(path: Path, **arrays: np.ndarray) -> Path:
         ("nodes", {"nodes": np.zeros((5, 8, 2), np.int32)}, "dtype"),
         ("labels", {"labels": np.zeros(4, np.int16)}, "shape"),
         ("labels", {"labels": np.full(5, 9, np.int16)}, "values"),
+        ("labels", {"labels": np.full(5, 65538, np.int32)}, "values"),  # would wrap to 2 as int16
         ("fps", {"fps": np.float64(-1.0)}, "positive"),
         ("confidence", {"confidence": np.zeros((5, 3), np.float32)}, "shape"),
         ("meta", {"meta": np.asarray("{not json")}, "JSON"),
@@ -74,3 +75,32 @@ def test_rejects_missing_and_non_npz_files(tmp_path: Path) -> None:
     junk.write_bytes(b"not a zip")
     with pytest.raises(SessionFileError, match="junk.npz"):
         load_session(junk)
+
+
+def test_bytes_class_names_are_decoded(tmp_path: Path) -> None:
+    path = _write(tmp_path / "s.npz", classes=np.asarray(ACTION_CLASSES, dtype="S"))
+    assert load_session(path).classes == list(ACTION_CLASSES)
+
+
+def test_a_corrupt_or_foreign_member_is_named(tmp_path: Path) -> None:
+    import zipfile
+
+    path = _write(tmp_path / "s.npz")
+    foreign = tmp_path / "foreign.npz"
+    with zipfile.ZipFile(path) as src, zipfile.ZipFile(foreign, "w") as dst:
+        for item in src.infolist():
+            dst.writestr(item, b"not npy" if item.filename == "nodes.npy" else src.read(item))
+    with pytest.raises(SessionFileError) as exc:
+        load_session(foreign)
+    assert "foreign.npz" in str(exc.value) and exc.value.key == "nodes"
+    # flip bytes inside the stored nodes member: the CRC check fails on read
+    data = bytearray(path.read_bytes())
+    with zipfile.ZipFile(path) as z:
+        info = z.getinfo("nodes.npy")
+    start = info.header_offset + 30 + len(info.filename) + len(info.extra) + 200
+    data[start : start + 8] = b"\xff" * 8
+    damaged = tmp_path / "damaged.npz"
+    damaged.write_bytes(bytes(data))
+    with pytest.raises(SessionFileError) as exc:
+        load_session(damaged)
+    assert "damaged.npz" in str(exc.value) and exc.value.key == "nodes"
