@@ -419,7 +419,14 @@ class Transport:
             log.exception("request %s failed", req.method)
             reply = Reply(session=self.session_id, ok=False, error=f"{type(exc).__name__}: {exc}")
         try:
-            query.reply(key, encode(reply), encoding=MSGPACK)
+            try:
+                payload = encode(reply)
+            except CodecError as exc:
+                # Never leave a query unanswered: the caller reads no answer as "no queryable
+                # yet" and asks again, so a request whose reply fails would run over and over.
+                log.warning("reply to %s not encodable: %s", req.method, exc)
+                payload = encode(Reply(session=self.session_id, ok=False, error=f"unencodable reply: {exc}"))
+            query.reply(key, payload, encoding=MSGPACK)
         except Exception as exc:
             log.warning("could not answer %s: %s", req.method, exc)
         finally:

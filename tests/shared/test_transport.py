@@ -164,3 +164,24 @@ def test_flat_messages_encode_exactly_like_model_dump() -> None:
         if _is_flat(cls):
             for name, field in cls.model_fields.items():
                 assert "ndarray" not in str(field.annotation) and "dict" not in str(field.annotation), name
+
+
+async def test_a_reply_that_cannot_be_encoded_is_answered_once_as_an_error(router: RouterProc) -> None:
+    """Unanswered, the caller would take silence for 'no queryable yet' and run the request again."""
+    import numpy as np
+
+    from shared.schemas import Reply, Request
+
+    net = NetworkSettings(connect=[router.endpoint], session_id="t")
+    async with open_transport(net, "srv", alive=False) as srv, open_transport(net, "cli", alive=False) as cli:
+        calls: list[str] = []
+
+        def handler(req: Request) -> Reply:
+            calls.append(req.method)
+            return Reply(session="t", ok=True, result={"n": np.int64(1)})  # msgpack cannot pack it
+
+        srv.queryable("test/api", handler)
+        reply = await cli.request("test/api", Request(session="t", method="count"), timeout=3.0)
+        assert not reply.ok and "unencodable" in reply.error
+        await asyncio.sleep(0.3)
+        assert calls == ["count"]
