@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 
 from shared import keys
+from shared.logs import RateLimitedLog
 from shared.schemas import ActionCommand, CameraFrame, Heartbeat, Reply, Request, RobotState
 from shared.service import ServiceContext
 
@@ -76,6 +77,8 @@ class RobotRuntime:
         self._stop = threading.Event()
         self.camera_seq = 0
         self.states_published = 0
+        self.publish_errors = 0
+        self._warn = RateLimitedLog(log, 5.0)
         self.camera_s = 0.0  # wall time spent rendering and encoding
         self.latest_state: RobotState | None = None
         self._next_state = 0.0  # sim times of the next RobotState and camera frame
@@ -132,17 +135,25 @@ class RobotRuntime:
                         fn()
                     except Exception:
                         log.exception("robot event failed")
+                # A failing tick is not survivable (the controller's state is unknown): it ends
+                # this thread, and run_robot turns that into the service failing loudly.
                 self.executor.tick()
                 now = sim.sim_time
-                if now >= self._next_state - 1e-9:
-                    self._next_state = max(self._next_state + state_dt, now - state_dt)
-                    self.latest_state = self.executor.state()
-                    self.states_published += 1
-                    if self.publish_state is not None:
-                        self.publish_state(self.latest_state)
-                if camera_dt and self.publish_camera is not None and now >= self._next_camera - 1e-9:
-                    self._next_camera = max(self._next_camera + camera_dt, now - camera_dt)
-                    self.publish_camera(self.camera_frame())
+                try:
+                    if now >= self._next_state - 1e-9:
+                        self._next_state = max(self._next_state + state_dt, now - state_dt)
+                        self.latest_state = self.executor.state()
+                        self.states_published += 1
+                        if self.publish_state is not None:
+                            self.publish_state(self.latest_state)
+                    if camera_dt and self.publish_camera is not None and now >= self._next_camera - 1e-9:
+                        self._next_camera = max(self._next_camera + camera_dt, now - camera_dt)
+                        self.publish_camera(self.camera_frame())
+                except Exception as exc:  # a lost state or camera frame is not worth the arm stopping
+                    self.publish_errors += 1
+                    self._warn.warning(
+                        "publishing state/camera failed (%d so far): %r", self.publish_errors, exc
+                    )
 
     def close(self) -> None:
         self.sim.close()
@@ -314,9 +325,16 @@ async def run_robot(ctx: ServiceContext, s: RobotSettings) -> None:
             ctx.counters["camera_frames"] = runtime.camera_seq
             ctx.counters["api_requests"] = api.requests
             ctx.counters["api_refused"] = api.refused
+            ctx.counters["publish_errors"] = runtime.publish_errors
             ctx.status = ex.mode
 
-    thread = threading.Thread(target=runtime.run, name="robot-sim", daemon=True)
+    def sim_thread() -> None:
+        try:
+            runtime.run()
+        except Exception:
+            log.exception("the simulation thread failed")
+
+    thread = threading.Thread(target=sim_thread, name="robot-sim", daemon=True)
     thread.start()
     tasks = [
         asyncio.create_task(pump(commands, ex.on_command)),
@@ -335,7 +353,9 @@ async def run_robot(ctx: ServiceContext, s: RobotSettings) -> None:
     )
     print("robot ready", flush=True)
     try:
-        await ctx.stop.wait()
+        while not await ctx.sleep(0.2):
+            if not thread.is_alive():  # the sim thread died: fail, never heartbeat "ok" over a dead arm
+                raise RuntimeError("the simulation thread stopped (its error is logged above)")
     finally:
         runtime.stop()
         for task in tasks:

@@ -241,3 +241,22 @@ def test_the_api_refuses_motions_while_the_operator_stop_holds(sim) -> None:
     reply = asyncio.run(api.handle(req))
     assert not reply.ok and "operator stop" in reply.error and api.refused == 1
     assert asyncio.run(api.handle(Request(session="t", method="joint_names"))).ok  # getters still answer
+
+
+def test_the_sim_loop_survives_a_failing_publish_but_not_a_failing_tick(sim) -> None:
+    from services.robot_side.service import RobotRuntime
+    from services.robot_side.settings import RobotSettings
+
+    def broken_publish(_state) -> None:
+        raise ConnectionError("link down")
+
+    rt = RobotRuntime(RobotSettings(realtime=False, camera_hz=0), "t", publish_state=broken_publish, sim=sim)
+    rt.run(duration_s=0.5)  # returns: the lost states are counted, the arm keeps being driven
+    assert rt.publish_errors > 0 and rt.states_published == rt.publish_errors
+
+    def broken_tick(*_a, **_k) -> None:
+        raise RuntimeError("controller fault")
+
+    rt.executor.tick = broken_tick  # type: ignore[method-assign]
+    with pytest.raises(RuntimeError, match="controller fault"):
+        rt.run(duration_s=0.5)
