@@ -268,7 +268,19 @@ class Subscription(_Receiver[M], AsyncIterator[M]):
         return {"received": self.received, "dropped": self.dropped, "bad": self.bad}
 
     def close(self) -> None:
+        """Safe from any thread (Transport.close runs off the loop): a waiting get() wakes up."""
         super().close()
+        try:
+            on_loop = asyncio.get_running_loop() is self._loop
+        except RuntimeError:
+            on_loop = False
+        if on_loop:
+            self._wake()
+        else:
+            with contextlib.suppress(RuntimeError):  # the loop is closed: nobody can be waiting
+                self._loop.call_soon_threadsafe(self._wake)
+
+    def _wake(self) -> None:
         if self._waiter is not None and not self._waiter.done():
             self._waiter.set_result(None)
 
