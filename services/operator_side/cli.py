@@ -14,7 +14,7 @@ def _cmd(args: argparse.Namespace) -> int:
 
     net = load_settings(NetworkSettings, args)
     s = load_settings(OperatorSettings, args)
-    fps_explicit = getattr(args, "OperatorSettings.fps", None) is not None
+    fps_explicit = "fps" in s.model_fields_set  # set by a flag, TELEOP_OPERATOR_FPS or the TOML file
     return run_service("operator", net, lambda ctx: run_operator(ctx, s, fps_explicit))
 
 

@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from services.operator_side.settings import OperatorSettings
+from shared.schemas import ACTION_CLASSES
 
 IMAGE_SUFFIXES = {".jpg", ".jpeg", ".png", ".bmp"}
 
@@ -91,6 +92,11 @@ class SessionSource(Source):
         if not path:
             raise SourceError("--source session needs --input FILE.npz")
         self.data = load_session(path)  # raises SessionFileError naming file and key
+        if self.data.n_frames == 0:
+            raise SourceError(f"session {path} holds no frames")
+        if list(self.data.classes) != list(ACTION_CLASSES):
+            # its labels are indices into ACTION_CLASSES everywhere downstream (truth, scoring)
+            raise SourceError(f"session {path}: classes {self.data.classes}, expected {list(ACTION_CLASSES)}")
         self.fps = fps or float(self.data.fps)
         self.loop = loop
 
@@ -124,13 +130,18 @@ class VideoSource(Source):
     def items(self) -> Iterator[ImageItem]:
         import cv2
 
+        read_since_rewind = 0
         while True:
             ok, frame = self.cap.read()
             if not ok:
                 if self.loop and not isinstance(self.target, int):
+                    if read_since_rewind == 0:  # rewinding again would spin for ever
+                        raise SourceError(f"video file {self.target}: no decodable frames")
                     self.cap.set(cv2.CAP_PROP_POS_FRAMES, 0)
+                    read_since_rewind = 0
                     continue
                 return
+            read_since_rewind += 1
             yield ImageItem(frame)
 
     def close(self) -> None:

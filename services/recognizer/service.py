@@ -26,6 +26,7 @@ from services.recognizer.fsm import ActionFSM, Decision, FSMConfig
 from services.recognizer.perception.settings import PerceptionSettings
 from services.recognizer.settings import RecognizerSettings
 from shared import keys
+from shared.logs import RateLimitedLog
 from shared.pacing import Pacer
 from shared.schemas import IDLE, ActionCommand, Frame, Observation, Recognition
 from shared.service import ServiceContext
@@ -189,6 +190,8 @@ async def run_recognizer(
         async for obs in observations:
             handle(obs)
 
+    frame_warn = RateLimitedLog(log, 5.0)
+
     async def perceive_frames() -> None:
         from services.recognizer.perception.perceiver import Perceiver, to_observation
 
@@ -198,7 +201,17 @@ async def run_recognizer(
             async for frame in frames:
                 if perceiver is None:  # MediaPipe + detector load only once frames actually come
                     perceiver = await asyncio.to_thread(Perceiver, perception or PerceptionSettings())
-                result = await asyncio.to_thread(perceiver.process_frame, frame)
+                try:
+                    result = await asyncio.to_thread(perceiver.process_frame, frame)
+                except Exception as exc:  # one frame that breaks a model must not end perception
+                    ctx.counters["frames_failed"] = ctx.counters.get("frames_failed", 0) + 1
+                    frame_warn.warning(
+                        "frame %d failed in perception (%d so far): %r",
+                        frame.seq,
+                        ctx.counters["frames_failed"],
+                        exc,
+                    )
+                    continue
                 ctx.counters["frames_dropped"] = frames.dropped
                 if result is None:
                     ctx.counters["frames_rejected"] = ctx.counters.get("frames_rejected", 0) + 1
@@ -232,11 +245,20 @@ async def run_recognizer(
         "recognizer ready: observations on %s, commands on %s", t.key(keys.OBSERVATION), t.key(keys.COMMAND)
     )
     print("recognizer ready", flush=True)
+    stopper = asyncio.create_task(ctx.stop.wait())
     try:
-        await ctx.stop.wait()
+        # A task that dies (a bug, perception that cannot load) fails the service loudly: a
+        # recognizer that heartbeats "ok" without perceiving would hold the robot for no reason.
+        pending = {stopper, *tasks}
+        while not ctx.stop.is_set():
+            done, pending = await asyncio.wait(pending, return_when=asyncio.FIRST_COMPLETED)
+            for task in done:
+                if task is not stopper and not task.cancelled() and task.exception() is not None:
+                    raise task.exception()  # type: ignore[misc]
     finally:
+        stopper.cancel()
         for task in tasks:
             task.cancel()
-        await asyncio.gather(*tasks, return_exceptions=True)
+        await asyncio.gather(stopper, *tasks, return_exceptions=True)
         if pipeline.fsm.transitions:
             log.info("FSM transitions this run: %d", len(pipeline.fsm.transitions))

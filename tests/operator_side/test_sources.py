@@ -54,6 +54,25 @@ def test_session_source_errors_name_the_file(tmp_path) -> None:
         open_source(OperatorSettings(source="session"), False)
 
 
+def test_session_sources_that_cannot_be_replayed_are_refused(tmp_path) -> None:
+    empty = save_session(
+        tmp_path / "empty.npz",
+        SessionData(nodes=np.zeros((0, 8, 2), np.float32), labels=np.zeros(0, np.int16)),
+    )
+    with pytest.raises(SourceError, match="empty.npz holds no frames"):  # with --loop it would spin
+        open_source(OperatorSettings(source="session", input=str(empty), loop=True), False)
+    other = save_session(
+        tmp_path / "other.npz",
+        SessionData(
+            nodes=np.zeros((4, 8, 2), np.float32),
+            labels=np.zeros(4, np.int16),
+            classes=["push", "flip", "stab", "cut"],
+        ),
+    )
+    with pytest.raises(SourceError, match="other.npz: classes"):  # its labels would be misread
+        open_source(OperatorSettings(source="session", input=str(other)), False)
+
+
 def test_image_folder_and_video(tmp_path) -> None:
     folder = tmp_path / "imgs"
     folder.mkdir()

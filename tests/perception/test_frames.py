@@ -72,6 +72,31 @@ def test_wrong_size_for_this_camera(photo: PhotoFrame) -> None:
     assert info.value.reason == "wrong_size"
 
 
+def _huge_header_jpeg(image: np.ndarray) -> bytes:
+    """A valid JPEG whose SOF0 header claims 60000x60000 px (cv2.imdecode raises, not returns None)."""
+    data = bytearray(cv2.imencode(".jpg", image)[1].tobytes())
+    sof = data.index(b"\xff\xc0")
+    data[sof + 5 : sof + 9] = (60000).to_bytes(2, "big") * 2
+    return bytes(data)
+
+
+def test_a_jpeg_claiming_a_huge_size_is_corrupt(photo: PhotoFrame) -> None:
+    frame = jpeg_frame(photo.image, seq=5, data=_huge_header_jpeg(photo.image))
+    with pytest.raises(FrameError) as info:
+        decode_frame(frame)
+    assert info.value.reason == "corrupt"
+
+
+@pytest.mark.parametrize("shape", [(1, 640, 3), (2000, 1, 3), (8, 8, 3)])
+def test_slivers_of_images_are_too_small(shape: tuple[int, int, int], color_perceiver: Perceiver) -> None:
+    img = np.full(shape, 128, np.uint8)
+    with pytest.raises(FrameError) as info:
+        check_image(img)
+    assert info.value.reason == "too_small"
+    frame = jpeg_frame(img, seq=6, encoding="png", data=cv2.imencode(".png", img)[1].tobytes())
+    assert color_perceiver.process_frame(frame) is None  # counted, not raised
+
+
 @pytest.mark.parametrize(
     "image",
     [

@@ -28,6 +28,11 @@ class FrameError(ValueError):
         self.reason = reason
 
 
+#: Smallest image side accepted: a camera frame is far larger, and the letterbox to the detector's
+#: input (and the colour backend's downscale) would round a thinner image to 0 px.
+MIN_SIDE = 16
+
+
 def check_image(image: np.ndarray, what: str = "image") -> np.ndarray:
     """An HxWx3 uint8 BGR image, or FrameError."""
     if not isinstance(image, np.ndarray):
@@ -36,6 +41,10 @@ def check_image(image: np.ndarray, what: str = "image") -> np.ndarray:
         raise FrameError(f"{what} has shape {image.shape}, expected (H, W, 3)", "bad_shape")
     if image.dtype != np.uint8:
         raise FrameError(f"{what} has dtype {image.dtype}, expected uint8", "bad_dtype")
+    if min(image.shape[:2]) < MIN_SIDE:  # the resizes to the models' inputs would reach 0 px
+        raise FrameError(
+            f"{what} is {image.shape[1]}x{image.shape[0]}, under {MIN_SIDE} px a side", "too_small"
+        )
     return image
 
 
@@ -53,7 +62,10 @@ def decode_frame(frame: Frame, expect_size: tuple[int, int] | None = None) -> np
             )
         image = np.frombuffer(frame.data, np.uint8).reshape(frame.height, frame.width, 3)
     else:
-        image = cv2.imdecode(np.frombuffer(frame.data, np.uint8), cv2.IMREAD_COLOR)
+        try:
+            image = cv2.imdecode(np.frombuffer(frame.data, np.uint8), cv2.IMREAD_COLOR)
+        except cv2.error:  # e.g. a header that declares an image too large to allocate
+            image = None
         if image is None:
             raise FrameError(
                 f"{name}: corrupt {frame.encoding} ({len(frame.data)} bytes do not decode)", "corrupt"
@@ -63,6 +75,7 @@ def decode_frame(frame: Frame, expect_size: tuple[int, int] | None = None) -> np
                 f"{name}: decoded {image.shape[1]}x{image.shape[0]} but the header says {frame.width}x{frame.height}",
                 "size_mismatch",
             )
+    check_image(image, name)
     if expect_size is not None and (image.shape[1], image.shape[0]) != tuple(expect_size):
         raise FrameError(
             f"{name}: {image.shape[1]}x{image.shape[0]} image, this camera sends {expect_size[0]}x{expect_size[1]}",
