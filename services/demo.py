@@ -201,6 +201,13 @@ async def _run(args: argparse.Namespace) -> int:
                     print(_live_line(now - t_start, last["rec"], last["state"], truth), flush=True)
                     next_line += 1.0
                 beat = subs["hb"].get_nowait()
+                if operator.poll() not in (None, 0):
+                    print(
+                        f"demo: the operator failed (exit {operator.returncode}); see "
+                        f"{log_dir / 'operator.log'}",
+                        file=sys.stderr,
+                    )
+                    return 1
                 source_done = operator.poll() is not None or (beat is not None and beat.status == "done")
                 if done_at is None and source_done and not args.keep_console:
                     done_at = now

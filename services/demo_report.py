@@ -120,6 +120,8 @@ def score(observations: list[Observation], states: list[RobotState]) -> Report:
 def score_starts(segments: list[Segment], starts: list[Start], t0: float = 0.0) -> Report:
     """Attribute each robot start to the segment it fell in (or the action just ahead of it)."""
     false_commands = 0
+    if not segments:  # nothing scripted to compare with (no truth came): every start is unasked for
+        return Report(segments, starts, len(starts), False, t0)
     for st in starts:
         target = None
         for i, seg in enumerate(segments):

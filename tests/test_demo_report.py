@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from services.demo_report import plot_timeline, score
+from services.demo_report import Start, plot_timeline, score, score_starts
 from shared.schemas import Observation, RobotState
 
 FPS = 20.0
@@ -95,3 +95,9 @@ def test_timeline_figure_is_written(tmp_path) -> None:
     out = tmp_path / "timeline.png"
     plot_timeline(str(out), obs, [], states, rep)
     assert out.stat().st_size > 10_000
+
+
+def test_starts_with_no_scripted_segments_are_all_false() -> None:
+    """Observations without truth give no segments: a robot that moved anyway must not crash scoring."""
+    report = score_starts([], [Start("stab", 1.0), Start("cut", 4.0)])
+    assert report.false_commands == 2 and not report.ok and report.segments == []
