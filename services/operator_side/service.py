@@ -176,8 +176,9 @@ async def run_operator(ctx: ServiceContext, s: OperatorSettings, fps_explicit: b
         from services.operator_side.console import Console
 
         console = Console(ctx, s, feedback)
-        await console.start()
     try:
+        if console is not None:
+            await console.start()  # inside the try: a failed start still stops what it started
         if await _wait_for_peers(ctx, s.wait_for, s.wait_timeout_s):
             await stream(ctx, source, s, feedback)
             ctx.status = "done"  # heartbeats now tell the demo (and anyone watching) the source ended

@@ -103,6 +103,18 @@ def model(clock: Clock) -> ConsoleModel:
     return m
 
 
+@pytest.mark.parametrize(
+    "raw", [b"{not json", b"[" * 100_000, b"[1, 2]", b"null", "\udcff".encode("utf-8", "surrogatepass")]
+)
+def test_malformed_control_bodies_are_value_errors(raw: bytes) -> None:
+    """The HTTP endpoint and the page socket turn these into a 400 / an error message, never a 500."""
+    from services.operator_side.console.server import _parse_json
+
+    with pytest.raises(ValueError):
+        _parse_json(raw)
+    assert _parse_json(b'{"action": "stop"}') == {"action": "stop"}
+
+
 def test_cue_phases_and_seconds_left() -> None:
     filling = rec(label=None, window_fill=0.25)
     cue = cue_of(filling, recognizer_online=True, age_s=0.1)

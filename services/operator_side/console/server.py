@@ -75,6 +75,17 @@ async def _no_cache(request: web.Request, response: web.StreamResponse) -> None:
     response.headers["Cache-Control"] = "no-cache"
 
 
+def _parse_json(raw: bytes | str) -> dict:
+    """A JSON object from a page or a client, or ValueError (a 400, never a 500 or a dropped socket)."""
+    try:
+        body = json.loads(raw)
+    except (ValueError, RecursionError) as exc:  # RecursionError: '[[[[...' nested too deep
+        raise ValueError(f"not JSON: {type(exc).__name__}") from None
+    if not isinstance(body, dict):
+        raise ValueError(f"expected a JSON object, got {type(body).__name__}")
+    return body
+
+
 class Console:
     """The console of one operator service: start() serves it, stop() closes pages and server."""
 
@@ -120,7 +131,13 @@ class Console:
         self._runner = web.AppRunner(app, access_log=None, handle_signals=False)
         await self._runner.setup()
         site = web.TCPSite(self._runner, self.settings.console_host, self.settings.console_port)
-        await site.start()
+        try:
+            await site.start()
+        except OSError as exc:  # a ValueError: the service reports it as bad input (rc 2), no traceback
+            raise ValueError(
+                f"operator console cannot listen on {self.settings.console_host}:{self.settings.console_port}"
+                f" ({exc.strerror or exc}); choose another --console-port or --no-console"
+            ) from None
         port = self._runner.addresses[0][1] if self._runner.addresses else self.settings.console_port
         self.url = f"http://{self.settings.console_host}:{port}/"
         log.info("operator console: %s", self.url)
@@ -223,7 +240,7 @@ class Console:
 
     async def _api_control(self, request: web.Request) -> web.Response:
         try:
-            body = await request.json()
+            body = _parse_json(await request.read())
             command_id = await self.send_control(str(body.get("action", "")))
         except (ValueError, AttributeError) as exc:
             return web.json_response({"error": str(exc)}, status=400)
@@ -251,7 +268,7 @@ class Console:
 
     async def _on_page_message(self, ws: web.WebSocketResponse, data: str) -> None:
         try:
-            msg = json.loads(data)
+            msg = _parse_json(data)
             if msg.get("type") != "control":
                 raise ValueError(f"unknown message type {msg.get('type')!r}")
             command_id = await self.send_control(str(msg.get("action")))
