@@ -188,7 +188,8 @@ def add_config_argument(parser: argparse.ArgumentParser) -> None:
         type=Path,
         default=None,
         metavar="FILE.toml",
-        help="TOML file with [network], [router], [robot], [recognizer], [operator] tables",
+        help="TOML file with [network], [router], [robot], [recognizer], [perception], [operator], "
+        "[detector_synth], [detector_train] tables",
     )
 
 
@@ -201,15 +202,34 @@ def _cli_overrides(model: type[TeleopSettings], args: argparse.Namespace) -> dic
     return out
 
 
+#: Every settings model's [table] (a test checks each TeleopSettings subclass is here): a table
+#: not in this list is a typo in the file, e.g. [operater], and is refused instead of ignored.
+TOML_TABLES = (
+    "network",
+    "router",
+    "robot",
+    "recognizer",
+    "perception",
+    "operator",
+    "detector_synth",
+    "detector_train",
+)
+
+
 def _read_toml(path: Path | None, table: str) -> dict[str, Any]:
     if path is None or not table:
         return {}
     try:
-        data = tomllib.loads(Path(path).read_text())
+        data = tomllib.loads(Path(path).read_text(encoding="utf-8"))
     except FileNotFoundError as exc:
         raise SettingsError(f"config file {path} not found") from exc
+    except (OSError, UnicodeDecodeError) as exc:  # a directory, no permission, not UTF-8
+        raise SettingsError(f"config file {path} cannot be read ({exc})") from exc
     except tomllib.TOMLDecodeError as exc:
         raise SettingsError(f"config file {path}: {exc}") from exc
+    unknown = sorted(set(data) - set(TOML_TABLES))
+    if unknown:
+        raise SettingsError(f"config file {path}: unknown table(s) {unknown}; tables are {list(TOML_TABLES)}")
     section = data.get(table, {})
     if not isinstance(section, dict):
         raise SettingsError(f"config file {path}: [{table}] must be a table")
@@ -226,10 +246,15 @@ def load_settings(model: type[S], args: argparse.Namespace | None = None, **over
     try:
         return model(**cli)
     except ValidationError as exc:
-        problems = "; ".join(
-            f"{'.'.join(map(str, e['loc'])) or '?'}: {e['msg']} (got {e.get('input')!r})"
-            for e in exc.errors()
-        )
+
+        def where(loc: tuple) -> str:
+            name = ".".join(map(str, loc)) or "?"
+            if loc and loc[0] in toml and loc[0] not in cli and toml[loc[0]] == bad_input.get(loc[0]):
+                return f"{name} (config file {config_path} [{model.toml_table}])"
+            return name
+
+        bad_input = {e["loc"][0]: e.get("input") for e in exc.errors() if e["loc"]}
+        problems = "; ".join(f"{where(e['loc'])}: {e['msg']} (got {e.get('input')!r})" for e in exc.errors())
         raise SettingsError(f"invalid {model.__name__}: {problems}") from None
     finally:
         model._toml_data = {}

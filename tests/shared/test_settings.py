@@ -59,6 +59,37 @@ def test_bad_values_name_the_field(tmp_path) -> None:
         load_settings(NetworkSettings, _parser().parse_args(["--config", str(unknown)]))
 
 
+def test_config_file_problems_name_the_file(tmp_path) -> None:
+    typo = tmp_path / "typo.toml"
+    typo.write_text("[networc]\nsession_id = 'x'\n")
+    with pytest.raises(SettingsError, match=r"typo.toml: unknown table\(s\) \['networc'\]"):
+        load_settings(NetworkSettings, _parser().parse_args(["--config", str(typo)]))
+    wrong = tmp_path / "wrong.toml"
+    wrong.write_text("[network]\nheartbeat_hz = 'fast'\n")
+    with pytest.raises(SettingsError, match=r"heartbeat_hz \(config file .*wrong.toml \[network\]\)"):
+        load_settings(NetworkSettings, _parser().parse_args(["--config", str(wrong)]))
+    with pytest.raises(SettingsError, match="cannot be read"):
+        load_settings(NetworkSettings, _parser().parse_args(["--config", str(tmp_path)]))  # a directory
+    latin = tmp_path / "latin.toml"
+    latin.write_bytes("[network]\nsession_id = 'caf\xe9'\n".encode("latin-1"))
+    with pytest.raises(SettingsError, match="latin.toml cannot be read"):
+        load_settings(NetworkSettings, _parser().parse_args(["--config", str(latin)]))
+
+
+def test_every_settings_table_is_known() -> None:
+    import services.operator_side.settings
+    import services.recognizer.perception.settings
+    import services.recognizer.settings
+    import services.robot_side.settings  # noqa: F401
+    from shared.settings import TOML_TABLES, TeleopSettings
+
+    def subclasses(cls: type) -> list[type]:
+        return [c for sub in cls.__subclasses__() for c in (sub, *subclasses(sub))]
+
+    tables = [c.toml_table for c in subclasses(TeleopSettings) if c.toml_table and "test" not in c.__module__]
+    assert set(tables) <= set(TOML_TABLES) and len(tables) == len(set(tables)), tables
+
+
 def test_help_documents_every_field_with_default_and_env() -> None:
     text = _parser().format_help()
     for name in NetworkSettings.model_fields:

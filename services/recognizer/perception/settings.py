@@ -1,7 +1,8 @@
 """Settings of perception (pose + object detector) and of the detector's dataset and training jobs.
 
 `PerceptionSettings` is what the recognizer service runs with ([perception] table, env
-TELEOP_PERCEPTION_*). The detector jobs have their own table ([detector], env TELEOP_DETECTOR_*)
+TELEOP_PERCEPTION_*). The detector jobs have their own tables ([detector_synth], env
+TELEOP_DETECTOR_SYNTH_*; [detector_train], env TELEOP_DETECTOR_TRAIN_*)
 so a config file's run-time settings never collide with training options of the same name.
 """
 
@@ -84,8 +85,8 @@ class PerceptionSettings(TeleopSettings):
 class SynthSettings(TeleopSettings):
     """`teleop detector synth`: the synthetic sponge dataset."""
 
-    model_config = SettingsConfigDict(env_prefix="TELEOP_DETECTOR_")
-    toml_table: ClassVar[str] = "detector"
+    model_config = SettingsConfigDict(env_prefix="TELEOP_DETECTOR_SYNTH_")
+    toml_table: ClassVar[str] = "detector_synth"
 
     out: Path = Field(Path("runs/detector/synth"), description="dataset folder (data.yaml goes there)")
     count: int = Field(500, ge=3, description="number of images, split 70/20/10 train/val/test")
@@ -101,8 +102,8 @@ _TRAIN = TrainConfig(data=Path("runs/detector/synth/data.yaml"))
 class TrainSettings(TeleopSettings):
     """`teleop detector train`: ultralytics training of YOLO11n (defaults: the paper's settings)."""
 
-    model_config = SettingsConfigDict(env_prefix="TELEOP_DETECTOR_")
-    toml_table: ClassVar[str] = "detector"
+    model_config = SettingsConfigDict(env_prefix="TELEOP_DETECTOR_TRAIN_")
+    toml_table: ClassVar[str] = "detector_train"
 
     data: Path = Field(_TRAIN.data, description="YOLO dataset yaml")
     model: str = Field(
