@@ -87,6 +87,7 @@ def load_checkpoint(path: str | Path | None = None) -> Checkpoint:
     for key in ("state_dict", "model", "layout", "window_size", "classes", "preprocess"):
         if key not in blob:
             raise CheckpointError(f"{path}: key '{key}' missing")
+
     def bad(key: str, why: str) -> CheckpointError:
         return CheckpointError(f"{path}: key '{key}' {why}")
 
