@@ -50,7 +50,22 @@ def build_parser() -> argparse.ArgumentParser:
                 continue  # a service not built yet: its commands are simply absent
             raise
         module.register(sub)
+    # A truncated flag (--console-po) must be an error, not a guess: compose files and scripts
+    # would otherwise keep working by luck until a new flag makes the prefix ambiguous.
+    parser.allow_abbrev = False
+    for p in _all_parsers(sub):
+        p.allow_abbrev = False
     return parser
+
+
+def _all_parsers(sub: argparse._SubParsersAction) -> list[argparse.ArgumentParser]:
+    out = []
+    for p in sub.choices.values():
+        out.append(p)
+        for action in p._actions:
+            if isinstance(action, argparse._SubParsersAction):
+                out.extend(_all_parsers(action))
+    return out
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -90,6 +90,24 @@ async def _heartbeat(ctx: ServiceContext, hz: float) -> None:
             break
 
 
+def _exit_code(name: str, body: asyncio.Task[None], asked_to_stop: bool) -> int:
+    """0 done or stopped, 2 bad input (a ValueError says what), 1 any other failure: a body that
+    raised during its clean-up, or was cancelled by something other than our stop, is a failure."""
+    if body.cancelled():
+        if asked_to_stop:
+            return 0  # cut short at the end of the grace period
+        log.error("%s: its main task was cancelled", name)
+        return 1
+    exc = body.exception()
+    if isinstance(exc, ValueError):  # bad input (a file, a setting): its message says what
+        log.error("%s: %s", name, exc)
+        return 2
+    if exc is not None:
+        log.error("%s failed", name, exc_info=exc)
+        return 1
+    return 0
+
+
 async def serve(name: str, net: NetworkSettings, body: Body, announce: str = "start") -> int:
     loop = asyncio.get_running_loop()
     stop = asyncio.Event()
@@ -125,16 +143,9 @@ async def serve(name: str, net: NetworkSettings, body: Body, announce: str = "st
                 asyncio.create_task(_heartbeat(ctx, net.heartbeat_hz), name=f"{name}-heartbeat"),
             ]
             stopper = asyncio.create_task(stop.wait())
-            done, _ = await asyncio.wait([tasks[0], stopper], return_when=asyncio.FIRST_COMPLETED)
+            await asyncio.wait([tasks[0], stopper], return_when=asyncio.FIRST_COMPLETED)
+            asked_to_stop = stop.is_set()  # a signal, not the body ending by itself
             stop.set()
-            rc = 0
-            exc = tasks[0].exception() if tasks[0] in done else None
-            if isinstance(exc, ValueError):  # bad input (a file, a setting): its message says what
-                log.error("%s: %s", name, exc)
-                rc = 2
-            elif exc is not None:
-                log.error("%s failed", name, exc_info=exc)
-                rc = 1
             # Give the body a moment to finish its own clean-up, then cancel what is left.
             pending = [t for t in tasks if not t.done()]
             if pending:
@@ -143,6 +154,7 @@ async def serve(name: str, net: NetworkSettings, body: Body, announce: str = "st
                     t.cancel()
                 await asyncio.gather(*still, return_exceptions=True)
             stopper.cancel()
+            rc = _exit_code(name, tasks[0], asked_to_stop)
     except asyncio.CancelledError:
         log.info("%s stopped before joining the network", name)
         return 0

@@ -152,7 +152,10 @@ async def run_recognizer(
     ctx: ServiceContext, s: RecognizerSettings, perception: PerceptionSettings | None = None
 ) -> None:
     t = ctx.transport
-    pipeline = RecognitionPipeline(s, t.session_id)
+    # Loading torch and the model takes seconds: off the loop, so a signal meanwhile is handled.
+    pipeline = await asyncio.to_thread(RecognitionPipeline, s, t.session_id)
+    if ctx.stop.is_set():
+        return
     rec_pub = t.publisher(keys.RECOGNITION)
     obs_pub = t.publisher(keys.OBSERVATION) if s.perception else None
     issuer = CommandIssuer(ctx, s)

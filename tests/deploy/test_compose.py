@@ -12,9 +12,13 @@ import pytest
 import yaml
 
 from services.cli import build_parser
+from services.operator_side.settings import OperatorSettings
+from services.recognizer.perception.settings import PerceptionSettings
+from services.recognizer.settings import RecognizerSettings
+from services.robot_side.settings import RobotSettings
 from shared import keys
 from shared.schemas import Recognition, RobotState
-from shared.settings import NetworkSettings
+from shared.settings import NetworkSettings, SettingsError, load_settings
 from shared.transport import open_transport
 from tests.conftest import ROOT, RouterProc, spawn, stop_proc
 
@@ -47,6 +51,22 @@ def test_each_command_is_a_valid_teleop_invocation(name: str) -> None:
     cmd = _compose()["services"][name]["command"]
     args = build_parser().parse_args(cmd[1:])  # argparse exits (SystemExit) on any unknown flag
     assert args.command == name and callable(args.func)
+    # ... and every value must validate, as the service would load it at start-up
+    models = {
+        "robot": [RobotSettings],
+        "recognizer": [RecognizerSettings, PerceptionSettings],
+        "operator": [OperatorSettings],
+    }[name]
+    for model in (NetworkSettings, *models):
+        load_settings(model, args)  # SettingsError names the field
+
+
+def test_the_command_check_catches_bad_values_and_abbreviations() -> None:
+    parser = build_parser()
+    with pytest.raises(SettingsError, match="source"):
+        load_settings(OperatorSettings, parser.parse_args(["operator", "--source", "synthetc"]))
+    with pytest.raises(SystemExit):  # no prefix matching: a truncated flag is not a flag
+        parser.parse_args(["operator", "--console-po", "8080"])
 
 
 @pytest.mark.slow
