@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import contextlib
 import json
 import logging
 import os
@@ -24,6 +25,7 @@ import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -77,10 +79,21 @@ class Fleet:
         return proc.returncode
 
     def stop_all(self) -> None:
-        for name in reversed(list(self.procs)):
-            self.stop(name)
-        for f in self._files:
-            f.close()
+        # A second Ctrl-C while stopping must not leave the remaining children running.
+        ignored = {}
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            try:
+                ignored[sig] = signal.signal(sig, signal.SIG_IGN)
+            except ValueError:  # not the main thread: nothing to guard
+                pass
+        try:
+            for name in reversed(list(self.procs)):
+                self.stop(name)
+            for f in self._files:
+                f.close()
+        finally:
+            for sig, handler in ignored.items():
+                signal.signal(sig, handler)
 
 
 def run_json(args: list[str], timeout: float = 900.0) -> tuple[dict | None, subprocess.CompletedProcess]:
@@ -129,9 +142,39 @@ async def _run(args: argparse.Namespace) -> int:
     recognitions: list[Recognition] = []
     states: list[RobotState] = []
     commands: list[ActionCommand] = []
+    # Ends the connect-retry thread when the router cannot come up (or the demo stops): without
+    # it the demo would retry for ever, and asyncio.run would wait for that thread at exit.
+    connect_stop = threading.Event()
+
+    async def watch_router_start() -> None:
+        give_up = time.monotonic() + args.startup_timeout
+        while not connected.is_set() and not connect_stop.is_set():
+            if fleet.procs["router"].poll() is not None or time.monotonic() > give_up:
+                connect_stop.set()
+            await asyncio.sleep(0.1)
+
+    connected = asyncio.Event()
+    watcher = None
     try:
         fleet.start("router", ["router", "--listen", endpoint])
-        async with open_transport(net, "demo", alive=False) as t:
+        watcher = asyncio.create_task(watch_router_start())
+        async with contextlib.AsyncExitStack() as stack:
+            try:
+                t = await stack.enter_async_context(
+                    open_transport(net, "demo", stop=connect_stop, alive=False)
+                )
+            except asyncio.CancelledError:
+                if not connect_stop.is_set():
+                    raise  # Ctrl-C
+                rc = fleet.procs["router"].poll()
+                why = (
+                    f"exited with {rc}"
+                    if rc is not None
+                    else f"was not reachable within {args.startup_timeout:.0f} s"
+                )
+                print(f"demo: the router {why}; see {log_dir / 'router.log'}", file=sys.stderr)
+                return 1
+            connected.set()
             t.watch_peers()
             subs = {
                 "obs": t.subscribe(keys.OBSERVATION, Observation, policy="fifo", maxsize=100_000),
@@ -230,6 +273,9 @@ async def _run(args: argparse.Namespace) -> int:
     except KeyboardInterrupt:
         return 130
     finally:
+        connect_stop.set()
+        if watcher is not None:
+            watcher.cancel()
         fleet.stop_all()
 
     report = score(observations, states)
