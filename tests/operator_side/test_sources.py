@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import threading
+
 import cv2
 import numpy as np
 import pytest
@@ -101,3 +103,33 @@ def test_missing_inputs_are_clear(tmp_path) -> None:
         open_source(OperatorSettings(source="images", input=str(tmp_path / "empty")), False)
     with pytest.raises(SourceError, match="camera index"):
         open_source(OperatorSettings(source="camera", input="front"), False)
+
+
+def test_a_looped_video_with_no_decodable_frame_is_refused(tmp_path) -> None:
+    """It opens, but every read fails: rewinding for ever would hang the operator."""
+    path = tmp_path / "v.avi"
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 20.0, (64, 48))
+    for _ in range(5):
+        writer.write(np.full((48, 64, 3), 128, np.uint8))
+    writer.release()
+    data = bytearray(path.read_bytes())
+    k = data.find(b"movi")
+    while (k := data.find(b"00dc", k)) >= 0:  # blank every frame's payload, keep the chunk headers
+        n = int.from_bytes(data[k + 4 : k + 8], "little")
+        data[k + 8 : k + 8 + n] = bytes(n)
+        k += 8 + n
+    path.write_bytes(bytes(data))
+    src = open_source(OperatorSettings(source="video", input=str(path), loop=True), False)
+    outcome: list[BaseException | object] = []
+
+    def first() -> None:
+        try:
+            outcome.append(next(iter(src.items())))
+        except BaseException as exc:  # noqa: BLE001 - handed to the assertion below
+            outcome.append(exc)
+
+    reader = threading.Thread(target=first, daemon=True)
+    reader.start()
+    reader.join(10.0)
+    assert outcome, "the looped video source spun without yielding or failing"
+    assert isinstance(outcome[0], SourceError) and "no decodable frames" in str(outcome[0])
