@@ -17,7 +17,8 @@ idle). Beyond the paper, so the robot never moves when nobody asks it to:
 
 The machine is pure: it is fed (label, confidence, time) and returns a `Decision`; every
 transition is logged with its reason. Times are the caller's monotonic clock (the service's
-`time.monotonic()`), so a wall-clock step cannot stretch or cut the lost-observation timeout. The service turns decisions into ActionCommands.
+`time.monotonic()`), so a wall-clock step cannot stretch or cut the lost-observation timeout.
+The service turns decisions into ActionCommands.
 """
 
 from __future__ import annotations
