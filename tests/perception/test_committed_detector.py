@@ -51,8 +51,8 @@ def test_committed_detector_reproduces_its_documented_test_map(measured) -> None
 
 @pytest.mark.xfail(
     strict=True,
-    reason="the committed detector had 49 + 134 epochs (3 h on a shared 2-core CPU): "
-    "test mAP50-95 0.61, short of the 0.90 target; see docs/perception.md",
+    reason="the committed detector had 49 + 134 + 99 epochs (5 h on a shared 2-core CPU): "
+    "test mAP50-95 0.66, short of the 0.90 target; see docs/perception.md",
 )
 def test_committed_detector_meets_the_target(measured) -> None:
     _, result = measured

@@ -120,7 +120,7 @@ def test_stride_reuses_the_onnx_box_and_says_how_old_it_is(onnx_detector: Counti
 def test_a_detection_that_finds_nothing_clears_the_box(onnx_detector: CountingOnnx) -> None:
     with_sponge = operator_frame().image
     # a bare grey table: nothing sponge-like at all (the astronaut photo without its sponge is
-    # not that: the committed detector scores 0.36 on a region at the top of it, docs/perception.md)
+    # not that: the committed detector scores 0.33 on a region at the top of it, docs/perception.md)
     empty = np.full_like(with_sponge, 128)
     assert onnx_detector.detect(empty) == []
     onnx_detector.calls = 0
