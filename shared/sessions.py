@@ -146,14 +146,11 @@ def load_session(path: str | Path) -> SessionData:
         if not isinstance(meta, dict):
             raise SessionFileError(path, "meta", "JSON must be an object")
     nodes = nodes.astype(np.float32, copy=False)
-    if labels.size and (int(labels.min()) < -1 or int(labels.max()) > np.iinfo(np.int16).max):
-        raise SessionFileError(
-            path, "labels", f"values {int(labels.min())}..{int(labels.max())}, expected -1 or a class index"
-        )
-    labels = labels.astype(np.int16, copy=False)
     if confidence is not None:
         confidence = confidence.astype(np.float32, copy=False)
+    # check the labels as stored, before the int16 cast could wrap one into range (65538 -> 2)
     _check_arrays(path, nodes, labels, classes, fps, confidence)
+    labels = labels.astype(np.int16, copy=False)
     return SessionData(nodes=nodes, labels=labels, classes=classes, fps=fps, confidence=confidence, meta=meta)
 
 

@@ -112,14 +112,15 @@ def load_checkpoint(path: str | Path | None = None) -> Checkpoint:
         raise bad("window_size", f"must be an integer, got {blob['window_size']!r}") from None
     if window_size < 1:
         raise bad("window_size", f"must be >= 1, got {window_size}")
+    built: dict[str, Any] = {}
     for key, make in (("model", ModelConfig), ("preprocess", PreprocessConfig)):
         if not isinstance(blob[key], dict):
             raise bad(key, f"must be a table of settings, got {type(blob[key]).__name__}")
         try:
-            make(**blob[key])
+            built[key] = make(**blob[key])
         except (TypeError, ValueError) as exc:
             raise bad(key, f"does not fit {make.__name__} ({exc})") from None
-    cfg = ModelConfig(**blob["model"])
+    cfg = built["model"]
     if cfg.n_classes != len(classes):
         raise bad("classes", f"has {len(classes)} names, model has {cfg.n_classes} outputs")
     model = SSTGCN(cfg)
@@ -133,7 +134,7 @@ def load_checkpoint(path: str | Path | None = None) -> Checkpoint:
         layout=layout,
         window_size=window_size,
         classes=list(classes),
-        preprocess=PreprocessConfig(**blob["preprocess"]),
+        preprocess=built["preprocess"],
         fps=float(blob.get("fps", 20.0)),
         metrics=dict(blob.get("metrics", {})),
         train=dict(blob.get("train", {})),
