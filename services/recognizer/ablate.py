@@ -60,6 +60,7 @@ def run_ablation(
             early_stop=max(5, epochs // 3),
             plots=False,
             onset_frames=0,  # the paper's experiment: majority labels at every window size
+            pool="mean",  # and the paper's pooling
         )
         cfg.out.mkdir(parents=True, exist_ok=True)
         m = train_on_sessions(cfg, sessions, np.random.default_rng(seed))

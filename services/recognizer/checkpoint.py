@@ -123,6 +123,8 @@ def load_checkpoint(path: str | Path | None = None) -> Checkpoint:
     cfg = built["model"]
     if cfg.n_classes != len(classes):
         raise bad("classes", f"has {len(classes)} names, model has {cfg.n_classes} outputs")
+    if cfg.pool == "position" and cfg.window != window_size:
+        raise bad("window_size", f"is {window_size}, the model pools {cfg.window} frame positions")
     model = SSTGCN(cfg)
     try:
         model.load_state_dict(blob["state_dict"])

@@ -19,7 +19,7 @@ import sys
 from collections.abc import Callable
 from pathlib import Path
 
-from services.recognizer.train_config import TrainConfig
+from services.recognizer.train_config import POOLS, TrainConfig
 
 log = logging.getLogger(__name__)
 
@@ -97,6 +97,7 @@ def _train(args: argparse.Namespace) -> int:
         onset_frames=args.onset_frames,
         schedule=args.schedule,
         tempo_augment=args.tempo_augment,
+        pool=args.pool,
     )
     metrics = train(cfg)
     print_train_summary(metrics, cfg.out)
@@ -259,6 +260,13 @@ def register(sub: argparse._SubParsersAction) -> None:
         choices=["plateau", "cosine"],
         default=_TRAIN.schedule,
         help="learning rate: plateau = the paper's ReduceLROnPlateau; cosine = decay to 0 over --epochs",
+    )
+    p.add_argument(
+        "--pool",
+        choices=POOLS,
+        default=_TRAIN.pool,
+        help="how the window's frames are pooled: mean (the paper's) or position (a learned weight "
+        "per frame position, so the newest frames can count more; docs/model.md) (default %(default)s)",
     )
     _add_train_args(p)
     p.set_defaults(func=_guarded(_train))

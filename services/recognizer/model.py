@@ -3,6 +3,14 @@
 Input is a batch of window graphs (node features from `preprocess`, edges from `layout`); output
 is one logit per class. With `idle` in the class list the model has a fifth output for "no action"
 (actions.md); the paper's four-class configuration is the same model with four outputs.
+
+Pooling. The paper's global mean pool weighs every frame of the window alike, and the GCN layers
+are the same at every frame (their receptive field is three frames), so the head sees the share
+of the window that looks like each action: a new action has to fill a large part of the window
+before it outweighs the idle frames before it, however clear its first frames are. `pool =
+"position"` (beyond the paper) replaces the uniform weights over the window's frames with learned
+ones (a softmax over one logit per frame position, initialised to zero, which is the mean pool),
+so training can decide how much the newest frames count; nodes within a frame are still averaged.
 """
 
 from __future__ import annotations
@@ -14,6 +22,8 @@ import torch
 from torch import nn
 from torch_geometric.nn import GCNConv, global_mean_pool
 
+from services.recognizer.train_config import POOLS
+
 
 @dataclass(frozen=True)
 class ModelConfig:
@@ -23,6 +33,14 @@ class ModelConfig:
     n_classes: int = 5
     dropout: float = 0.3
     negative_slope: float = 0.01
+    pool: str = "mean"  # mean (the paper's) | position (learned weights per frame position)
+    window: int = 0  # frames per window; needed (and only used) by the position pool
+
+    def __post_init__(self) -> None:
+        if self.pool not in POOLS:
+            raise ValueError(f"pool must be one of {POOLS}, got {self.pool!r}")
+        if self.pool == "position" and self.window < 1:
+            raise ValueError(f"the position pool needs the window length, got window={self.window}")
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -40,6 +58,21 @@ class SSTGCN(nn.Module):
         self.dropout = nn.Dropout(cfg.dropout)
         self.act = nn.LeakyReLU(cfg.negative_slope)
         self.head = nn.Linear(cfg.hidden, cfg.n_classes)
+        if cfg.pool == "position":
+            self.time_logits = nn.Parameter(torch.zeros(cfg.window))
+
+    def frame_weights(self) -> torch.Tensor | None:
+        """Each frame position's share of the pool [N_w], or None for the plain mean."""
+        if self.cfg.pool == "mean":
+            return None
+        return torch.softmax(self.time_logits, dim=0)
+
+    def pool(self, h: torch.Tensor) -> torch.Tensor:
+        """[B, N_w, V, C] node activations -> [B, C]."""
+        w = self.frame_weights()
+        if w is None:
+            return h.mean(dim=(1, 2))
+        return torch.einsum("btc,t->bc", h.mean(dim=2), w)
 
     def forward(
         self,
@@ -52,7 +85,11 @@ class SSTGCN(nn.Module):
             batch = torch.zeros(x.shape[0], dtype=torch.long, device=x.device)
         for conv, norm in zip(self.convs, self.norms, strict=True):
             x = self.dropout(self.act(norm(conv(x, edge_index))))
-        return self.head(global_mean_pool(x, batch, size=n_graphs))
+        if self.cfg.pool == "mean":
+            return self.head(global_mean_pool(x, batch, size=n_graphs))
+        # window graphs are all N_w frames of V nodes, numbered frame by frame (layout.edge_index)
+        n = n_graphs if n_graphs is not None else int(batch.max()) + 1
+        return self.head(self.pool(x.reshape(n, self.cfg.window, -1, x.shape[-1])))
 
 
 def forward_windows(model: SSTGCN, x: torch.Tensor) -> torch.Tensor:
@@ -73,4 +110,4 @@ def forward_windows(model: SSTGCN, x: torch.Tensor) -> torch.Tensor:
         h = h + conv.bias
         b, t, v, c = h.shape
         h = model.dropout(model.act(bn(h.reshape(-1, c)))).reshape(b, t, v, c)
-    return model.head(h.mean(dim=(1, 2)))
+    return model.head(model.pool(h))

@@ -8,7 +8,7 @@ missing in most frames). Preprocessing is the same `preprocess_windows` chain tr
 Speed. The window graph's GCN normalisation is built once (`window_graph.window_norm`) and each
 BatchNorm is folded into its layer's weights. On top of that the recognizer is *continual*
 (CoST-GCN style): every per-frame intermediate (features, each layer's activated output H_l and
-the next layer's transform H_l W_{l+1}, the head's per-frame term of the mean pool) is cached, and
+the next layer's transform H_l W_{l+1}, the head's per-frame term of the pool) is cached, and
 when the window slides by one frame only the frames whose value can have changed are recomputed:
 those whose input features changed (the new frame, the first frame, whose velocity becomes 0, and
 any frame whose imputed value changed), those next to a changed frame in the previous layer (one
@@ -139,11 +139,19 @@ class StreamingRecognizer:
             b = (conv.bias - bn.running_mean) * scale + bn.bias
             self.layers.append((w.contiguous().clone(), b.contiguous().clone()))
         self.slope = float(model.act.negative_slope)
-        # mean pool then linear head = sum over frames of (frame's V*C activations) @ (head tiled V times)
-        # / (N*V): the per-frame part is cached, so pooling is a sum of N small rows
+        # pool then linear head = sum over frames of weight * (frame's V*C activations) @ (head tiled V
+        # times) / V: the per-frame part is cached, so pooling is a weighted sum of N small rows
         hw = model.head.weight.t().contiguous()  # [C, K]
         self._head_rep = hw.repeat(N_NODES, 1).contiguous().clone()  # [V*C, K]
         self.head_b = model.head.bias.numpy().copy()
+        # the position pool weighs the frames' cached head terms; the mean pool sums them / N_w
+        w = model.frame_weights()
+        n = self.window_size
+        if w is not None and w.shape[0] != n:
+            raise ValueError(f"the model pools {w.shape[0]} frame positions, the window has {n}")
+        self._frame_w = (
+            np.full(n, 1.0 / n, dtype=np.float32) if w is None else w.numpy().astype(np.float32)
+        ) / np.float32(N_NODES)
 
     def reset(self) -> None:
         """Forget the window (e.g. after a pause or a camera switch)."""
@@ -194,7 +202,7 @@ class StreamingRecognizer:
         else:
             ok = self._ok()
             recomputed = self._layers_on([(0, head), (n - 1, n)], slide=True)
-        logits = self._rings.view(-1).numpy().sum(axis=0) / np.float32(n * N_NODES) + self.head_b
+        logits = self._frame_w @ self._rings.view(-1).numpy() + self.head_b
         e = np.exp(logits - logits.max())
         probs = (e / e.sum()).astype(np.float32)
         if not ok:

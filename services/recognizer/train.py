@@ -125,13 +125,24 @@ def train_on_sessions(
     )
     if len(tr) == 0 or len(va) == 0:
         raise ValueError(f"{cfg.data}: no training/validation windows of {cfg.window} frames")
-    model = SSTGCN(ModelConfig(in_channels=pre.n_features, n_classes=len(classes)))
+    model = SSTGCN(
+        ModelConfig(
+            in_channels=pre.n_features,
+            n_classes=len(classes),
+            pool=cfg.pool,
+            window=cfg.window if cfg.pool == "position" else 0,
+        )
+    )
     if cfg.init is not None:
         start = load_checkpoint(cfg.init)
         if start.window_size != cfg.window or start.classes != classes or start.preprocess != pre:
             raise ValueError(f"{cfg.init}: window, classes or preprocessing differ from this run's")
-        model.load_state_dict(start.model.state_dict())
-        log.info("starting from the weights of %s", cfg.init)
+        missing, unexpected = model.load_state_dict(start.model.state_dict(), strict=False)
+        if unexpected or set(missing) - {"time_logits"}:
+            raise ValueError(
+                f"{cfg.init}: its weights do not fit this model (missing {missing}, extra {unexpected})"
+            )
+        log.info("starting from the weights of %s%s", cfg.init, " (frame weights uniform)" if missing else "")
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     if cfg.schedule == "cosine":
         sched: Any = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=max(1, cfg.epochs))

@@ -10,6 +10,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+# how the S-ST-GCN pools a window's frames (model.py); here so the CLI can list them without torch
+POOLS = ("mean", "position")
+
 
 @dataclass
 class TrainConfig:
@@ -37,4 +40,5 @@ class TrainConfig:
     checkpoint_name: str = "checkpoint.pt"
     init: Path | None = None  # start from this checkpoint's weights (fine-tuning)
     tempo_augment: tuple[float, float] | None = None  # add a copy of each training session at U(lo, hi) tempo
+    pool: str = "position"  # position (learned weight per frame position, model.py) | mean (the paper's)
     extra: dict[str, Any] = field(default_factory=dict)

@@ -19,11 +19,17 @@ def _one_thread() -> None:
     torch.set_num_threads(1)
 
 
-def random_model(n_classes: int = 5, seed: int = 0) -> SSTGCN:
-    """An eval-mode model with non-trivial BatchNorm statistics (so folding is really tested)."""
+def random_model(n_classes: int = 5, seed: int = 0, position_window: int = 0) -> SSTGCN:
+    """An eval-mode model with non-trivial BatchNorm statistics (so folding is really tested).
+
+    `position_window` > 0: the position pool over that many frames, with far-from-uniform weights.
+    """
     torch.manual_seed(seed)
-    m = SSTGCN(ModelConfig(in_channels=PreprocessConfig().n_features, n_classes=n_classes))
+    pool = {"pool": "position", "window": position_window} if position_window else {}
+    m = SSTGCN(ModelConfig(in_channels=PreprocessConfig().n_features, n_classes=n_classes, **pool))
     with torch.no_grad():
+        if position_window:
+            m.time_logits.normal_(0.0, 1.5)
         for bn in m.norms:
             bn.running_mean.normal_(0.0, 0.1)
             bn.running_var.uniform_(0.5, 2.0)

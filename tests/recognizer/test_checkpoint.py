@@ -8,7 +8,17 @@ from typing import Any
 import pytest
 import torch
 
-from services.recognizer.checkpoint import SHIPPED_CHECKPOINT, CheckpointError, load_checkpoint
+from services.recognizer.checkpoint import (
+    SHIPPED_CHECKPOINT,
+    Checkpoint,
+    CheckpointError,
+    load_checkpoint,
+    save_checkpoint,
+)
+from services.recognizer.layout import FRAME_LAYOUT
+from services.recognizer.preprocess import PreprocessConfig
+from services.recognizer.streaming import StreamingRecognizer
+from tests.recognizer.conftest import random_model
 
 
 def _shipped_blob() -> dict[str, Any]:
@@ -44,3 +54,22 @@ def test_a_bad_key_is_named_with_the_file(tmp_path: Path, key: str, value: Any) 
 def test_the_shipped_checkpoint_still_loads() -> None:
     ck = load_checkpoint(SHIPPED_CHECKPOINT)
     assert ck.window_size == 40 and ck.classes[-1] == "idle"
+
+
+def _position_checkpoint(tmp_path: Path, pooled: int, window: int) -> Path:
+    model = random_model(position_window=pooled)
+    ck = Checkpoint(model, FRAME_LAYOUT, window, ["cut", "stab", "flip", "push", "idle"], PreprocessConfig())
+    return save_checkpoint(tmp_path / "pos.pt", ck)
+
+
+def test_a_position_pool_checkpoint_round_trips(tmp_path: Path) -> None:
+    path = _position_checkpoint(tmp_path, 12, 12)
+    ck = load_checkpoint(path)
+    assert ck.model.cfg.pool == "position" and ck.model.cfg.window == 12
+    torch.testing.assert_close(ck.model.frame_weights(), random_model(position_window=12).frame_weights())
+    assert StreamingRecognizer.from_checkpoint(path).window_size == 12
+
+
+def test_a_position_pool_of_another_length_than_the_window_is_refused(tmp_path: Path) -> None:
+    with pytest.raises(CheckpointError, match="window_size.*pools 12 frame positions"):
+        load_checkpoint(_position_checkpoint(tmp_path, 12, 40))

@@ -16,9 +16,10 @@ from tests.recognizer.conftest import random_model
 F = PreprocessConfig().n_features
 
 
+@pytest.mark.parametrize("pool", ["mean", "position"])
 @pytest.mark.parametrize("n_w", [1, 2, 3, 10, 40])
-def test_structured_forward_equals_pyg(n_w: int) -> None:
-    model = random_model()
+def test_structured_forward_equals_pyg(n_w: int, pool: str) -> None:
+    model = random_model(position_window=n_w if pool == "position" else 0)
     x = torch.randn(4, n_w, 8, F)
     ei, batch = batch_graph(n_w, 4)
     with torch.no_grad():
@@ -59,3 +60,29 @@ def test_paper_architecture() -> None:
     assert [c.out_channels for c in model.convs] == [128] * 3
     assert model.dropout.p == 0.3
     assert model.head.out_features == 4
+
+
+def test_position_pool_starts_as_the_mean_pool_and_learns_positions() -> None:
+    mean = random_model()
+    pos = random_model(position_window=10)
+    with torch.no_grad():
+        pos.time_logits.zero_()
+    pos.load_state_dict({**mean.state_dict(), "time_logits": pos.time_logits})
+    x = torch.randn(3, 10, 8, F)
+    with torch.no_grad():
+        torch.testing.assert_close(forward_windows(pos, x), forward_windows(mean, x))
+        pos.time_logits.copy_(torch.tensor([-30.0] * 9 + [30.0]))  # all weight on the newest frame
+        before = forward_windows(pos, x)
+        older = x.clone()
+        older[:, :5] = torch.randn(3, 5, 8, F)  # beyond the layers' 3-frame reach of the last frame
+        torch.testing.assert_close(forward_windows(pos, older), before)
+        assert not torch.allclose(forward_windows(mean, older), forward_windows(mean, x))
+
+
+def test_model_config_refuses_unknown_pool_and_position_without_window() -> None:
+    from services.recognizer.model import ModelConfig
+
+    with pytest.raises(ValueError, match="pool must be one of"):
+        ModelConfig(pool="max")
+    with pytest.raises(ValueError, match="window length"):
+        ModelConfig(pool="position")

@@ -20,10 +20,11 @@ def _batch_probs(model, window: np.ndarray) -> np.ndarray:
         return torch.softmax(forward_windows(model, x), -1).numpy()[0]
 
 
+@pytest.mark.parametrize("pool", ["mean", "position"])
 @pytest.mark.parametrize("continual", [True, False])
 @pytest.mark.parametrize("n_w", [8, 40])
-def test_streaming_equals_batch_with_dropouts(continual: bool, n_w: int) -> None:
-    model = random_model()
+def test_streaming_equals_batch_with_dropouts(continual: bool, n_w: int, pool: str) -> None:
+    model = random_model(position_window=n_w if pool == "position" else 0)
     # heavy dropouts and bursts: imputed values at the window start change as it slides
     nodes = synthesize(DEMO_SCRIPT[:3], seed=5, operator=OperatorProfile(dropout=0.15, burst_rate=0.8)).nodes[
         :160

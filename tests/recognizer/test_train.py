@@ -37,6 +37,7 @@ def trained(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict]:
         progress=False,
         plots=True,
         seed=0,
+        pool="mean",  # the paper's model; the fine-tune below turns it into the position pool
     )
     metrics = train_on_sessions(cfg, sessions, np.random.default_rng(0))
     return out, metrics
@@ -71,3 +72,38 @@ def test_eval_names_a_bad_checkpoint(
     bad.write_bytes(b"nope")
     assert main(["eval", "--checkpoint", str(bad), "--data", str(tiny_data), "--json"]) == 2
     assert "bad.pt" in capsys.readouterr().err
+
+
+def test_fine_tune_a_mean_pool_checkpoint_into_the_position_pool(
+    trained: tuple[Path, dict], tmp_path: Path
+) -> None:
+    from services.recognizer.checkpoint import load_checkpoint
+
+    out, metrics = trained
+    sessions = [
+        Session(f"{a}_{i}", synthesize([Segment(a, 2.5)], seed=100 + i), a)
+        for i in range(12)
+        for a in ACTION_CLASSES
+    ]
+    cfg = TrainConfig(
+        data=tmp_path,
+        out=tmp_path,
+        window=10,
+        idle=False,
+        epochs=1,
+        batch_size=8,
+        train_stride=2,
+        eval_stride=2,
+        split=(0.5, 0.25, 0.25),
+        progress=False,
+        plots=False,
+        seed=0,
+        init=out / "checkpoint.pt",
+        pool="position",
+    )
+    tuned = train_on_sessions(cfg, sessions, np.random.default_rng(0))
+    ck = load_checkpoint(tmp_path / "checkpoint.pt")
+    assert ck.model.cfg.pool == "position" and ck.model.cfg.window == 10
+    w = ck.model.frame_weights().detach()
+    assert float(w.sum()) == pytest.approx(1.0) and float(w.max() - w.min()) > 1e-4  # it learned
+    assert tuned["test"]["accuracy"] > 0.55
