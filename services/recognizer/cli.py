@@ -19,7 +19,7 @@ import sys
 from collections.abc import Callable
 from pathlib import Path
 
-from services.recognizer.train_config import POOLS, TrainConfig
+from services.recognizer.train_config import DEFAULT_POOL, POOLS, TrainConfig
 
 log = logging.getLogger(__name__)
 
@@ -266,7 +266,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         choices=POOLS,
         default=_TRAIN.pool,
         help="how the window's frames are pooled: mean (the paper's) or position (a learned weight "
-        "per frame position, so the newest frames can count more; docs/model.md) (default %(default)s)",
+        "per frame position, so the newest frames can count more; docs/model.md) (default: the --init "
+        f"checkpoint's, else {DEFAULT_POOL})",
     )
     _add_train_args(p)
     p.set_defaults(func=_guarded(_train))

@@ -1,4 +1,4 @@
-"""S-ST-GCN (paper, Section II.B): three GCNConv layers, BatchNorm, LeakyReLU, Dropout, mean pool, linear head.
+"""S-ST-GCN (paper, Section II.B): three GCNConv layers, BatchNorm, LeakyReLU, Dropout, pool, linear head.
 
 Input is a batch of window graphs (node features from `preprocess`, edges from `layout`); output
 is one logit per class. With `idle` in the class list the model has a fifth output for "no action"
@@ -23,6 +23,7 @@ from torch import nn
 from torch_geometric.nn import GCNConv, global_mean_pool
 
 from services.recognizer.train_config import POOLS
+from shared.schemas import N_NODES
 
 
 @dataclass(frozen=True)
@@ -39,6 +40,8 @@ class ModelConfig:
     def __post_init__(self) -> None:
         if self.pool not in POOLS:
             raise ValueError(f"pool must be one of {POOLS}, got {self.pool!r}")
+        if isinstance(self.window, bool) or not isinstance(self.window, int):
+            raise ValueError(f"window must be an integer number of frames, got {self.window!r}")
         if self.pool == "position" and self.window < 1:
             raise ValueError(f"the position pool needs the window length, got window={self.window}")
 
@@ -89,7 +92,12 @@ class SSTGCN(nn.Module):
             return self.head(global_mean_pool(x, batch, size=n_graphs))
         # window graphs are all N_w frames of V nodes, numbered frame by frame (layout.edge_index)
         n = n_graphs if n_graphs is not None else int(batch.max()) + 1
-        return self.head(self.pool(x.reshape(n, self.cfg.window, -1, x.shape[-1])))
+        if x.shape[0] != n * self.cfg.window * N_NODES:
+            raise ValueError(
+                f"{x.shape[0]} nodes are not {n} windows of {self.cfg.window} frames x {N_NODES} nodes "
+                "(the position pool needs whole windows of its own length)"
+            )
+        return self.head(self.pool(x.reshape(n, self.cfg.window, N_NODES, x.shape[-1])))
 
 
 def forward_windows(model: SSTGCN, x: torch.Tensor) -> torch.Tensor:

@@ -18,7 +18,7 @@ from __future__ import annotations
 import json
 import logging
 import time
-from dataclasses import asdict
+from dataclasses import asdict, replace
 from pathlib import Path
 from typing import Any
 
@@ -33,7 +33,7 @@ from services.recognizer.evaluate import plot_confusion, predict_windows, script
 from services.recognizer.layout import FRAME_LAYOUT
 from services.recognizer.model import SSTGCN, ModelConfig, forward_windows
 from services.recognizer.preprocess import PreprocessConfig
-from services.recognizer.train_config import TrainConfig
+from services.recognizer.train_config import DEFAULT_POOL, TrainConfig
 
 log = logging.getLogger(__name__)
 
@@ -95,6 +95,9 @@ def train_on_sessions(
         from tqdm import tqdm
     if cfg.threads > 0:
         torch.set_num_threads(cfg.threads)
+    start = load_checkpoint(cfg.init) if cfg.init is not None else None
+    if cfg.pool is None:  # a fine-tune keeps its checkpoint's pool unless told otherwise
+        cfg = replace(cfg, pool=start.model.cfg.pool if start is not None else DEFAULT_POOL)
     classes = class_names(cfg.idle)
     pre = PreprocessConfig()
     tr_s, va_s, te_s = split_sessions(sessions, cfg.split, cfg.seed)
@@ -133,16 +136,19 @@ def train_on_sessions(
             window=cfg.window if cfg.pool == "position" else 0,
         )
     )
-    if cfg.init is not None:
-        start = load_checkpoint(cfg.init)
+    if start is not None:
         if start.window_size != cfg.window or start.classes != classes or start.preprocess != pre:
             raise ValueError(f"{cfg.init}: window, classes or preprocessing differ from this run's")
+        was = start.model.cfg.pool
+        if was == "position" and cfg.pool == "mean":
+            raise ValueError(f"{cfg.init}: a position-pool model cannot be fine-tuned into --pool mean")
         missing, unexpected = model.load_state_dict(start.model.state_dict(), strict=False)
         if unexpected or set(missing) - {"time_logits"}:
             raise ValueError(
                 f"{cfg.init}: its weights do not fit this model (missing {missing}, extra {unexpected})"
             )
-        log.info("starting from the weights of %s%s", cfg.init, " (frame weights uniform)" if missing else "")
+        changed = " (was a mean pool: frame weights start uniform)" if was != cfg.pool else ""
+        log.info("starting from the weights of %s%s", cfg.init, changed)
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     if cfg.schedule == "cosine":
         sched: Any = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=max(1, cfg.epochs))
@@ -347,6 +353,7 @@ def finish_checkpoint(checkpoint: Path, data: Path, out: Path) -> dict[str, Any]
         seed=int(info.get("seed", 0)),
         eval_stride=int(info.get("eval_stride", 4)),
         onset_frames=ck.onset_frames,
+        pool=ck.model.cfg.pool,
     )
     torch.set_num_threads(cfg.threads)
     sessions = load_sessions(data)

@@ -12,6 +12,7 @@ from typing import Any
 
 # how the S-ST-GCN pools a window's frames (model.py); here so the CLI can list them without torch
 POOLS = ("mean", "position")
+DEFAULT_POOL = "position"  # a new model's; a fine-tune keeps its checkpoint's
 
 
 @dataclass
@@ -40,5 +41,7 @@ class TrainConfig:
     checkpoint_name: str = "checkpoint.pt"
     init: Path | None = None  # start from this checkpoint's weights (fine-tuning)
     tempo_augment: tuple[float, float] | None = None  # add a copy of each training session at U(lo, hi) tempo
-    pool: str = "position"  # position (learned weight per frame position, model.py) | mean (the paper's)
+    pool: str | None = (
+        None  # position | mean (the paper's) | None: the --init checkpoint's, else DEFAULT_POOL
+    )
     extra: dict[str, Any] = field(default_factory=dict)

@@ -73,3 +73,14 @@ def test_a_position_pool_checkpoint_round_trips(tmp_path: Path) -> None:
 def test_a_position_pool_of_another_length_than_the_window_is_refused(tmp_path: Path) -> None:
     with pytest.raises(CheckpointError, match="window_size.*pools 12 frame positions"):
         load_checkpoint(_position_checkpoint(tmp_path, 12, 40))
+
+
+@pytest.mark.parametrize("setting", [{"pool": "max"}, {"pool": "position", "window": 40.0}])
+def test_a_bad_pool_setting_is_named_with_the_file(tmp_path: Path, setting: dict[str, Any]) -> None:
+    blob = _shipped_blob()
+    blob["model"] = {**blob["model"], **setting}
+    path = tmp_path / "damaged.pt"
+    torch.save(blob, path)
+    with pytest.raises(CheckpointError) as info:
+        load_checkpoint(path)
+    assert "damaged.pt" in str(info.value) and "'model'" in str(info.value)

@@ -41,8 +41,9 @@ def test_window_norm_equals_gcn_norm() -> None:
     torch.testing.assert_close(ours.reshape(-1, 4), dense @ z.reshape(-1, 4), atol=1e-6, rtol=1e-5)
 
 
-def test_batch_of_n_equals_n_batches_of_one(demo_nodes: np.ndarray) -> None:
-    model = random_model()
+@pytest.mark.parametrize("pool", ["mean", "position"])
+def test_batch_of_n_equals_n_batches_of_one(demo_nodes: np.ndarray, pool: str) -> None:
+    model = random_model(position_window=20 if pool == "position" else 0)
     wins = np.stack([demo_nodes[s : s + 20] for s in range(0, 100, 20)])
     x = torch.from_numpy(preprocess_windows(wins).x)
     ei, batch = batch_graph(20, len(wins))
@@ -62,7 +63,7 @@ def test_paper_architecture() -> None:
     assert model.head.out_features == 4
 
 
-def test_position_pool_starts_as_the_mean_pool_and_learns_positions() -> None:
+def test_position_pool_starts_as_the_mean_pool_and_weighs_positions() -> None:
     mean = random_model()
     pos = random_model(position_window=10)
     with torch.no_grad():
@@ -86,3 +87,12 @@ def test_model_config_refuses_unknown_pool_and_position_without_window() -> None
         ModelConfig(pool="max")
     with pytest.raises(ValueError, match="window length"):
         ModelConfig(pool="position")
+    with pytest.raises(ValueError, match="integer number of frames"):
+        ModelConfig(pool="position", window=40.0)  # type: ignore[arg-type]
+
+
+def test_position_pool_refuses_graphs_of_another_window_length() -> None:
+    model = random_model(position_window=10)
+    ei, batch = batch_graph(5, 4)  # four 5-frame windows: as many nodes as two 10-frame ones
+    with pytest.raises(ValueError, match="not 4 windows of 10 frames"):
+        model(torch.randn(4 * 5 * 8, F), ei, batch, 4)

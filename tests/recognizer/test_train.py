@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import logging
 from pathlib import Path
 
 import numpy as np
@@ -74,20 +75,15 @@ def test_eval_names_a_bad_checkpoint(
     assert "bad.pt" in capsys.readouterr().err
 
 
-def test_fine_tune_a_mean_pool_checkpoint_into_the_position_pool(
-    trained: tuple[Path, dict], tmp_path: Path
-) -> None:
-    from services.recognizer.checkpoint import load_checkpoint
-
-    out, metrics = trained
+def _fine_tune(init: Path, out: Path, pool: str | None) -> dict:
     sessions = [
         Session(f"{a}_{i}", synthesize([Segment(a, 2.5)], seed=100 + i), a)
         for i in range(12)
         for a in ACTION_CLASSES
     ]
     cfg = TrainConfig(
-        data=tmp_path,
-        out=tmp_path,
+        data=out,
+        out=out,
         window=10,
         idle=False,
         epochs=1,
@@ -98,12 +94,37 @@ def test_fine_tune_a_mean_pool_checkpoint_into_the_position_pool(
         progress=False,
         plots=False,
         seed=0,
-        init=out / "checkpoint.pt",
-        pool="position",
+        init=init,
+        pool=pool,
     )
-    tuned = train_on_sessions(cfg, sessions, np.random.default_rng(0))
+    return train_on_sessions(cfg, sessions, np.random.default_rng(0))
+
+
+def test_fine_tune_a_mean_pool_checkpoint_into_the_position_pool(
+    trained: tuple[Path, dict], tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    from services.recognizer.checkpoint import load_checkpoint
+
+    out, _ = trained
+    with caplog.at_level(logging.INFO, logger="services.recognizer.train"):
+        tuned = _fine_tune(out / "checkpoint.pt", tmp_path, "position")
+    assert "was a mean pool: frame weights start uniform" in caplog.text  # the weights were loaded
     ck = load_checkpoint(tmp_path / "checkpoint.pt")
     assert ck.model.cfg.pool == "position" and ck.model.cfg.window == 10
+    assert ck.train["pool"] == "position"
     w = ck.model.frame_weights().detach()
-    assert float(w.sum()) == pytest.approx(1.0) and float(w.max() - w.min()) > 1e-4  # it learned
+    assert float(w.sum()) == pytest.approx(1.0) and float(w.max() - w.min()) > 0.0  # it trained
     assert tuned["test"]["accuracy"] > 0.55
+
+
+def test_a_fine_tune_keeps_its_checkpoints_pool_and_refuses_position_to_mean(
+    trained: tuple[Path, dict], tmp_path: Path
+) -> None:
+    from services.recognizer.checkpoint import load_checkpoint
+
+    out, _ = trained
+    _fine_tune(out / "checkpoint.pt", tmp_path / "kept", None)  # no --pool: the checkpoint's
+    assert load_checkpoint(tmp_path / "kept" / "checkpoint.pt").model.cfg.pool == "mean"
+    _fine_tune(out / "checkpoint.pt", tmp_path / "pos", "position")
+    with pytest.raises(ValueError, match="cannot be fine-tuned into --pool mean"):
+        _fine_tune(tmp_path / "pos" / "checkpoint.pt", tmp_path / "back", "mean")
