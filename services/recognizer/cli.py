@@ -245,7 +245,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         type=int,
         default=_TRAIN.onset_frames,
         help="label a window with the action it ends in once that action fills this many of its "
-        "frames (default %(default)s, 0.4 s at 20 fps; 0 = the paper's majority label)",
+        "frames (default %(default)s, 0.3 s at 20 fps; 0 = the paper's majority label)",
     )
     p.add_argument(
         "--tempo-augment",

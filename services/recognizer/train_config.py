@@ -33,7 +33,7 @@ class TrainConfig:
     train_stride: int = 8
     eval_stride: int = 4
     max_minutes: float = 0.0  # 0 = no time limit
-    onset_frames: int = 8  # label a window with its ongoing action once it fills this many frames
+    onset_frames: int = 6  # label a window with its ongoing action once it fills this many frames
     threads: int = 1
     split: tuple[float, float, float] = (0.7, 0.15, 0.15)
     progress: bool = True
