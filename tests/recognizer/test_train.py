@@ -16,16 +16,17 @@ from services.recognizer.train import TrainConfig, train_on_sessions
 from shared.schemas import ACTION_CLASSES
 
 
-@pytest.fixture(scope="module")
-def trained(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict]:
-    out = tmp_path_factory.mktemp("train")
-    sessions = [
+def _tiny_sessions() -> list[Session]:
+    return [
         Session(f"{a}_{i}", synthesize([Segment(a, 2.5)], seed=100 + i), a)
         for i in range(12)
         for a in ACTION_CLASSES
     ]
-    # small windows and batches: many cheap steps, so a few seconds of training suffice
-    cfg = TrainConfig(
+
+
+def _tiny_config(out: Path, **overrides: object) -> TrainConfig:
+    """Small windows and batches: many cheap steps, so a few seconds of training suffice."""
+    base: dict[str, object] = dict(
         data=out,
         out=out,
         window=10,
@@ -38,9 +39,16 @@ def trained(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict]:
         progress=False,
         plots=True,
         seed=0,
-        pool="mean",  # the paper's model; the fine-tune below turns it into the position pool
     )
-    metrics = train_on_sessions(cfg, sessions, np.random.default_rng(0))
+    return TrainConfig(**{**base, **overrides})  # type: ignore[arg-type]
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict]:
+    out = tmp_path_factory.mktemp("train")
+    # the paper's model; the fine-tunes below turn it into the position pool
+    cfg = _tiny_config(out, pool="mean")
+    metrics = train_on_sessions(cfg, _tiny_sessions(), np.random.default_rng(0))
     return out, metrics
 
 
@@ -76,28 +84,8 @@ def test_eval_names_a_bad_checkpoint(
 
 
 def _fine_tune(init: Path, out: Path, pool: str | None) -> dict:
-    sessions = [
-        Session(f"{a}_{i}", synthesize([Segment(a, 2.5)], seed=100 + i), a)
-        for i in range(12)
-        for a in ACTION_CLASSES
-    ]
-    cfg = TrainConfig(
-        data=out,
-        out=out,
-        window=10,
-        idle=False,
-        epochs=1,
-        batch_size=8,
-        train_stride=2,
-        eval_stride=2,
-        split=(0.5, 0.25, 0.25),
-        progress=False,
-        plots=False,
-        seed=0,
-        init=init,
-        pool=pool,
-    )
-    return train_on_sessions(cfg, sessions, np.random.default_rng(0))
+    cfg = _tiny_config(out, epochs=1, plots=False, init=init, pool=pool)
+    return train_on_sessions(cfg, _tiny_sessions(), np.random.default_rng(0))
 
 
 def test_fine_tune_a_mean_pool_checkpoint_into_the_position_pool(
