@@ -11,7 +11,7 @@ majority. With majority labels the model is taught to call an action only once i
 window (1 s at N_w = 40), the FSM adds its K frames on top, and after the operator stops it is
 taught to keep calling the action for another second; in between, around the 50 % crossing, it
 flickers, and the flicker is where false commands came from. Onset labels teach it to follow the
-operator `onset_frames` behind (8 frames by default: 0.4 s) instead of 1 s, and give those
+operator `onset_frames` behind (`teleop train` uses 6 frames, 0.3 s) instead of 1 s, and give those
 transition windows a definite label.
 
 Splits are made over *sessions*, never windows, so overlapping windows of one take never sit on

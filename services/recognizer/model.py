@@ -15,7 +15,13 @@ so training can decide how much the newest frames count; nodes within a frame ar
 
 from __future__ import annotations
 
+import atexit
+import contextlib
+import os
+import sys
+import tempfile
 from dataclasses import asdict, dataclass
+from pathlib import Path
 from typing import Any
 
 import torch
@@ -49,6 +55,40 @@ class ModelConfig:
         return asdict(self)
 
 
+_template_cleanup_registered = False
+
+
+def _remove_pyg_template_files() -> None:
+    """Delete the `propagate` modules PyG rendered into the temp folder for this process.
+
+    torch_geometric (2.8) writes each MessagePassing class's jinja-rendered `propagate` to a
+    `NamedTemporaryFile(delete=False)` the first time the class is instantiated in a process and
+    never removes it: every recognizer start, training run or test process left one file in /tmp
+    (hundreds on this machine). The module stays in `sys.modules`, so the file is only needed for
+    source lookups (tracebacks, TorchScript) while the process runs; it goes at exit.
+    """
+    tmp = Path(tempfile.gettempdir()).resolve()
+    for name, module in list(sys.modules.items()):
+        path = getattr(module, "__file__", None)
+        if (
+            not name.startswith("torch_geometric.")
+            or not path
+            or not name.endswith(tuple(f"_{k}" for k in ("propagate", "edge_updater")))
+        ):
+            continue
+        p = Path(path)
+        if p.parent.resolve() == tmp and p.name.startswith(f"{name}_"):
+            with contextlib.suppress(OSError):
+                os.unlink(p)
+
+
+def _clean_templates_at_exit() -> None:
+    global _template_cleanup_registered
+    if not _template_cleanup_registered:
+        _template_cleanup_registered = True
+        atexit.register(_remove_pyg_template_files)
+
+
 class SSTGCN(nn.Module):
     """The paper's simplified spatio-temporal GCN."""
 
@@ -57,6 +97,7 @@ class SSTGCN(nn.Module):
         self.cfg = cfg
         dims = [cfg.in_channels] + [cfg.hidden] * cfg.n_layers
         self.convs = nn.ModuleList(GCNConv(a, b) for a, b in zip(dims[:-1], dims[1:], strict=True))
+        _clean_templates_at_exit()
         self.norms = nn.ModuleList(nn.BatchNorm1d(cfg.hidden) for _ in range(cfg.n_layers))
         self.dropout = nn.Dropout(cfg.dropout)
         self.act = nn.LeakyReLU(cfg.negative_slope)

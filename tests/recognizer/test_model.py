@@ -96,3 +96,26 @@ def test_position_pool_refuses_graphs_of_another_window_length() -> None:
     ei, batch = batch_graph(5, 4)  # four 5-frame windows: as many nodes as two 10-frame ones
     with pytest.raises(ValueError, match="not 4 windows of 10 frames"):
         model(torch.randn(4 * 5 * 8, F), ei, batch, 4)
+
+
+def test_model_leaves_no_pyg_template_file_behind(tmp_path) -> None:
+    """PyG renders GCNConv's propagate into the temp folder and never deletes it: one file per
+    process that builds a model. The model module removes it at exit (it is used while running)."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    code = (
+        "import sys, os\n"
+        "from services.recognizer.model import SSTGCN, ModelConfig\n"
+        "m = SSTGCN(ModelConfig())\n"
+        "print(sorted(os.listdir(os.environ['TMPDIR'])))\n"
+    )
+    env = {**os.environ, "TMPDIR": str(tmp_path)}
+    root = Path(__file__).resolve().parents[2]
+    out = subprocess.run([sys.executable, "-c", code], cwd=root, env=env, capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    during = out.stdout.strip().splitlines()[-1]
+    assert "GCNConv_propagate" in during, during  # PyG still writes it (else this test tests nothing)
+    assert [p.name for p in tmp_path.iterdir() if "torch_geometric" in p.name] == []
