@@ -170,6 +170,8 @@ class StreamingRecognizer:
         shapes = [(v, c) for c in hid[:-1]] + [(v, c) for c in hid[1:]] + [(len(self.classes),)]
         self._rings = _Rings(n, shapes)
         self._last = torch.zeros((n, v, hid[-1]))  # scratch for the last layer's recomputed frames
+        # The slide plans hold views of the buffers just replaced: built again on the new ones.
+        self._plans.clear()
 
     def _block(self, a: int, c: int) -> torch.Tensor:
         """Rows of frames [a, c) of the normalised adjacency, columns of frames [a-1, c+1) (clipped)."""

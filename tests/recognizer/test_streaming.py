@@ -63,6 +63,28 @@ def test_reset_and_unclassifiable_window() -> None:
     assert out.ready and out.label is None and out.reason == REASON_CENTER_MISSING
 
 
+@pytest.mark.parametrize("continual", [True, False])
+def test_reset_then_a_new_session_equals_a_fresh_recognizer(continual: bool) -> None:
+    """After reset() the recognizer is as good as new: a second session gives exactly what a fresh
+    recognizer gives (the continual path's prepared slide plans must follow the new buffers)."""
+    model = random_model(position_window=10)
+    first = synthesize(DEMO_SCRIPT[:2], seed=3).nodes[:60]
+    second = synthesize(DEMO_SCRIPT[2:4], seed=4).nodes[:60]
+    used = StreamingRecognizer(model, 10, class_names(True), continual=continual)
+    for nodes in first:
+        used.push(nodes)
+    used.reset()
+    fresh = StreamingRecognizer(model, 10, class_names(True), continual=continual)
+    seen = 0
+    for nodes in second:
+        a, b = used.push(nodes), fresh.push(nodes)
+        assert a.ready == b.ready
+        if b.probabilities is not None:
+            np.testing.assert_allclose(a.probabilities, b.probabilities, atol=1e-6)
+            seen += 1
+    assert seen > 30
+
+
 def test_rejects_wrong_shape() -> None:
     rec = StreamingRecognizer(random_model(), 6, class_names(True))
     with pytest.raises(ValueError, match=r"\[8, 2\]"):
