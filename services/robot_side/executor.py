@@ -351,8 +351,12 @@ class Executor:
         api = isinstance(motion.tag, tuple) and motion.tag[0] == API_TAG and not motion.done
         executing = self.plan.action if (self.plan is not None and self.mode == "executing") else None
         mode = self.mode
+        started = self.plan.started_time if (self.plan is not None and executing) else None
         if api:
             executing, mode = "api:" + str(motion.tag[1]), "executing"
+            started = now - max(
+                0.0, self.sim.sim_time - motion.start
+            )  # the API motion's, not the last plan's
         return RobotState(
             session=self.config.session,
             time=now,
@@ -365,7 +369,7 @@ class Executor:
             endpoint_orientation=q,
             executing=executing,
             progress=self.progress(),
-            started_time=self.plan.started_time if (self.plan is not None and executing) else None,
+            started_time=started,
             last_command_id=self.last_id,
             last_command_origin=self.last_origin,
             mode=mode,

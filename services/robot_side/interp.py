@@ -71,6 +71,7 @@ class JointTrajectory:
     segments: list[Segment]
     end: np.ndarray
     labels: list[str] = field(default_factory=list)
+    lead: int = 0  # segments before the first waypoint's (a stop from a moving start)
 
     @property
     def duration(self) -> float:
@@ -78,7 +79,7 @@ class JointTrajectory:
 
     @property
     def waypoint_times(self) -> list[float]:
-        return [s.t0 + s.duration for s in self.segments]
+        return [s.t0 + s.duration for s in self.segments[self.lead :]]
 
     def sample(self, t: float) -> tuple[np.ndarray, np.ndarray]:
         if not self.segments or t >= self.duration:
@@ -95,11 +96,11 @@ class JointTrajectory:
         return _eval(seg.coeffs, min(t - seg.t0, seg.duration))
 
     def segment_index(self, t: float) -> int:
-        """Index of the waypoint being approached at time t (len(segments) once done)."""
+        """Index of the waypoint being approached at time t (the number of waypoints once done)."""
         for i, s in enumerate(self.segments):
             if t < s.t0 + s.duration:
-                return i
-        return len(self.segments)
+                return max(0, i - self.lead)
+        return len(self.segments) - self.lead
 
     def peaks(self) -> tuple[np.ndarray, np.ndarray]:
         """Max |velocity| and |acceleration| per joint over the whole trajectory (sampled)."""
@@ -115,8 +116,9 @@ def hold_trajectory(q) -> JointTrajectory:
     return JointTrajectory([], np.asarray(q, dtype=float).copy())
 
 
-def _fit_segment(q0, v0, q1, v_max, a_max, lower, upper) -> tuple[np.ndarray, float]:
-    """Quintic from (q0, v0, 0) to (q1, 0, 0) within limits, with the shortest duration found."""
+def _fit_segment(q0, v0, q1, v_max, a_max, lower, upper) -> tuple[np.ndarray, float] | None:
+    """Quintic from (q0, v0, 0) to (q1, 0, 0) within limits, with the shortest duration found;
+    None when a moving start cannot be fitted (a longer segment only swings further out)."""
     T = rest_duration(np.asarray(q1) - q0, v_max, a_max)
     moving = np.any(np.abs(v0) > 1e-9)
     if not moving:
@@ -130,7 +132,7 @@ def _fit_segment(q0, v0, q1, v_max, a_max, lower, upper) -> tuple[np.ndarray, fl
             if lower is None or (np.all(pmin >= lower - 1e-6) and np.all(pmax <= upper + 1e-6)):
                 return c, T
         T *= 1.08
-    return c, T  # overshoot cases are clipped by the controller's joint-limit clamp
+    return None
 
 
 def plan(
@@ -162,15 +164,30 @@ def plan(
     if n == 0:
         return hold_trajectory(q0)
     blend[-1] = False
+
+    def stop_first() -> JointTrajectory:
+        # The arm moves faster than this path may, or no single quintic from its motion stays in
+        # limits: decelerate within a_max, then plan from rest (which always fits).
+        stop = plan_stop(q0, v0, ams[0], lower, upper)
+        rest = plan(stop.end, wps, vms, ams, labels=labels, blend=blend, lower=lower, upper=upper)
+        out = concat(stop, rest)
+        out.lead = len(stop.segments)
+        return out
+
+    if np.any(np.abs(v0) > vms[0] * 1.0001):
+        return stop_first()
     if not any(blend):
         segments: list[Segment] = []
         t = 0.0
         q, v = q0, v0
         for i, w in enumerate(wps):
-            c, T = _fit_segment(q, v, w, vms[i], ams[i], lower, upper)
-            if T > 0:
-                segments.append(Segment(c, t, T, labels[i]))
-                t += T
+            fit = _fit_segment(q, v, w, vms[i], ams[i], lower, upper)
+            if fit is None:
+                return stop_first()
+            c, T = fit
+            # kept when T == 0 (a waypoint equal to the previous one), so segment i ends at waypoint i
+            segments.append(Segment(c, t, T, labels[i]))
+            t += T
             q, v = w, np.zeros_like(q)
         return JointTrajectory(segments, q.copy(), labels)
     starts = [q0] + wps[:-1]
@@ -202,6 +219,9 @@ def plan(
             coeffs.append(c)
         if ok:
             break
+    else:
+        if np.any(np.abs(v0) > 1e-9):
+            return stop_first()
     segments = []
     t = 0.0
     for i in range(n):
@@ -236,7 +256,7 @@ def concat(first: JointTrajectory, second: JointTrajectory) -> JointTrajectory:
     segs = list(first.segments) + [
         Segment(s.coeffs, s.t0 + offset, s.duration, s.label) for s in second.segments
     ]
-    return JointTrajectory(segs, second.end.copy(), first.labels + second.labels)
+    return JointTrajectory(segs, second.end.copy(), first.labels + second.labels, first.lead)
 
 
 def max_step(trajectory: JointTrajectory, dt: float) -> float:

@@ -35,7 +35,7 @@ from shared.service import ServiceContext
 from .executor import Executor, ExecutorConfig
 from .intera import CommandRefused, Limb, MotionTrajectory
 from .settings import RobotSettings
-from .sim import CameraConfig, SawyerSim
+from .sim import CameraConfig, SawyerSim, check_sponge_position
 
 log = logging.getLogger(__name__)
 RECOGNIZER = "recognizer"
@@ -281,6 +281,11 @@ class RobotApi:
         return traj.stop_trajectory(wait_for_result=True, timeout=5.0).to_dict()
 
     def m_reset_sponge(self, position: list[float] | None = None) -> bool:
+        if position is not None:
+            try:
+                position = check_sponge_position(position)
+            except ValueError as exc:
+                raise CommandRefused(str(exc)) from None
         done = threading.Event()
 
         def reset() -> None:

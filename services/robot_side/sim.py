@@ -410,8 +410,12 @@ class SawyerSim:
         return math.atan2(m[1, 0], m[0, 0])
 
     def reset_sponge(self, position=None, yaw: float = 0.0) -> None:
-        """Put the sponge back (default: the board's centre), at rest."""
-        pos = list(self.scene.sponge_home if position is None else position)
+        """Put the sponge back (default: the board's centre), at rest.
+
+        Refuses (ValueError, nothing moved) a position that is not 3 finite numbers within
+        `SPONGE_REACH` of the base: a NaN sponge made every later RobotState invalid and the next
+        action's preset crash the sim thread."""
+        pos = list(self.scene.sponge_home if position is None else check_sponge_position(position))
         quat = pb.getQuaternionFromEuler([0, 0, yaw])
         with self.lock:
             pb.resetBasePositionAndOrientation(self.sponge, pos, quat, physicsClientId=self.client)
@@ -474,3 +478,22 @@ class SawyerSim:
 
     def __repr__(self) -> str:
         return f"SawyerSim(sim_time={self.sim_time:.3f}, realtime={self.realtime})"
+
+
+#: How far from the robot's base a sponge may be placed (m): beyond any table this scene could have.
+SPONGE_REACH = 3.0
+
+
+def check_sponge_position(position: object) -> list[float]:
+    """The position as 3 floats, or ValueError naming what is wrong with it."""
+    try:
+        pos = [float(v) for v in position]  # type: ignore[union-attr]
+    except (TypeError, ValueError):
+        raise ValueError(f"sponge position must be 3 numbers [x, y, z] in metres, got {position!r}") from None
+    if len(pos) != 3:
+        raise ValueError(f"sponge position must be 3 numbers [x, y, z] in metres, got {len(pos)}")
+    if not all(math.isfinite(v) for v in pos):
+        raise ValueError(f"sponge position must be finite, got {pos}")
+    if math.dist(pos, (0.0, 0.0, 0.0)) > SPONGE_REACH:
+        raise ValueError(f"sponge position {pos} is more than {SPONGE_REACH} m from the robot's base")
+    return pos

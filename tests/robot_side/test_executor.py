@@ -115,6 +115,33 @@ def test_preemption_is_smooth_and_replans_from_the_current_state(script) -> None
     assert script.ex.counters["preempted"] == 3
 
 
+def test_preempting_a_fast_plunge_stays_in_limits_and_above_the_table(script) -> None:
+    """Stab's plunge runs at twice the transition speed: a replan from it used to start from a
+    velocity the new path may not have, stretch one quintic 80 times and drive the arm into a
+    joint limit with the fork below the table top. It now decelerates first."""
+    sim, kin = script.sim, script.sim.kin
+    for _ in range(round(8.0 / sim.dt)):
+        script.run(sim.dt, "stab", hz=240)
+        if np.max(np.abs(sim.setpoint()[1]) / kin.velocity) > 0.45:
+            break
+    else:
+        pytest.fail("stab never moved at 0.45 of the velocity limit")
+    script.send("cut")
+    lowest, worst = np.inf, 0.0
+
+    def watch() -> None:
+        nonlocal lowest, worst
+        q = sim.setpoint()[0]
+        worst = max(worst, float(np.max(np.maximum(q - kin.upper, kin.lower - q))))
+        lowest = min(lowest, float(sim.tip_position()[2]))
+
+    script.run(4.0, "cut", watch=watch)
+    assert script.ex.state().executing == "cut"
+    assert worst <= 1e-6  # the setpoint never leaves the joint limits
+    assert lowest > sim.scene.table_top_z and not sim.arm_in_contact()
+    assert script.ex.plan.motion.trajectory.duration < 20.0
+
+
 def test_hold_decelerates_and_holds_in_place(script) -> None:
     script.run(1.2, "cut")
     script.run(1.0, "hold")

@@ -54,3 +54,37 @@ def test_stop_decelerates_within_accel() -> None:
     assert np.all(a <= A * 1.001)
     assert np.allclose(tr.sample(tr.duration)[1], 0)
     assert np.allclose(tr.sample(0)[1], [0.9, -1.8])
+
+
+def test_start_faster_than_the_new_limit_stops_first_and_stays_near() -> None:
+    """Preempting a fast motion with a slower one: the arm's velocity already exceeds the new
+    v_max, so no quintic from it can pass the check. It used to stretch the segment 80 times and
+    return the last (a 339 s path swinging 55 rad out, into the joint limits); it now decelerates
+    within a_max first and plans from rest."""
+    lower, upper = np.array([-3.0, -3.0]), np.array([3.0, 3.0])
+    slow = V * 0.3
+    v0 = np.array([0.9, 0.0])  # 3x the new limit on joint 0
+    for blend, wps in (([False], [[0.2, 0.0]]), ([True, False], [[0.2, 0.0], [0.3, 0.1]])):
+        tr = interp.plan([0.0, 0.0], wps, slow, A, v_start=v0, blend=blend, lower=lower, upper=upper)
+        q, qd = tr.sample(0.0)
+        assert np.allclose(qd, v0)  # continuous with the motion it replaces
+        _, qs = _sampled(tr)
+        assert tr.duration < 3.0
+        assert qs[:, 0].max() <= 0.3 + 1e-6 and qs[:, 0].min() >= -1e-6  # no swing out
+        _, a = tr.peaks()
+        assert np.all(a <= A * 1.001)
+        assert np.allclose(tr.sample(tr.duration)[0], wps[-1])
+        # the stop is not a waypoint: indices still count the caller's waypoints
+        assert tr.lead == 1 and len(tr.waypoint_times) == len(wps)
+        assert tr.segment_index(0.0) == 0 and tr.segment_index(tr.duration + 1) == len(wps)
+
+
+def test_repeated_waypoint_keeps_its_segment() -> None:
+    """A waypoint equal to the one before gets a zero-length segment, so segment i still ends at
+    waypoint i (the Intera API's last_successful_waypoint counts on it)."""
+    tr = interp.plan([0.0, 0.0], [[0.0, 0.0], [0.0, 0.0], [0.5, 0.2]], V, A)
+    assert len(tr.segments) == 3 and len(tr.waypoint_times) == 3
+    assert tr.segment_index(tr.duration / 2) == 2
+    assert np.allclose(tr.sample(tr.duration / 2)[0], tr.sample(tr.duration / 2)[0])
+    _, qs = _sampled(tr)
+    assert np.all(np.isfinite(qs))

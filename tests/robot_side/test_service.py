@@ -51,6 +51,19 @@ def test_request_reply_api_from_another_process(router: RouterProc, robot) -> No
         assert np.allclose(c.fk_request(sol)["position"], c.endpoint_pose()["position"], atol=2e-3)
         st = c.state()
         assert st["mode"] in ("idle", "executing") and st["joint_names"][0] == "right_j0"
+        # a bad sponge position is refused before the sim sees it (a NaN one used to make every
+        # later RobotState invalid); the service keeps answering and publishing
+        for bad, why in (
+            ([float("nan")] * 3, "finite"),
+            ([0.6, 0.1], "3 numbers"),
+            ([9, 0, 0], "from the robot"),
+        ):
+            with pytest.raises(RemoteError, match=why):
+                c.reset_sponge(bad)
+        assert c.reset_sponge([0.62, 0.12, -0.14]) is True
+        t1 = c.state()["time"]
+        time.sleep(0.2)
+        assert c.state()["time"] > t1  # states still being published
 
 
 async def test_commands_state_camera_and_watchdog(router: RouterProc, robot) -> None:
