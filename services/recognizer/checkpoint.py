@@ -125,6 +125,12 @@ def load_checkpoint(path: str | Path | None = None) -> Checkpoint:
         raise bad("classes", f"has {len(classes)} names, model has {cfg.n_classes} outputs")
     if cfg.pool == "position" and cfg.window != window_size:
         raise bad("window_size", f"is {window_size}, the model pools {cfg.window} frame positions")
+    n_features = built["preprocess"].n_features
+    if cfg.in_channels != n_features:
+        raise bad(
+            "preprocess",
+            f"makes {n_features} features per node, the model takes {cfg.in_channels} (model.in_channels)",
+        )
     model = SSTGCN(cfg)
     try:
         model.load_state_dict(blob["state_dict"])

@@ -115,7 +115,10 @@ class ActionFSM:
             transition = self.tick(now)
         else:
             if self.last_valid_time is not None and now - self.last_valid_time > self.config.lost_timeout_s:
-                self.candidate, self.count = None, 0  # "K in a row" does not span a gap in the stream
+                # A gap in the stream: hold as `tick` would have (a caller that only steps, or a
+                # ticker a little late, must not keep executing), and "K in a row" starts over.
+                transition = self.tick(now)
+                self.candidate, self.count = None, 0
             self.last_valid_time = now
             # idle and "no confident action" both argue for hold: they count as one candidate
             group = IDLE if lab in (IDLE, UNCERTAIN) else lab

@@ -19,6 +19,7 @@ import asyncio
 import collections
 import logging
 import time
+from typing import Literal
 
 import numpy as np
 
@@ -58,6 +59,7 @@ class RecognitionPipeline:
         self.classes = list(self.recognizer.classes)
         self.fps = 20.0
         self._recent: collections.deque[np.ndarray] = collections.deque(maxlen=max(1, settings.smooth_frames))
+        self._last_push: float | None = None
         log.info(
             "S-ST-GCN window %d frames, outputs %s; FSM K=%d, floor %.2f",
             self.recognizer.window_size,
@@ -66,10 +68,19 @@ class RecognitionPipeline:
             settings.confidence_floor,
         )
 
+    def restart(self) -> None:
+        """A new stream (the source restarted): forget the window and the smoothing buffer; the
+        FSM keeps its state (its own timeout holds the robot across the gap)."""
+        self.recognizer.reset()
+        self._recent.clear()
+
     def push(self, obs: Observation, now: float | None = None) -> Recognition:
         """`now` (tests) stands for both clocks; by default the FSM runs on the monotonic one."""
         fsm_now = time.monotonic() if now is None else now
         now = time.time() if now is None else now
+        if self._last_push is not None and fsm_now - self._last_push > self.settings.lost_timeout_s:
+            self._recent.clear()  # probabilities from before a gap must not vote after it
+        self._last_push = fsm_now
         t0 = time.perf_counter()
         out = self.recognizer.push(np.asarray(obs.nodes, dtype=np.float32))
         gcn_ms = (time.perf_counter() - t0) * 1e3
@@ -81,7 +92,7 @@ class RecognitionPipeline:
             probs = np.mean(self._recent, axis=0)
             best = int(np.argmax(probs))
             label, confidence = self.classes[best], float(probs[best])
-        elif not out.ready:
+        elif out.probabilities is None:  # filling, or a window that cannot be classified
             self._recent.clear()
         if label is not None and label != IDLE and label not in self.classes:
             label = None
@@ -111,6 +122,32 @@ class RecognitionPipeline:
             timings_ms=timings,
             truth=obs.truth,
         )
+
+
+class ObservationOrder:
+    """Which observations continue the stream, which are late, which start it over.
+
+    A late observation (overtaken on the network: a seq and a frame time at or before the last
+    one's) would scramble the window's frame order: dropped and counted. A restarted source sends
+    seq from 0 again with newer frame times: that, or a jump back of `restart_jump` or more, starts
+    a new window (before, a source restarted within 100 frames of its last seq lost everything up
+    to that seq as "late"). Another source continues the stream, as it always did.
+    """
+
+    def __init__(self, restart_jump: int = 100) -> None:
+        self.restart_jump = restart_jump
+        self.seq = -1
+        self.source = ""
+        self.frame_time = float("-inf")
+
+    def check(self, obs: Observation) -> Literal["next", "late", "restart"]:
+        verdict: Literal["next", "late", "restart"] = "next"
+        if self.seq >= 0 and obs.source == self.source and obs.seq <= self.seq:
+            if self.seq - obs.seq < self.restart_jump and obs.frame_time <= self.frame_time:
+                return "late"
+            verdict = "restart"
+        self.seq, self.source, self.frame_time = obs.seq, obs.source, obs.frame_time
+        return verdict
 
 
 class CommandIssuer:
@@ -170,16 +207,16 @@ async def run_recognizer(
     )
     last_obs_time = [time.monotonic()]
 
-    last_seq = [-1]
-    last_source = [""]
+    order = ObservationOrder()
 
     def handle(obs: Observation) -> None:
-        # A late observation (overtaken on the network) would scramble the window's frame order:
-        # drop it and count it. A restarted source (seq back to ~0, or another source) starts over.
-        if obs.seq <= last_seq[0] and obs.source == last_source[0] and last_seq[0] - obs.seq < 100:
+        verdict = order.check(obs)
+        if verdict == "late":
             ctx.counters["observations_out_of_order"] = ctx.counters.get("observations_out_of_order", 0) + 1
             return
-        last_seq[0], last_source[0] = obs.seq, obs.source
+        if verdict == "restart":
+            log.info("observation source %s restarted (seq %d): new window", obs.source, obs.seq)
+            pipeline.restart()
         last_obs_time[0] = time.monotonic()
         rec = pipeline.push(obs)
         rec_pub.put(rec)

@@ -84,3 +84,14 @@ def test_a_bad_pool_setting_is_named_with_the_file(tmp_path: Path, setting: dict
     with pytest.raises(CheckpointError) as info:
         load_checkpoint(path)
     assert "damaged.pt" in str(info.value) and "'model'" in str(info.value)
+
+
+def test_a_preprocess_that_does_not_feed_the_model_is_refused(tmp_path: Path) -> None:
+    """Without velocities the preprocess makes 3 features a node; the model takes 5. It used to
+    load and fail on the first full window, ~2 s into the service."""
+    blob = _shipped_blob()
+    blob["preprocess"] = {**blob["preprocess"], "velocity": False}
+    path = tmp_path / "damaged.pt"
+    torch.save(blob, path)
+    with pytest.raises(CheckpointError, match=r"damaged.pt: key 'preprocess' makes 3 features .* takes 5"):
+        load_checkpoint(path)

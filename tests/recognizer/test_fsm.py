@@ -112,6 +112,20 @@ def test_k_in_a_row_does_not_span_a_gap_in_the_stream() -> None:
     assert fsm.current == "cut"
 
 
+def test_a_recognition_after_a_long_gap_holds_first() -> None:
+    """Executing, then nothing for longer than lost_timeout_s, then a recognition with no tick in
+    between (a replay, or the service's ticker a little late): the robot holds, as tick would
+    have made it, instead of carrying on with the action from before the gap."""
+    fsm = ActionFSM(FSMConfig(k=3, lost_timeout_s=1.0))
+    for i in range(3):
+        fsm.step("cut", 0.9, i * 0.05)
+    assert fsm.current == "cut"
+    d = fsm.step("idle", 0.99, 5.0)
+    assert d.desired == "hold" and d.transition is not None and "no classifiable" in d.transition.reason
+    d = fsm.step("cut", 0.9, 5.05)  # and the old action must be confirmed K times again
+    assert d.desired == "hold" and d.count == 1
+
+
 def test_idle_while_idle_is_not_a_transition() -> None:
     fsm, out = run(["idle"] * 20)
     assert set(out) == {"hold"} and fsm.transitions == [] and fsm.decision().state == "idle"

@@ -104,3 +104,57 @@ def test_smoothing_setting_changes_what_the_fsm_sees(smooth: int) -> None:
     ready = [r for r in recs if r.label is not None]
     assert ready and all(abs(float(np.sum(r.probabilities)) - 1.0) < 1e-4 for r in ready)
     assert all(abs(r.confidence - float(np.max(r.probabilities))) < 1e-6 for r in ready)
+
+
+def _obs(data, t: int, seq: int | None = None) -> Observation:
+    return Observation(
+        session="test",
+        seq=t if seq is None else seq,
+        frame_time=t / FPS,
+        nodes=data.nodes[t],
+        source="synthetic",
+    )
+
+
+def test_smoothing_does_not_carry_probabilities_across_a_gap() -> None:
+    """With smoothing on, an operator who stops (the stream pauses for longer than
+    lost_timeout_s) and comes back must not be averaged with the probabilities from before."""
+    data = synthesize(DEMO_SCRIPT[2:4], fps=FPS, seed=2)  # idle, then cut
+    smooth = RecognitionPipeline(RecognizerSettings(smooth_frames=20), "test")
+    raw = RecognitionPipeline(RecognizerSettings(smooth_frames=1), "test")
+    n = data.n_frames
+    for t in range(n - 10):
+        a, b = smooth.push(_obs(data, t), now=t / FPS), raw.push(_obs(data, t), now=t / FPS)
+    assert not np.allclose(a.probabilities, b.probabilities, atol=1e-4)  # smoothing is on
+    for t in range(n - 10, n):  # the last frames arrive after 3 s without observations
+        a, b = smooth.push(_obs(data, t), now=3.0 + t / FPS), raw.push(_obs(data, t), now=3.0 + t / FPS)
+        if t == n - 10:  # the first frame after the gap: its own probabilities only
+            np.testing.assert_allclose(a.probabilities, b.probabilities, atol=1e-6)
+    assert not np.allclose(a.probabilities, b.probabilities, atol=1e-6)  # and smoothing resumes
+
+
+def test_restart_starts_a_new_window() -> None:
+    data = synthesize(DEMO_SCRIPT[:2], fps=FPS, seed=3)
+    pipe = RecognitionPipeline(RecognizerSettings(), "test")
+    for t in range(60):
+        pipe.push(_obs(data, t), now=t / FPS)
+    pipe.restart()
+    rec = pipe.push(_obs(data, 0, seq=0), now=3.1)
+    assert rec.label is None and rec.window_fill == pytest.approx(1 / pipe.recognizer.window_size)
+
+
+def test_observation_order_tells_late_from_restarted() -> None:
+    from services.recognizer.service import ObservationOrder
+
+    def obs(seq: int, t: float, source: str = "synthetic") -> Observation:
+        return Observation(session="s", seq=seq, frame_time=t, nodes=np.zeros((8, 2)), source=source)
+
+    order = ObservationOrder()
+    assert [order.check(obs(i, 100 + i / FPS)) for i in range(50)] == ["next"] * 50
+    assert order.check(obs(47, 100 + 47 / FPS)) == "late"  # overtaken on the network
+    assert order.check(obs(50, 100 + 50 / FPS)) == "next"
+    # the operator restarted 3 s later: seq from 0 again, newer frames (used to be "late" up to 50)
+    assert order.check(obs(0, 105.0)) == "restart"
+    assert [order.check(obs(i, 105 + i / FPS)) for i in range(1, 5)] == ["next"] * 4
+    assert order.check(obs(2, 104.0)) == "late"
+    assert order.check(obs(9, 106.0, source="perception")) == "next"  # another source: carries on

@@ -51,7 +51,8 @@ def _video(path: Path, fps_default: float) -> Source:
     if not cap.isOpened():
         raise ExtractError(f"{path}: not a video OpenCV can open")
     fps = cap.get(cv2.CAP_PROP_FPS) or fps_default
-    n = int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) or None
+    n = int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
+    n = n if n > 0 else None  # some containers report 0 or -1: then the bar just counts
     size = (int(cap.get(cv2.CAP_PROP_FRAME_WIDTH)), int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT)))
 
     def frames() -> Iterator[np.ndarray | None]:
