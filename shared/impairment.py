@@ -63,7 +63,9 @@ def _glob_regex(pattern: str) -> re.Pattern[str]:
     rx = ""
     for i, chunk in enumerate(chunks):
         last = i == len(chunks) - 1
-        if chunk == "**":
+        if chunk == "**" and last and rx.endswith("/"):
+            rx = rx[:-1] + "(?:/[^/]+)*"  # "a/**" matches "a" too: ** is zero or more chunks
+        elif chunk == "**":
             rx += "(?:[^/]+(?:/[^/]+)*)?" if last else "(?:[^/]+/)*"
         else:
             rx += re.escape(chunk).replace(r"\*", "[^/]+") + ("" if last else "/")

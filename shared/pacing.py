@@ -28,7 +28,8 @@ class Pacer:
             raise ValueError(f"{name}: rate must be > 0, got {rate_hz}")
         self.name = name
         self.period = 1.0 / rate_hz
-        self.start = time.monotonic()
+        self.start = time.monotonic()  # the schedule's anchor (moves when the loop re-anchors)
+        self.began = self.start  # for the achieved rate
         self.ticks = 0
         self.overruns = 0
         self._sections: dict[str, list[float]] = defaultdict(list)
@@ -61,7 +62,7 @@ class Pacer:
         time.sleep(self._next_delay())
 
     def summary(self) -> str:
-        elapsed = max(1e-9, time.monotonic() - self.start)
+        elapsed = max(1e-9, time.monotonic() - self.began)
         parts = [
             f"{self.name}: {self.ticks} ticks at {self.ticks / elapsed:.1f} Hz, {self.overruns} overruns"
         ]

@@ -26,6 +26,23 @@ def test_parse_and_match() -> None:
 
 
 @pytest.mark.parametrize(
+    "pattern, stream, hit",
+    [
+        ("**/command", "command", True),  # ** is zero or more chunks, at either end
+        ("**/command", "robot/command", True),
+        ("robot/**", "robot", True),
+        ("robot/**", "robot/command", True),
+        ("robot/**", "robotic/arm", False),
+        ("robot/*", "robot", False),  # * is exactly one chunk
+        ("a/**/b", "a/b", True),
+        ("a/**/b", "a/x/y/b", True),
+    ],
+)
+def test_glob_levels(pattern: str, stream: str, hit: bool) -> None:
+    assert (rule_for(parse_spec(f"{pattern}=loss:0.5"), stream) is not None) is hit
+
+
+@pytest.mark.parametrize(
     "spec, needle",
     [
         ("robot/command", "expected STREAM="),
