@@ -4,6 +4,7 @@ killing and restarting the recognizer and the router, and the camera-frame path.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import subprocess
 import time
 from pathlib import Path
@@ -179,11 +180,18 @@ async def test_camera_frame_path_runs_perception_on_video_frames(router: RouterP
             t.watch_peers()
             recs = t.subscribe(keys.RECOGNITION, Recognition, policy="fifo", maxsize=1000)
             await _wait(lambda: "recognizer" in t.peers, 60, "recognizer")
-            sysm.start("operator", "--source", "video", "--input", str(video), "--wait-for", "recognizer")
+            sysm.start(
+                "operator", "--source", "video", "--input", str(video), "--loop", "--wait-for", "recognizer"
+            )
             first = await recs.get(timeout=90)
             t0 = time.monotonic()
-            await asyncio.sleep(3.0)
-            got = [first, *recs.drain()]
+            got = [first]
+            # at least 5 in a row, however slow perception is on a loaded machine (3 s of it gave
+            # 3 under a parallel load; unloaded it makes ~20 a second)
+            while len(got) < 5 and time.monotonic() - t0 < 30.0:
+                with contextlib.suppress(TimeoutError):
+                    got.append(await recs.get(timeout=1.0))
+            got += recs.drain()
             assert len(got) >= 5, f"only {len(got)} recognitions in {time.monotonic() - t0:.1f} s"
             seqs = [r.seq for r in got]
             assert seqs == sorted(set(seqs)), f"recognitions out of order or repeated: {seqs}"
