@@ -25,7 +25,9 @@ def resample_tempo(d: SessionData, speed: float) -> SessionData:
     if not speed > 0:
         raise ValueError(f"tempo speed must be > 0, got {speed}")
     t = d.n_frames
-    src = np.arange(0, t - 1, speed)
+    # source times 0, speed, 2 speed, ... up to and including the last frame (t - 1): at speed 1
+    # the session itself (arange's open end used to drop the last frame, and a 1-frame session)
+    src = np.arange(int(np.floor((t - 1) / speed + 1e-9)) + 1) * speed
     i = np.floor(src).astype(int)
     w = (src - i)[:, None, None]
     # On a source frame (w == 0) take it alone, so a lost next frame does not take it down too.

@@ -88,18 +88,10 @@ def train(cfg: TrainConfig) -> dict[str, Any]:
     return train_on_sessions(cfg, sessions, rng, tqdm)
 
 
-def train_on_sessions(
-    cfg: TrainConfig, sessions: list[Session], rng: np.random.Generator, tqdm: Any = None
-) -> dict[str, Any]:
-    if tqdm is None:
-        from tqdm import tqdm
-    if cfg.threads > 0:
-        torch.set_num_threads(cfg.threads)
-    start = load_checkpoint(cfg.init) if cfg.init is not None else None
-    if cfg.pool is None:  # a fine-tune keeps its checkpoint's pool unless told otherwise
-        cfg = replace(cfg, pool=start.model.cfg.pool if start is not None else DEFAULT_POOL)
-    classes = class_names(cfg.idle)
-    pre = PreprocessConfig()
+def split_and_augment(
+    cfg: TrainConfig, sessions: list[Session]
+) -> tuple[list[Session], list[Session], list[Session]]:
+    """The session split, plus the tempo copies of the training sessions (train and calibrate)."""
     tr_s, va_s, te_s = split_sessions(sessions, cfg.split, cfg.seed)
     if cfg.tempo_augment is not None:
         # Training sessions only, after the split: no resampled copy of a held-out session leaks in.
@@ -114,6 +106,25 @@ def train_on_sessions(
             hi,
         )
         tr_s = tr_s + copies
+    return tr_s, va_s, te_s
+
+
+def train_on_sessions(
+    cfg: TrainConfig, sessions: list[Session], rng: np.random.Generator, tqdm: Any = None
+) -> dict[str, Any]:
+    if tqdm is None:
+        from tqdm import tqdm
+    if cfg.threads > 0:
+        torch.set_num_threads(cfg.threads)
+    start = load_checkpoint(cfg.init) if cfg.init is not None else None
+    if cfg.pool is None:  # a fine-tune keeps its checkpoint's pool unless told otherwise
+        cfg = replace(cfg, pool=start.model.cfg.pool if start is not None else DEFAULT_POOL)
+    classes = class_names(cfg.idle)
+    pre = PreprocessConfig()
+    # Seeded here, not only in train(): ablate and other callers come straight in (their weight
+    # init and dropout were unseeded). train() consumes no torch randomness before this.
+    torch.manual_seed(cfg.seed)
+    tr_s, va_s, te_s = split_and_augment(cfg, sessions)
     tr, va, te = (WindowSet(s, cfg.window, classes, pre, cfg.onset_frames) for s in (tr_s, va_s, te_s))
     log.info(
         "sessions train/valid/test %d/%d/%d, windows %d/%d/%d (N_w=%d, classes %s)",
@@ -340,11 +351,13 @@ def plot_curves(history: list[dict[str, float]], path: Path, window: int) -> Non
 def finish_checkpoint(checkpoint: Path, data: Path, out: Path) -> dict[str, Any]:
     """Recalibrate an already trained checkpoint and write the same outputs as `train` (teleop calibrate).
 
-    Uses the checkpoint's own training settings (split seed, window, strides) so the split is the
-    one it was trained on; the recorded training history is kept.
+    Uses the checkpoint's own training settings (split fractions and seed, tempo augmentation,
+    window, strides) so the split is the one it was trained on; the recorded history is kept.
     """
     ck = load_checkpoint(checkpoint)
     info = ck.train or {}
+    defaults = TrainConfig(data=data, out=out)
+    tempo = info.get("tempo_augment")
     cfg = TrainConfig(
         data=data,
         out=out,
@@ -354,10 +367,12 @@ def finish_checkpoint(checkpoint: Path, data: Path, out: Path) -> dict[str, Any]
         eval_stride=int(info.get("eval_stride", 4)),
         onset_frames=ck.onset_frames,
         pool=ck.model.cfg.pool,
+        split=tuple(float(f) for f in info.get("split", defaults.split)),  # type: ignore[arg-type]
+        tempo_augment=None if tempo is None else (float(tempo[0]), float(tempo[1])),
     )
     torch.set_num_threads(cfg.threads)
     sessions = load_sessions(data)
-    tr_s, va_s, te_s = split_sessions(sessions, cfg.split, cfg.seed)
+    tr_s, va_s, te_s = split_and_augment(cfg, sessions)
     tr, va, te = (
         WindowSet(s, cfg.window, ck.classes, ck.preprocess, ck.onset_frames) for s in (tr_s, va_s, te_s)
     )

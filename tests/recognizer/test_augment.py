@@ -29,12 +29,12 @@ def _ramp(t: int = 21) -> SessionData:
 def test_half_speed_doubles_frames_and_interpolates() -> None:
     d = _ramp()
     slow = resample_tempo(d, 0.5)
-    assert slow.n_frames == 40  # source times 0, 0.5, ..., 19.5
-    np.testing.assert_allclose(slow.nodes[:, 0, 0], np.arange(40) * 0.025, atol=1e-6)
+    assert slow.n_frames == 41  # source times 0, 0.5, ..., 20: up to the last frame, not past it
+    np.testing.assert_allclose(slow.nodes[:, 0, 0], np.arange(41) * 0.025, atol=1e-6)
     assert (slow.nodes[:, :, 1] == 0.5).all()
     # labels from the nearest frame: the action starts at source frame 10 = slow frame 19 (9.5 -> 10)
     assert (slow.labels[:19] == -1).all() and (slow.labels[19:] == 2).all()
-    assert slow.confidence is not None and slow.confidence.shape == (40, 8)
+    assert slow.confidence is not None and slow.confidence.shape == (41, 8)
     assert slow.fps == d.fps and slow.classes == d.classes
 
 
@@ -46,8 +46,10 @@ def test_lost_landmark_stays_lost_and_unit_speed_is_identity() -> None:
     assert np.nonzero(np.isnan(slow.nodes[:, 3, 0]))[0].tolist() == [9, 10, 11]
     assert not np.isnan(slow.nodes[:, 2]).any()
     same = resample_tempo(d, 1.0)
-    np.testing.assert_array_equal(same.nodes, d.nodes[:-1])
-    np.testing.assert_array_equal(same.labels, d.labels[:-1])
+    np.testing.assert_array_equal(same.nodes, d.nodes)
+    np.testing.assert_array_equal(same.labels, d.labels)
+    one = SessionData(nodes=d.nodes[:1], labels=d.labels[:1], confidence=d.confidence[:1])
+    assert resample_tempo(one, 0.7).n_frames == 1 and resample_tempo(one, 1.3).n_frames == 1
 
 
 def test_robustness_rows_use_the_same_resampling() -> None:

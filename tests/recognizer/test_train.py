@@ -116,3 +116,33 @@ def test_a_fine_tune_keeps_its_checkpoints_pool_and_refuses_position_to_mean(
     _fine_tune(out / "checkpoint.pt", tmp_path / "pos", "position")
     with pytest.raises(ValueError, match="cannot be fine-tuned into --pool mean"):
         _fine_tune(tmp_path / "pos" / "checkpoint.pt", tmp_path / "back", "mean")
+
+
+def test_calibrate_splits_as_training_did_and_training_is_seeded(tmp_path: Path) -> None:
+    """`teleop calibrate` must test on the sessions training held out: it rebuilt the split with
+    the default fractions and no tempo copies, so a run trained with another split was "tested"
+    partly on its own training sessions. And train_on_sessions seeds torch itself (ablate calls it
+    directly; its weights were unseeded)."""
+    import torch
+
+    from services.recognizer.checkpoint import load_checkpoint
+    from services.recognizer.dataset import load_sessions
+    from services.recognizer.train import finish_checkpoint
+    from shared.sessions import save_session
+
+    data = tmp_path / "data"
+    data.mkdir()
+    for s in _tiny_sessions():
+        save_session(data / f"{s.name}.npz", s.data)
+    sessions = load_sessions(data)  # the order calibrate will see
+    runs = []
+    for i in range(2):
+        cfg = _tiny_config(tmp_path / f"run{i}", epochs=1, plots=False, tempo_augment=(0.8, 0.9))
+        cfg.out.mkdir()
+        runs.append(train_on_sessions(cfg, sessions, np.random.default_rng(0)))
+    a, b = (load_checkpoint(tmp_path / f"run{i}" / "checkpoint.pt").model.head.weight for i in range(2))
+    torch.testing.assert_close(a, b, rtol=0, atol=0)
+    trained = runs[0]
+    calibrated = finish_checkpoint(tmp_path / "run0" / "checkpoint.pt", data, tmp_path / "calib")
+    assert calibrated["n_sessions"] == trained["n_sessions"]  # (0.5, 0.25, 0.25) + tempo copies
+    assert calibrated["test"]["n_windows"] == trained["test"]["n_windows"]
