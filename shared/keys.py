@@ -33,11 +33,11 @@ STREAMS: tuple[str, ...] = (
 )
 SERVICES: tuple[str, ...] = ("router", "operator", "recognizer", "robot")
 
-_CHUNK = re.compile(r"^[a-z0-9_-]+$")
+_CHUNK = re.compile(r"[a-z0-9_-]+")
 
 
 def check_session(session: str) -> str:
-    if not _CHUNK.match(session):
+    if not isinstance(session, str) or not _CHUNK.fullmatch(session):  # fullmatch: "$" allows a final newline
         raise ValueError(f"session id {session!r} must match [a-z0-9_-]+")
     return session
 

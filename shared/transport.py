@@ -427,13 +427,20 @@ class Transport:
             if asyncio.iscoroutine(result) or isinstance(result, asyncio.Future):
                 result = await result
             reply = result
+            if not isinstance(reply, Reply):  # a handler bug, answered as one (see below)
+                log.error("handler for %s returned %s, not a Reply", req.method, type(reply).__name__)
+                reply = Reply(
+                    session=self.session_id,
+                    ok=False,
+                    error=f"handler returned {type(reply).__name__}, not a Reply",
+                )
         except Exception as exc:  # a handler bug must reach the caller, not kill the service
             log.exception("request %s failed", req.method)
             reply = Reply(session=self.session_id, ok=False, error=f"{type(exc).__name__}: {exc}")
         try:
             try:
                 payload = encode(reply)
-            except CodecError as exc:
+            except (CodecError, AttributeError, TypeError) as exc:
                 # Never leave a query unanswered: the caller reads no answer as "no queryable
                 # yet" and asks again, so a request whose reply fails would run over and over.
                 log.warning("reply to %s not encodable: %s", req.method, exc)

@@ -185,3 +185,32 @@ async def test_a_reply_that_cannot_be_encoded_is_answered_once_as_an_error(route
         assert not reply.ok and "unencodable" in reply.error
         await asyncio.sleep(0.3)
         assert calls == ["count"]
+
+
+async def test_a_handler_that_returns_no_reply_is_answered_once_as_an_error(router: RouterProc) -> None:
+    """A handler bug (a dict, None) used to raise in encode outside the codec's error and leave
+    the query unanswered: the caller asked again every ~50 ms, running the handler 21 times."""
+    from shared.schemas import Request
+
+    net = NetworkSettings(connect=[router.endpoint], session_id="t")
+    async with open_transport(net, "srv", alive=False) as srv, open_transport(net, "cli", alive=False) as cli:
+        calls: list[str] = []
+
+        def handler(req: Request) -> object:
+            calls.append(req.method)
+            return {"moved": True}
+
+        srv.queryable("test/api", handler)
+        reply = await cli.request("test/api", Request(session="t", method="move"), timeout=3.0)
+        assert not reply.ok and "returned dict, not a Reply" in reply.error
+        await asyncio.sleep(0.3)
+        assert calls == ["move"]
+
+
+def test_a_session_id_with_a_trailing_newline_is_refused() -> None:
+    from shared import keys
+
+    assert keys.check_session("abc") == "abc"
+    for bad in ("abc\n", "ABC", "a/b", "", "a b"):
+        with pytest.raises(ValueError, match="session id"):
+            keys.check_session(bad)
