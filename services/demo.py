@@ -96,15 +96,40 @@ class Fleet:
                 signal.signal(sig, handler)
 
 
+def _session_id(text: str) -> str:
+    from shared import keys
+
+    try:
+        return keys.check_session(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def _non_negative(text: str) -> int:
+    value = int(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {value}")
+    return value
+
+
 def run_json(args: list[str], timeout: float = 900.0) -> tuple[dict | None, subprocess.CompletedProcess]:
-    """`teleop demo --json ARGS` in a child process: its summary (None if it printed none) and the run."""
-    out = subprocess.run(
-        [sys.executable, "-m", "services.cli", "-q", "demo", "--json", *args],
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        timeout=timeout,
-    )
+    """`teleop demo --json ARGS` in a child process: its summary (None if it printed none) and the run.
+
+    On `timeout` the demo gets SIGTERM first, so it stops its router and services (a SIGKILL, as
+    `subprocess.run` sends, left the whole fleet running), then TimeoutExpired is raised."""
+    cmd = [sys.executable, "-m", "services.cli", "-q", "demo", "--json", *args]
+    with subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) as proc:
+        try:
+            stdout, stderr = proc.communicate(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            proc.terminate()
+            try:
+                proc.communicate(timeout=20.0)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.communicate()
+            raise
+    out = subprocess.CompletedProcess(cmd, proc.returncode, stdout, stderr)
     lines = out.stdout.strip().splitlines()
     try:
         return json.loads(lines[-1]), out
@@ -183,7 +208,8 @@ async def _run(args: argparse.Namespace) -> int:
                 "cmd": t.subscribe(keys.COMMAND, ActionCommand, policy="fifo", maxsize=100_000),
                 "hb": t.subscribe(keys.HEARTBEAT.format(service="operator"), Heartbeat, policy="latest"),
             }
-            robot_args = ["robot", *(["--speed-ratio", str(args.speed_ratio)] if args.speed_ratio else [])]
+            speed = [] if args.speed_ratio is None else ["--speed-ratio", str(args.speed_ratio)]
+            robot_args = ["robot", *speed]  # 0 goes through, to be refused by the robot's settings
             fleet.start("robot", robot_args)
             rec_args = ["recognizer", "--k", str(args.k)]
             if args.checkpoint:
@@ -338,7 +364,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--script", default="demo", help="synthetic script: demo or 'idle:3,stab:5,...' (default: demo)"
     )
-    p.add_argument("--seed", type=int, default=0, help="synthetic operator seed (default: 0)")
+    p.add_argument("--seed", type=_non_negative, default=0, help="synthetic operator seed (default: 0)")
     p.add_argument("--json", action="store_true", help="print only the summary as one JSON object")
     p.add_argument(
         "--impair", default="", help="impairment spec passed to every service (see docs/protocol.md)"
@@ -347,7 +373,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--checkpoint", default=None, help="S-ST-GCN checkpoint (default: the shipped one)")
     p.add_argument("--speed-ratio", type=float, default=None, help="robot joint speed ratio")
     p.add_argument("--port", type=int, default=0, help="router port (default: a free one)")
-    p.add_argument("--session-id", default="demo", help="network session id (default: demo)")
+    p.add_argument(
+        "--session-id",
+        type=_session_id,
+        default="demo",
+        help="network session id, [a-z0-9_-]+ (default: demo)",
+    )
     p.add_argument(
         "--console",
         action=argparse.BooleanOptionalAction,
@@ -358,7 +389,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--keep-console",
         action="store_true",
-        help="keep everything running after the script ends, until Ctrl-C (no score)",
+        help="keep everything running after the script ends, until Ctrl-C or --max-duration (no score)",
     )
     p.add_argument(
         "--log-dir", default="runs/demo", help="service logs, timeline and summary (default: runs/demo)"

@@ -79,7 +79,8 @@ def segments_from_observations(observations: list[Observation]) -> tuple[list[Se
 
 
 def _segments(times: list[float], labels: list[int]) -> list[Segment]:
-    """Contiguous runs of `labels` (negative = idle) at `times`, each ending where the next begins."""
+    """Contiguous runs of `labels` (negative = idle) at `times`, each ending where the next begins;
+    the last ends one frame period (the median step) after its last frame, not at it."""
     segments: list[Segment] = []
     current: int | None = None
     for t, raw in zip(times, labels, strict=True):
@@ -90,7 +91,8 @@ def _segments(times: list[float], labels: list[int]) -> list[Segment]:
             segments.append(Segment(ACTION_CLASSES[label] if label >= 0 else None, t, t))
             current = label
     if segments:
-        segments[-1].end_s = times[-1]
+        step = float(np.median(np.diff(times))) if len(times) > 1 else 0.0
+        segments[-1].end_s = times[-1] + step
     return segments
 
 

@@ -90,6 +90,8 @@ def _check_arrays(
         raise SessionFileError(path, "fps", f"must be a positive number, got {fps!r}")
     if confidence is not None and confidence.shape != (t, N_NODES):
         raise SessionFileError(path, "confidence", f"shape {confidence.shape}, expected [{t}, {N_NODES}]")
+    if confidence is not None and np.isinf(confidence).any():
+        raise SessionFileError(path, "confidence", "holds infinity")
 
 
 def load_session(path: str | Path) -> SessionData:
@@ -99,8 +101,10 @@ def load_session(path: str | Path) -> SessionData:
         raise SessionFileError(path, None, "file not found")
     try:
         npz = np.load(path, allow_pickle=False)
-    except (OSError, ValueError, zipfile.BadZipFile) as exc:
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:  # EOFError: an empty file
         raise SessionFileError(path, None, f"not a readable .npz file ({exc})") from None
+    if not isinstance(npz, np.lib.npyio.NpzFile):  # a single .npy array, whatever its name
+        raise SessionFileError(path, None, f"not an .npz archive (a single {type(npz).__name__})")
     with npz:
         for key in REQUIRED_KEYS:
             if key not in npz.files:

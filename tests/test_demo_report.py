@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from services.demo_report import Start, plot_timeline, score, score_starts
 from shared.schemas import Observation, RobotState
@@ -101,3 +102,18 @@ def test_starts_with_no_scripted_segments_are_all_false() -> None:
     """Observations without truth give no segments: a robot that moved anyway must not crash scoring."""
     report = score_starts([], [Start("stab", 1.0), Start("cut", 4.0)])
     assert report.false_commands == 2 and not report.ok and report.segments == []
+
+
+def test_segments_cover_the_whole_session() -> None:
+    """The last segment ends one frame after its last frame, as every other ends where the next
+    begins: the idle minutes the benches divide by came out a frame short per script."""
+    from services.demo_report import segments_from_labels
+
+    labels = np.array([-1] * 10 + [0] * 6 + [-1] * 4)  # 20 frames at 5 fps = 4.0 s
+    segs = segments_from_labels(labels, 5.0)
+    assert [(s.expected, s.onset_s, s.end_s) for s in segs] == [
+        (None, 0.0, 2.0),
+        ("cut", 2.0, 3.2),
+        (None, 3.2, 4.0),
+    ]
+    assert sum(s.end_s - s.onset_s for s in segs) == pytest.approx(4.0)

@@ -23,7 +23,7 @@ class OperatorSettings(TeleopSettings):
     script: str = Field(
         "demo", description="synthetic script: 'demo' or segments like 'idle:3,stab:5,idle:2' (seconds)"
     )
-    seed: int = Field(0, description="seed of the synthetic operator")
+    seed: int = Field(0, ge=0, description="seed of the synthetic operator")
     fps: float = Field(
         20.0,
         gt=0,

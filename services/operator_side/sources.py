@@ -152,6 +152,8 @@ class ImageFolderSource(Source):
     kind = "images"
 
     def __init__(self, folder: str, loop: bool, fps: float) -> None:
+        if not folder:  # Path("") is the current directory
+            raise SourceError("--source images needs --input FOLDER")
         p = Path(folder)
         if not p.is_dir():
             raise SourceError(f"image folder {folder} does not exist")

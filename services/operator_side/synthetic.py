@@ -243,14 +243,15 @@ def _idle(n: int, fps: float, prof: OperatorProfile, rng: np.random.Generator, o
     rest = obj0 + REST_OFFSET + rng.uniform(-0.08, 0.08, 2)
     spots = np.repeat(rest[None], n, 0)
     # now and then the operator shifts the resting hand a little
-    i = int(rng.uniform(1.0, 3.0) * fps)
+    # every step at least one frame: below 1.25 fps int() made them 0 and the loop never ended
+    i = max(1, int(rng.uniform(1.0, 3.0) * fps))
     while i < n:
-        j = min(n, i + int(0.8 * fps))
+        j = min(n, i + max(1, int(0.8 * fps)))
         new = rest + rng.uniform(-0.12, 0.12, 2)
         w = _smoothstep(np.linspace(0, 1, j - i))[:, None]
         spots[i:j] = spots[i - 1] + w * (new - spots[i - 1])
         spots[j:] = new
-        i = j + int(rng.uniform(1.5, 4.0) * fps)
+        i = j + max(1, int(rng.uniform(1.5, 4.0) * fps))
     drift = 0.015 * np.stack([_smooth_noise(n, fps, rng, 1.0), _smooth_noise(n, fps, rng, 1.0)], 1)
     tip = spots + drift
     theta = np.pi / 2 + rng.uniform(0.4, 0.9) + 0.05 * _smooth_noise(n, fps, rng, 1.5)

@@ -54,6 +54,11 @@ def test_session_source_errors_name_the_file(tmp_path) -> None:
         open_source(OperatorSettings(source="session", input=str(bad)), False)
     with pytest.raises(SourceError, match="--input"):
         open_source(OperatorSettings(source="session"), False)
+    # an image folder needs one too (Path("") was the current directory)
+    with pytest.raises(SourceError, match="--source images needs --input FOLDER"):
+        open_source(OperatorSettings(source="images"), False)
+    with pytest.raises(ValueError, match="seed"):  # failed only at the first frame, unnamed
+        OperatorSettings(seed=-1)
 
 
 def test_session_sources_that_cannot_be_replayed_are_refused(tmp_path) -> None:

@@ -55,6 +55,7 @@ def _write(path: Path, **arrays: np.ndarray) -> Path:
         ("labels", {"labels": np.full(5, 65538, np.int32)}, "values"),  # would wrap to 2 as int16
         ("fps", {"fps": np.float64(-1.0)}, "positive"),
         ("confidence", {"confidence": np.zeros((5, 3), np.float32)}, "shape"),
+        ("confidence", {"confidence": np.full((5, 8), np.inf, np.float32)}, "infinity"),
         ("meta", {"meta": np.asarray("{not json")}, "JSON"),
     ],
 )
@@ -75,6 +76,15 @@ def test_rejects_missing_and_non_npz_files(tmp_path: Path) -> None:
     junk.write_bytes(b"not a zip")
     with pytest.raises(SessionFileError, match="junk.npz"):
         load_session(junk)
+    empty = tmp_path / "empty.npz"
+    empty.write_bytes(b"")
+    with pytest.raises(SessionFileError, match="empty.npz.*not a readable"):
+        load_session(empty)
+    single = tmp_path / "single.npz"  # one .npy array under an .npz name (np.save appends nothing)
+    with open(single, "wb") as f:
+        np.save(f, np.zeros((5, 8, 2), np.float32))
+    with pytest.raises(SessionFileError, match="single.npz.*not an .npz archive"):
+        load_session(single)
 
 
 def test_bytes_class_names_are_decoded(tmp_path: Path) -> None:

@@ -71,3 +71,10 @@ def test_iterator_yields_the_session_frame_by_frame() -> None:
     assert len(frames) == d.n_frames
     np.testing.assert_array_equal(frames[100][0], d.nodes[100])
     assert frames[100][1] == d.labels[100]
+
+
+def test_a_very_low_frame_rate_still_ends() -> None:
+    """Below 1.25 fps the idle generator's steps rounded to 0 frames and it looped for ever (the
+    operator's --fps takes any positive rate)."""
+    assert synthesize([Segment(None, 5.0)], fps=0.2).n_frames == 1
+    assert synthesize([Segment(None, 60.0), Segment("cut", 30.0)], fps=0.5).n_frames == 45

@@ -201,3 +201,31 @@ async def test_camera_frame_path_runs_perception_on_video_frames(router: RouterP
             assert got[-1].window_fill > got[0].window_fill or got[-1].label is not None
     finally:
         sysm.stop_all()
+
+
+def test_a_demo_run_that_times_out_stops_its_services(tmp_path: Path) -> None:
+    """run_json (the benches', this file's) used subprocess.run's timeout, a SIGKILL to the demo:
+    its router and services were left running. It now sends SIGTERM first."""
+    import os
+
+    from services.demo import run_json
+
+    tag = b"TELEOP_NET_SESSION_ID=timeoutprobe"
+
+    def fleet() -> list[int]:
+        pids = []
+        for pid in filter(str.isdigit, os.listdir("/proc")):
+            try:
+                with open(f"/proc/{pid}/environ", "rb") as f:
+                    if tag in f.read().split(b"\0"):
+                        pids.append(int(pid))
+            except OSError:
+                continue
+        return pids
+
+    with pytest.raises(subprocess.TimeoutExpired):
+        run_json(["--session-id", "timeoutprobe", "--no-console", "--log-dir", str(tmp_path)], timeout=8)
+    deadline = time.monotonic() + 5.0
+    while fleet() and time.monotonic() < deadline:
+        time.sleep(0.2)
+    assert fleet() == []
