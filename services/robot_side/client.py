@@ -173,10 +173,14 @@ class RobotClient:
                 wd = dict(w)
                 if "pose" in wd:
                     wd["pose"] = _pose_arg(wd["pose"])
-                wd.setdefault(
-                    "options",
-                    {"max_joint_speed_ratio": speed_ratio, "max_joint_accel": accel, "label": label},
-                )
+                # the call's speed and accel unless the waypoint sets them itself: a waypoint with
+                # other options only (corner_distance) used to drop them, moving at the defaults
+                wd["options"] = {
+                    "max_joint_speed_ratio": speed_ratio,
+                    "max_joint_accel": accel,
+                    "label": label,
+                    **dict(wd.get("options") or {}),
+                }
                 wps.append(wd)
             traj = {
                 "label": label,

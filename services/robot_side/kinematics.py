@@ -258,11 +258,15 @@ class SawyerKinematics:
         first solution within tolerance, else raises IKError. Deterministic for the same inputs.
         """
         target_p = np.asarray(position, dtype=float)
-        target_r = None if orientation is None else quat_to_matrix(orientation)
         if not np.all(np.isfinite(target_p)) or (
-            orientation is not None and not np.all(np.isfinite(orientation))
+            orientation is not None and not np.all(np.isfinite(np.asarray(orientation, dtype=float)))
         ):
             raise IKError("pose holds NaN or infinity")
+        if orientation is not None and np.linalg.norm(np.asarray(orientation, dtype=float)) < 1e-9:
+            # (0, 0, 0, 0) is a default-constructed geometry_msgs Quaternion, not a rotation: it
+            # made the target NaN and the solver raise LinAlgError
+            raise IKError("orientation quaternion is all zero (not a rotation)")
+        target_r = None if orientation is None else quat_to_matrix(orientation)
         rest_q = np.clip(np.asarray(rest, dtype=float), self.lower, self.upper)
         starts = [np.asarray(seed, dtype=float)] if seed is not None else []
         starts.append(rest_q)

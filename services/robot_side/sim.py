@@ -123,6 +123,11 @@ class Motion:
     done: bool = False
     tag: object = field(default=None)
     interrupted: str = ""  # "preempted" or "stopped" when replaced before it finished
+    interrupted_at: float | None = None  # sim time it was, for the waypoint it had reached
+
+    def interrupt(self, why: str, sim_time: float) -> None:
+        if not self.done and not self.interrupted:
+            self.interrupted, self.interrupted_at = why, sim_time
 
 
 class SawyerSim:
@@ -351,9 +356,7 @@ class SawyerSim:
     ) -> Motion:
         """Replace the current motion by `trajectory`, starting now. It must start at the setpoint."""
         with self.lock:
-            old = self._motion
-            if not old.done and not old.interrupted:
-                old.interrupted = "preempted"
+            self._motion.interrupt("preempted", self.sim_time)
             motion = Motion(trajectory, self.sim_time, on_done, tag=tag)
             self._motion = motion
             return motion

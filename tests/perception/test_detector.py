@@ -76,6 +76,21 @@ def test_color_backend_finds_drawn_sponge() -> None:
 def test_color_backend_rejects_bad_bounds() -> None:
     with pytest.raises(ValueError, match="low <= high"):
         ColorDetector((40, 0, 0), (20, 255, 255))
+    # 256 wrapped to 0 in uint8 and the backend silently found nothing
+    with pytest.raises(ValueError, match="outside H 0-179"):
+        ColorDetector((20, 110, 120), (36, 256, 256))
+    from services.recognizer.perception.settings import PerceptionSettings
+
+    with pytest.raises(ValueError, match="color_high"):
+        PerceptionSettings(color_high=[36, 256, 256])
+    with pytest.raises(ValueError, match="color_low"):
+        PerceptionSettings(color_low=[20, 110])
+
+
+def test_letterbox_of_an_extreme_aspect_ratio_keeps_a_pixel() -> None:
+    """16x8192 passes the frame checks; its scaled width rounded to 0 and cv2.resize asserted."""
+    padded, _, _ = letterbox(np.zeros((8192, 16, 3), np.uint8), (256, 320))
+    assert padded.shape == (256, 320, 3)
 
 
 def test_letterbox_matches_run_shape() -> None:

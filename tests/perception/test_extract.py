@@ -95,12 +95,14 @@ def test_extract_image_folder_with_a_corrupt_image(tmp_path: Path) -> None:
         cv2.imwrite(str(folder / f"{i:03d}.jpg"), operator_frame(dx=4.0 * i).image)
     (folder / "003.jpg").write_bytes(b"\xff\xd8 this is not a jpeg")
     cv2.imwrite(str(folder / "004.png"), np.zeros((480, 640, 3), np.uint8))  # nobody there
+    cv2.imwrite(str(folder / "005.png"), np.zeros((10, 10, 3), np.uint8))  # readable, too small
     rc = perception_main(
         ["extract", str(folder), "--out", str(tmp_path / "out"), "--fps", "15", "--no-progress"]
     )
     assert rc == 0
     data = load_session(tmp_path / "out" / "frames.npz")
-    assert data.nodes.shape == (5, 8, 2) and data.fps == 15.0
+    assert data.nodes.shape == (6, 8, 2) and data.fps == 15.0
+    assert np.isnan(data.nodes[5]).all()  # the 10x10 image: not detected (was a FrameError traceback)
     assert (data.labels == -1).all()
     assert np.isfinite(data.nodes[:3, :2]).all()
     assert np.isnan(data.nodes[3]).all()  # the corrupt image: a frame of NaN, indices stay aligned
@@ -121,3 +123,5 @@ def test_extract_errors_are_clear(tmp_path: Path, capsys: pytest.CaptureFixture[
     (tmp_path / "notavideo.mp4").write_bytes(b"nothing")
     assert perception_main(["extract", str(tmp_path / "notavideo.mp4"), "--out", str(tmp_path)]) == 2
     assert "not a video" in capsys.readouterr().err
+    assert perception_main(["extract", str(tmp_path / "empty"), "--out", str(tmp_path), "--fps", "0"]) == 2
+    assert "fps must be a positive number" in capsys.readouterr().err  # was a ZeroDivisionError

@@ -199,3 +199,66 @@ def test_bad_option_values_are_refused() -> None:
     with pytest.raises(InvalidValueError):
         MotionWaypointOptions(max_joint_speed_ratio=math.nan)
     assert MotionWaypointOptions(max_joint_speed_ratio=7).max_joint_speed_ratio == 1.0
+
+
+def test_a_stopped_motion_reports_the_waypoint_it_had_reached_when_stopped(limb, sim) -> None:
+    """last_successful_waypoint was worked out at the time of the query: asked 10 s after a
+    stop short of the first waypoint, it said 2 (the path's end) instead of -1."""
+    t = MotionTrajectory(limb=limb)
+    o = MotionWaypointOptions(max_joint_speed_ratio=0.3)
+    for j0 in (0.3, 0.6, 0.9):
+        t.append_waypoint(
+            MotionWaypoint(joint_angles=[j0, -1.18, 0, 2.18, 0, 0.57, 3.3161], options=o, limb=limb)
+        )
+    t.send_trajectory(wait_for_result=False)
+    sim.run_for(0.3)
+    assert limb.joint_angle("right_j0") < 0.3
+    MotionTrajectory(limb=limb).stop_trajectory()
+    sim.run_for(10.0)
+    r = t.wait_for_result()
+    assert r.errorId == "STOPPED" and r.last_successful_waypoint == -1
+
+
+def test_a_cartesian_waypoints_joint_bias_may_be_a_mapping(limb, sim) -> None:
+    """A {name: rad} null-space bias became its names (list() of a dict) and the request was
+    refused; a numpy array of angles raised numpy's truth-value error."""
+    names = limb.joint_names()
+    wp = MotionWaypoint(limb=limb)
+    wp.set_cartesian_pose(limb.endpoint_pose(), joint_angles=dict(zip(names, NEUTRAL, strict=True)))
+    assert wp.joint_angles == dict(zip(names, NEUTRAL, strict=True))
+    t = MotionTrajectory(limb=limb)
+    t.append_waypoint(wp)
+    assert t.send_trajectory(timeout=10)
+    assert MotionWaypoint(joint_angles=np.array(NEUTRAL), limb=limb).joint_angles == list(NEUTRAL)
+
+
+def test_an_all_zero_quaternion_is_refused_not_a_crash(limb, sim) -> None:
+    """(0, 0, 0, 0), a default geometry_msgs Quaternion, made IK raise LinAlgError."""
+    snap = _snapshot(sim)
+    pose = {"position": limb.endpoint_pose()["position"], "orientation": (0.0, 0.0, 0.0, 0.0)}
+    assert limb.ik_request(pose) is False
+    wp = MotionWaypoint(limb=limb)
+    wp.set_cartesian_pose(pose)
+    t = MotionTrajectory(limb=limb)
+    t.append_waypoint(wp)
+    r = t.send_trajectory(timeout=5)
+    assert not r and "all zero" in r.message
+    assert _unchanged(sim, snap)
+
+
+def test_the_clients_speed_and_accel_survive_a_waypoints_own_options() -> None:
+    """A waypoint with options of its own (corner_distance) dropped the call's speed_ratio and
+    accel: the robot ran at the defaults, 7x faster than asked."""
+    from services.robot_side.client import RobotClient
+
+    client = object.__new__(RobotClient)
+    sent: dict = {}
+    client.call = lambda method, wait_s=None, **args: sent.update(args) or {"result": True}  # type: ignore[method-assign]
+    client.send_trajectory(
+        [{"joint_angles": list(NEUTRAL), "options": {"corner_distance": 0.05}}], speed_ratio=0.1, accel="slow"
+    )
+    opts = sent["trajectory"]["waypoints"][0]["options"]
+    assert opts["max_joint_speed_ratio"] == 0.1 and opts["max_joint_accel"] == "slow"
+    assert opts["corner_distance"] == 0.05
+    client.send_trajectory([{"joint_angles": list(NEUTRAL), "options": {"max_joint_speed_ratio": 0.5}}])
+    assert sent["trajectory"]["waypoints"][0]["options"]["max_joint_speed_ratio"] == 0.5  # its own wins

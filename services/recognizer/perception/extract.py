@@ -22,6 +22,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from services.recognizer.perception.frames import FrameError
 from services.recognizer.perception.perceiver import Perceiver
 from services.recognizer.perception.preview import draw_graph
 from services.recognizer.perception.settings import PerceptionSettings
@@ -85,6 +86,8 @@ def _image_dir(path: Path, fps: float) -> Source:
 
 def open_source(path: Path, fps: float = 20.0) -> Source:
     path = Path(path)
+    if not np.isfinite(fps) or fps <= 0:
+        raise ExtractError(f"fps must be a positive number, got {fps}")
     if not path.exists():
         raise ExtractError(f"{path}: no such file or folder")
     return _image_dir(path, fps) if path.is_dir() else _video(path, fps)
@@ -122,11 +125,16 @@ def extract_one(
                 disable=not progress,
             )
         ):
-            if image is None:
+            result = None
+            if image is not None:
+                try:
+                    result = perceiver.process(image, i, i / source.fps)
+                except FrameError as exc:  # readable but unusable (e.g. under 16 px a side)
+                    log.warning("%s frame %d: %s; written as not detected", source.path.name, i, exc)
+            if result is None:
                 nodes.append(np.full((N_NODES, 2), np.nan, np.float32))
                 conf.append(np.full(N_NODES, np.nan, np.float32))
                 continue
-            result = perceiver.process(image, i, i / source.fps)
             nodes.append(result.nodes)
             conf.append(result.confidence)
             found += np.isfinite(result.nodes[:, 0])

@@ -11,7 +11,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import ClassVar, Literal
 
-from pydantic import Field
+from pydantic import Field, field_validator
 from pydantic_settings import SettingsConfigDict
 
 from services.recognizer.perception.detector.train import TrainConfig
@@ -80,6 +80,18 @@ class PerceptionSettings(TeleopSettings):
     color_min_area: float = Field(
         0.0006, ge=0.0, le=1.0, description="colour backend: smallest blob, fraction of image"
     )
+
+    @field_validator("color_low", "color_high")
+    @classmethod
+    def _hsv_bound(cls, v: list[int]) -> list[int]:
+        # OpenCV's 8-bit HSV: H 0-179, S and V 0-255 (a 256 used to wrap to 0 in uint8 and the
+        # colour backend silently found nothing)
+        if len(v) != 3:
+            raise ValueError(f"an HSV bound is 3 numbers [H, S, V], got {len(v)}")
+        h, sat, val = v
+        if not (0 <= h <= 179 and 0 <= sat <= 255 and 0 <= val <= 255):
+            raise ValueError(f"HSV bound {v} outside H 0-179, S 0-255, V 0-255")
+        return v
 
 
 class SynthSettings(TeleopSettings):

@@ -70,6 +70,16 @@ def get_speed_ratio_preset(name: str) -> float:
     return SPEED_PRESETS[name]
 
 
+def _angles(joint_angles) -> list[float] | dict[str, float]:
+    """Joint angles as given: a {name: rad} mapping stays one (list() made it its names), any
+    other sequence (list, tuple, numpy array) becomes a list; None is none."""
+    if joint_angles is None:
+        return []
+    if isinstance(joint_angles, Mapping):
+        return dict(joint_angles)
+    return [float(a) if isinstance(a, int | float | np.number) else a for a in joint_angles]
+
+
 class MotionWaypointOptions:
     """Limits for the segment that ends at a waypoint."""
 
@@ -181,9 +191,7 @@ class MotionWaypoint:
     ) -> None:
         self.limb = limb
         self.active_endpoint = active_endpoint or self.get_default_active_endpoint()
-        self.joint_angles: list[float] | Mapping[str, float] = (
-            list(joint_angles) if isinstance(joint_angles, list | tuple) else (joint_angles or [])
-        )
+        self.joint_angles: list[float] | Mapping[str, float] = _angles(joint_angles)
         self.pose: tuple[np.ndarray, np.ndarray | None] | None = None
         self.options = options if options is not None else MotionWaypointOptions(n_dim=N_JOINTS)
 
@@ -221,7 +229,7 @@ class MotionWaypoint:
         self.pose = pose_arrays(pose)
         if active_endpoint:
             self.active_endpoint = active_endpoint
-        self.joint_angles = list(joint_angles) if joint_angles else []
+        self.joint_angles = _angles(joint_angles)  # a {name: rad} bias stays a mapping
 
     def set_waypoint_options(self, options: MotionWaypointOptions) -> None:
         self.options = options
@@ -473,8 +481,9 @@ class MotionTrajectory:
             )
         if m.interrupted:
             err = STOPPED if m.interrupted == "stopped" else PREEMPTED
+            at = m.interrupted_at if m.interrupted_at is not None else sim.sim_time  # not now: then
             self._result = MotionCommandResult(
-                False, err, self._last_waypoint(sim.sim_time - m.start), f"motion {m.interrupted}", duration
+                False, err, self._last_waypoint(at - m.start), f"motion {m.interrupted}", duration
             )
             return self._result
         final, tol = self._final, self._tolerances
@@ -500,9 +509,7 @@ class MotionTrajectory:
         """Decelerate the arm to a smooth stop; the stopped motion's result says STOPPED."""
         sim = self.limb.sim
         with sim.lock:
-            current = sim.motion
-            if not current.done and not current.interrupted:
-                current.interrupted = "stopped"
+            sim.motion.interrupt("stopped", sim.sim_time)
             stop = self.limb.stop()
         if not wait_for_result:
             return True

@@ -57,7 +57,7 @@ def letterbox(image: np.ndarray, shape: tuple[int, int]) -> tuple[np.ndarray, fl
     h, w = image.shape[:2]
     th, tw = shape
     r = min(th / h, tw / w)
-    nw, nh = int(round(w * r)), int(round(h * r))
+    nw, nh = max(1, int(round(w * r))), max(1, int(round(h * r)))  # a 16x8192 frame: not 0 px
     dw, dh = (tw - nw) / 2, (th - nh) / 2
     if (w, h) != (nw, nh):
         image = cv2.resize(image, (nw, nh), interpolation=cv2.INTER_LINEAR)
@@ -204,6 +204,8 @@ class ColorDetector:
     ) -> None:
         if len(low) != 3 or len(high) != 3 or any(a > b for a, b in zip(low, high, strict=True)):
             raise ValueError(f"colour bounds must be three HSV values with low <= high, got {low} and {high}")
+        if any(not 0 <= v <= m for b in (low, high) for v, m in zip(b, (179, 255, 255), strict=True)):
+            raise ValueError(f"colour bounds {low} and {high} outside H 0-179, S 0-255, V 0-255")
         self.low = np.array(low, np.uint8)
         self.high = np.array(high, np.uint8)
         self.min_area = min_area
