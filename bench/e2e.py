@@ -5,8 +5,9 @@
 Each run is one `teleop demo --json` with a different random script (seeded): idle, then 3-5
 actions with idle stretches. Reports the delay from each action segment's onset to the robot
 starting the new trajectory (median, p90), the first-action delay, the false-command rate per
-minute of idle, and, as the baseline measured in the same run, the paper's figures: the first
-action after the 2 s window wait, later actions 0.4 s after the operator completed them.
+minute of idle, and the paper's figures for comparison (quoted, not measured here, and counted
+from when the operator completed an action, not from its onset): the first action after the 2 s
+window wait, later actions 0.4 s after the operator completed them.
 """
 
 from __future__ import annotations
@@ -63,9 +64,9 @@ def main() -> int:
         for i, s in enumerate(actions):
             if s["delay_s"] is not None:
                 (first if i == 0 else transition).append(s["delay_s"])
-        for i, s in enumerate(segs):
-            if s["expected"] is None and i + 1 < len(segs):
-                idle_s += segs[i + 1]["onset_s"] - s["onset_s"]
+        # every idle stretch, the last one too (it used to be left out while its false commands
+        # counted: the rate per idle minute came out ~1.2x too high)
+        idle_s += sum(s["end_s"] - s["onset_s"] for s in segs if s["expected"] is None)
         print(
             f"run {r}: ok={summary['ok']} false={summary['false_commands']} "
             f"delays={[s['delay_s'] for s in actions]}  script={script}",

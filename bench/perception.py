@@ -3,8 +3,8 @@
     .venv/bin/python bench/perception.py                 # ~1 minute
     .venv/bin/python bench/perception.py --frames 300 --camera-fps 30 --torch-weights runs/detector/train/run/weights/best.pt
 
-What it measures, all in the same run so the ratios compare like with like (cases 2, 3, 6, 7 and
-8 run interleaved, --block frames each in turn, so a change of load hits them all alike):
+What it measures, all in the same run so the ratios compare like with like (cases 1, 2, 3, 6, 7
+and 8 run interleaved, --block frames each in turn, so a change of load hits them all alike):
 - back-to-back throughput (frames/s) and per-frame latency p50/p99 with per-stage times for
   1. baseline: pose then detector, one after the other in one thread,
   2. full perception: pose and detector concurrently (the `Perceiver`),
@@ -31,6 +31,7 @@ import sys
 import threading
 import time
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 
@@ -120,27 +121,24 @@ def run_interleaved(
     return {n: summarise(len(timed), wall[n], stages[n], ran[n]) for n in names}
 
 
-def run_sequential(pose: PoseEstimator, detector, frames: list[np.ndarray], warmup: int) -> dict:
-    for img in frames[:warmup]:
-        pose.process(img)
-        detector.detect(img)
-    p, d, tot = [], [], []
-    t0 = time.perf_counter()
-    for img in frames[warmup:]:
+class SequentialPerceiver:
+    """The baseline with a perceiver's interface, so it runs interleaved with the other cases:
+    pose then detector in the calling thread, one after the other, the detector on every frame."""
+
+    def __init__(self, pose: PoseEstimator, detector) -> None:
+        self.pose, self.detector = pose, detector
+
+    def process(self, img: np.ndarray, seq: int, capture_time: float) -> SimpleNamespace:
         a = time.perf_counter()
-        pose.process(img)
+        self.pose.process(img)
         b = time.perf_counter()
-        detector.detect(img)
+        self.detector.detect(img)
         c = time.perf_counter()
-        p.append((b - a) * 1000)
-        d.append((c - b) * 1000)
-        tot.append((c - a) * 1000)
-    wall = time.perf_counter() - t0
-    return {
-        "fps": (len(frames) - warmup) / wall,
-        "latency_ms": stats(tot),
-        "stages_ms": {"pose": float(np.mean(p)), "detect": float(np.mean(d))},
-    }
+        ms = {"pose": (b - a) * 1000, "detect": (c - b) * 1000, "total": (c - a) * 1000}
+        return SimpleNamespace(timings_ms=ms, detector_ran=True)
+
+    def close(self) -> None:
+        pass
 
 
 def run_detector(detector, frames: list[np.ndarray], warmup: int) -> dict:
@@ -163,7 +161,9 @@ def run_detector(detector, frames: list[np.ndarray], warmup: int) -> dict:
 def run_live(perceiver: Perceiver, frames: list[np.ndarray], camera_fps: float, warmup: int) -> dict:
     """Camera thread at camera_fps -> LatestFrameSlot -> perception; latency is capture to result."""
     for i, img in enumerate(frames[:warmup]):
-        perceiver.process(img, i, time.time())
+        # the clock the live frames carry below (time.time() here made the warm-up's cached box
+        # look newer than every live frame, so the first one always ran the detector)
+        perceiver.process(img, i, time.perf_counter())
     slot: LatestFrameSlot[tuple[int, float, np.ndarray]] = LatestFrameSlot()
     live = frames[warmup:]
 
@@ -251,8 +251,6 @@ def main() -> int:
     results: dict[str, dict] = {}
 
     yolo = make_detector("yolo", args.weights)
-    with PoseEstimator(base.visibility_floor) as pose:
-        results["baseline: pose then detector, one thread"] = run_sequential(pose, yolo, frames, args.warmup)
     results["detector alone (onnxruntime)"] = run_detector(yolo, frames, args.warmup)
     if args.torch_weights is not None:
         results["detector alone (ultralytics/torch)"] = run_detector(
@@ -270,15 +268,22 @@ def main() -> int:
         configs[f"full, detect_every={k}, background"] = base.model_copy(
             update={"detect_every": k, "detect_async": True}
         )
-    perceivers = {
-        name: Perceiver(base, detector=NoDetector()) if cfg is None else Perceiver(cfg)
-        for name, cfg in configs.items()
-    }
+    # The baseline runs interleaved with the cases its ratios are for (it ran first, alone, and
+    # a load change between it and them biased every ratio).
+    baseline_pose = PoseEstimator(base.visibility_floor)
+    perceivers = {"baseline: pose then detector, one thread": SequentialPerceiver(baseline_pose, yolo)}
+    perceivers.update(
+        {
+            name: Perceiver(base, detector=NoDetector()) if cfg is None else Perceiver(cfg)
+            for name, cfg in configs.items()
+        }
+    )
     try:
         results.update(run_interleaved(perceivers, frames, args.warmup, args.block))
     finally:
         for p in perceivers.values():
             p.close()
+        baseline_pose.close()
     lives: dict[str, dict] = {}
     for k, bg in dict.fromkeys([(1, False), (default_k, default_async), (default_k, True)]):
         with Perceiver(base.model_copy(update={"detect_every": k, "detect_async": bg})) as p:

@@ -22,6 +22,8 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
+
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
@@ -98,7 +100,7 @@ def camera_cost(scale: float, frames: int) -> dict[str, float]:
     return {
         "render_scale": scale,
         "ms_median": ms,
-        "ms_p90": sorted(times)[int(0.9 * len(times))] * 1000,
+        "ms_p90": float(np.percentile(times, 90)) * 1000,  # sorted()[int(0.9 n)] was ~p93 at n = 30
         "jpeg_bytes": statistics.median(sizes),
         "core_share_at_10hz": ms * 10 / 1000,
     }

@@ -47,6 +47,7 @@ class Report:
                     "expected": s.expected,
                     "executed": s.executed,
                     "onset_s": round(s.onset_s, 3),
+                    "end_s": round(s.end_s, 3),
                     "delay_s": None if s.delay_s is None else round(s.delay_s, 3),
                 }
                 for s in self.segments

@@ -41,3 +41,24 @@ def test_building_the_parser_imports_no_heavy_library() -> None:
     )
     out = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, check=True)
     assert out.stdout.strip() == ""
+
+
+def test_counts_and_strides_must_be_positive() -> None:
+    """--stride 0 divided by zero in robustness, a negative one was taken as 1 by eval, and
+    ablate's --windows 0 / 4,x / '' failed deep inside training or not at all."""
+    import pytest
+
+    p = build_parser()
+    for argv in (
+        ["robustness", "--data", "d", "--stride", "0"],
+        ["eval", "--data", "d", "--stride", "-3"],
+        ["ablate", "--data", "d", "--windows", "4,x"],
+        ["ablate", "--data", "d", "--windows", "0,5"],
+        ["ablate", "--data", "d", "--windows", ","],
+        ["train", "--data", "d", "--out", "o", "--train-stride", "0"],
+        ["train", "--data", "d", "--out", "o", "--epochs", "0"],
+    ):
+        with pytest.raises(SystemExit):
+            p.parse_args(argv)
+    assert p.parse_args(["ablate", "--data", "d", "--windows", "1, 5,40"]).windows == [1, 5, 40]
+    assert p.parse_args(["ablate", "--data", "d"]).windows == [1, 2, 5, 10, 20, 40, 60, 80, 150]

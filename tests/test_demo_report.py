@@ -67,6 +67,7 @@ def test_correct_run_is_ok_with_delays() -> None:
         "expected": "stab",
         "executed": ["stab"],
         "onset_s": 3.0,
+        "end_s": 8.0,
         "delay_s": 1.2,
     }
 

@@ -127,14 +127,32 @@ def _eval(args: argparse.Namespace) -> int:
     return 0
 
 
+def _positive_int(text: str) -> int:
+    """argparse type: an integer >= 1 (a stride of 0 divided by zero, a negative one was taken as 1)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
+    return value
+
+
+def _window_list(text: str) -> list[int]:
+    """argparse type: comma-separated window sizes, each >= 1, at least one."""
+    sizes = [_positive_int(w.strip()) for w in text.split(",") if w.strip()]
+    if not sizes:
+        raise argparse.ArgumentTypeError("needs at least one window size, e.g. 1,2,5,10,20,40")
+    return sizes
+
+
 def _ablate(args: argparse.Namespace) -> int:
     from services.recognizer.ablate import run_ablation
 
-    windows = [int(w) for w in args.windows.split(",") if w.strip()]
     run_ablation(
         args.data,
         args.out,
-        windows,
+        args.windows,
         epochs=args.epochs,
         idle=args.idle,
         seed=args.seed,
@@ -156,9 +174,14 @@ _TRAIN = TrainConfig(data=Path(), out=Path())
 
 
 def _add_train_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--epochs", type=int, default=_TRAIN.epochs, help="maximum epochs (default %(default)s)")
     p.add_argument(
-        "--batch-size", type=int, default=_TRAIN.batch_size, help="windows per batch (default %(default)s)"
+        "--epochs", type=_positive_int, default=_TRAIN.epochs, help="maximum epochs (default %(default)s)"
+    )
+    p.add_argument(
+        "--batch-size",
+        type=_positive_int,
+        default=_TRAIN.batch_size,
+        help="windows per batch (default %(default)s)",
     )
     p.add_argument("--lr", type=float, default=_TRAIN.lr, help="AdamW learning rate (paper: 1e-3)")
     p.add_argument(
@@ -173,13 +196,13 @@ def _add_train_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=_TRAIN.seed, help="seed of split, init and sampling")
     p.add_argument(
         "--train-stride",
-        type=int,
+        type=_positive_int,
         default=_TRAIN.train_stride,
         help="an epoch visits one window in this many per session (default %(default)s)",
     )
     p.add_argument(
         "--eval-stride",
-        type=int,
+        type=_positive_int,
         default=_TRAIN.eval_stride,
         help="validation uses every k-th window (default %(default)s)",
     )
@@ -232,7 +255,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--out", type=Path, required=True, help="output directory (checkpoint, metrics.json, PNGs)"
     )
-    p.add_argument("--window", type=int, default=_TRAIN.window, help="N_w, frames per window (paper: 40)")
+    p.add_argument(
+        "--window", type=_positive_int, default=_TRAIN.window, help="N_w, frames per window (paper: 40)"
+    )
     p.add_argument(
         "--idle",
         action=argparse.BooleanOptionalAction,
@@ -291,8 +316,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--checkpoint", type=Path, default=None, help="checkpoint (default: the shipped one)")
     p.add_argument("--data", type=Path, required=True, help="directory of .npz sessions, or one file")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
-    p.add_argument("--stride", type=int, default=1, help="evaluate every k-th window (default 1 = all)")
-    p.add_argument("--threads", type=int, default=1, help="torch threads")
+    p.add_argument(
+        "--stride", type=_positive_int, default=1, help="evaluate every k-th window (default 1 = all)"
+    )
+    p.add_argument("--threads", type=_positive_int, default=1, help="torch threads")
     p.set_defaults(func=_guarded(_eval))
 
     p = sub.add_parser(
@@ -302,8 +329,15 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--data", type=Path, required=True, help="directory of .npz sessions")
     p.add_argument("--out", type=Path, default=Path("runs/ablate"), help="output directory")
-    p.add_argument("--windows", default="1,2,5,10,20,40,60,80,150", help="comma-separated window sizes")
-    p.add_argument("--epochs", type=int, default=15, help="maximum epochs per window size (default 15)")
+    p.add_argument(
+        "--windows",
+        type=_window_list,
+        default=[1, 2, 5, 10, 20, 40, 60, 80, 150],
+        help="comma-separated window sizes (default 1,2,5,10,20,40,60,80,150)",
+    )
+    p.add_argument(
+        "--epochs", type=_positive_int, default=15, help="maximum epochs per window size (default 15)"
+    )
     p.add_argument(
         "--idle",
         action=argparse.BooleanOptionalAction,
@@ -311,7 +345,9 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="5 classes with idle (default: the paper's 4)",
     )
     p.add_argument("--seed", type=int, default=0, help="seed")
-    p.add_argument("--train-stride", type=int, default=8, help="an epoch visits one window in this many")
+    p.add_argument(
+        "--train-stride", type=_positive_int, default=8, help="an epoch visits one window in this many"
+    )
     p.add_argument("--max-minutes", type=float, default=0.0, help="time limit per window size (0 = none)")
     p.set_defaults(func=_guarded(_ablate))
 
@@ -324,7 +360,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--data", type=Path, required=True, help="directory of .npz single-action sessions")
     p.add_argument("--out", type=Path, default=Path("runs/robustness"), help="output directory")
     p.add_argument("--seed", type=int, default=0, help="seed of the perturbations")
-    p.add_argument("--stride", type=int, default=4, help="evaluate every k-th window (default 4)")
+    p.add_argument("--stride", type=_positive_int, default=4, help="evaluate every k-th window (default 4)")
     p.set_defaults(func=_guarded(_robustness))
 
     # perception commands

@@ -111,8 +111,12 @@ def robustness_table(
 ) -> dict[str, Any]:
     from tqdm import tqdm
 
+    if stride < 1:
+        raise ValueError(f"stride must be >= 1, got {stride}")
     ck = load_checkpoint(checkpoint)
     sessions = [s for s in sessions if not s.is_scripted]
+    if not sessions:  # an all-NaN table, exit 0, before
+        raise ValueError("no single-action or idle sessions to perturb (scripted sessions are not used)")
     rows: dict[str, Any] = {}
     for name, fn in tqdm(PERTURBATIONS.items(), desc="robustness", unit="condition"):
         rng = np.random.default_rng(seed)

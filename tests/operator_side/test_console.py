@@ -153,6 +153,17 @@ def test_recognition_to_robot_start_latency_is_measured_once_per_decision() -> N
     # The preset repeating (a new started_time) is not a new decision: the figure stays.
     m.on_state(state(executing="stab", started_time=1004.0, mode="executing"))
     assert m.snapshot()["latency"]["recognition_to_robot_start_ms"] == pytest.approx(120.0, abs=0.2)
+    # Nor is a one-frame flicker ("confirming idle", then "executing stab" again) followed by a
+    # repeat: the timer used to restart at the flicker and report the repeat, 2.95 s later.
+    m.on_recognition(rec(time=1005.0, label="idle", fsm_state="confirming", fsm_action="idle"))
+    m.on_recognition(rec(time=1005.05, label="stab", fsm_state="executing", fsm_action="stab"))
+    m.on_state(state(executing="stab", started_time=1008.0, mode="executing"))
+    assert m.snapshot()["latency"]["recognition_to_robot_start_ms"] == pytest.approx(120.0, abs=0.2)
+    # After a hold, the same action is a new decision again.
+    m.on_recognition(rec(time=1010.0, label="idle", fsm_state="hold", fsm_action=None))
+    m.on_recognition(rec(time=1012.0, label="stab", fsm_state="executing", fsm_action="stab"))
+    m.on_state(state(executing="stab", started_time=1012.2, mode="executing"))
+    assert m.snapshot()["latency"]["recognition_to_robot_start_ms"] == pytest.approx(200.0, abs=0.2)
 
 
 def test_control_ack_and_stopped_by_operator() -> None:
@@ -506,3 +517,15 @@ async def test_console_draws_the_graph_over_the_operator_camera(
     finally:
         await browser.close()
         stop_proc(operator)
+
+
+def test_a_snapshot_stays_valid_json_with_extreme_times() -> None:
+    """Finite times whose difference overflows made a latency infinite; json.dumps(allow_nan=False)
+    then raised in the feed task, which died silently and froze every page."""
+    import json
+
+    m = model(Clock())
+    m.on_recognition(rec(time=1.7e308, frame_time=-1.7e308, label="stab"))
+    snap = m.snapshot()
+    json.dumps(snap, allow_nan=False)
+    assert snap["latency"]["capture_to_recognition_ms"] is None

@@ -49,7 +49,9 @@ def _finite_or_none(x: float) -> float | None:
 
 
 def _ms(seconds: float | None) -> float | None:
-    return None if seconds is None else round(seconds * 1e3, 1)
+    # finite in, but a difference of two extreme finite times can overflow: the page's JSON has
+    # no infinity (the feed used to die on it, silently, for every page)
+    return None if seconds is None else _finite_or_none(round(seconds * 1e3, 1))
 
 
 def fsm_text(rec: Recognition) -> str:
@@ -77,7 +79,7 @@ def cue_of(rec: Recognition | None, recognizer_online: bool, age_s: float | None
         return {
             "phase": "get_ready",
             "fill": round(rec.window_fill, 3),
-            "seconds_left": round(left, 2),
+            "seconds_left": _finite_or_none(round(left, 2)),
             "text": f"get ready: recognition starts in {left:.1f} s{reason}",
         }
     return {
@@ -117,7 +119,7 @@ class ConsoleModel:
     round_trip_time: float | None = None
     _received: dict[str, float] = field(default_factory=dict)
     _pending_start: tuple[str, float] | None = None
-    _last_fsm: tuple[str, str | None] = ("idle", None)
+    _executing: str | None = None  # the action the FSM last decided to execute (kept while confirming)
     _rec_to_start_s: float | None = None
     _rec_to_start_action: str | None = None
 
@@ -134,10 +136,15 @@ class ConsoleModel:
         self._received["frame"] = self.now()
 
     def on_recognition(self, rec: Recognition) -> None:
-        fsm = (rec.fsm_state, rec.fsm_action)
-        if rec.fsm_state == "executing" and fsm != self._last_fsm and rec.fsm_action:
-            self._pending_start = (rec.fsm_action, rec.time)
-        self._last_fsm = fsm
+        # A decision is a change of the executed action. While executing, a single disagreeing
+        # frame shows "confirming idle (1/5)" and then "executing X" again: no new decision (it
+        # used to restart the timer, which then matched the preset's next repeat, seconds later).
+        if rec.fsm_state == "executing" and rec.fsm_action:
+            if rec.fsm_action != self._executing:
+                self._pending_start = (rec.fsm_action, rec.time)
+            self._executing = rec.fsm_action
+        elif rec.fsm_state in ("idle", "hold"):
+            self._executing = None
         self.recognition = rec
         self._received["recognition"] = self.now()
 

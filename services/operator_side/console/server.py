@@ -42,6 +42,7 @@ from services.operator_side.console.model import ConsoleModel
 from services.operator_side.settings import OperatorSettings
 from services.recognizer.layout import FRAME_LAYOUT
 from shared import keys
+from shared.logs import RateLimitedLog
 from shared.schemas import (
     ActionCommand,
     CameraFrame,
@@ -98,6 +99,7 @@ class Console:
         self._runner: web.AppRunner | None = None
         self._tasks: list[asyncio.Task] = []
         self._pages: set[web.WebSocketResponse] = set()
+        self._feed_log = RateLimitedLog(log, 5.0)
         self._images: dict[int, tuple[int, int, bytes]] = {}  # channel -> (seq, encoding, data)
         self._image_seq = itertools.count()
         self._ids = itertools.count(1)
@@ -286,7 +288,13 @@ class Console:
         with contextlib.suppress(ConnectionResetError, RuntimeError):
             while not ws.closed:
                 t0 = time.monotonic()
-                await ws.send_str(json.dumps(self.model.snapshot(), allow_nan=False))
+                try:
+                    text = json.dumps(self.model.snapshot(), allow_nan=False)
+                except ValueError as exc:  # a value the page cannot take: skip this snapshot, say so
+                    self._feed_log.warning("console snapshot not sent: %s", exc)
+                    await asyncio.sleep(period)
+                    continue
+                await ws.send_str(text)
                 for channel, (seq, enc, data) in list(self._images.items()):
                     if sent.get(channel) != seq:
                         await ws.send_bytes(bytes((channel, enc)) + data)
