@@ -37,7 +37,7 @@ HOLD = "hold"
 @dataclass(frozen=True)
 class FSMConfig:
     k: int = 5
-    confidence_floor: float = 0.6
+    confidence_floor: float = 0.8  # RecognizerSettings.confidence_floor, the service default
     lost_timeout_s: float = 1.0
     uncertain_hold: int = 20
 

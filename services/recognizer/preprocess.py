@@ -7,7 +7,10 @@ The chain, for a window of raw nodes [N_w, 8, 2] (normalised image x, y; NaN = n
    placed on the centre node (feature 0, 0). A per-node `present` flag (1 detected, 0 imputed)
    is kept, so the model can tell a real position from an imputed one.
 2. `classifiable`: a window whose centre node (left shoulder) is missing in more than
-   `max_center_missing` of its frames is not classified (reason "left shoulder missing").
+   `max_center_missing` of its frames is not classified (reason "left shoulder missing"); with
+   `scale` on, neither is one whose scale node (right shoulder) is missing in every frame
+   (reason "right shoulder missing"): it would be placed on the left shoulder, the width would
+   be the 0.02 floor and every feature some 30 times its usual size.
 3. `center`: subtract the (filled) left shoulder of the same frame (paper, Section II.B).
 4. `scale` (optional, on by default): divide by that frame's shoulder width, so operators of
    different size and distance from the camera give the same features.
@@ -35,6 +38,7 @@ import numpy as np
 from services.recognizer.layout import FRAME_LAYOUT
 
 REASON_CENTER_MISSING = "left shoulder missing"
+REASON_SCALE_MISSING = "right shoulder missing"
 
 
 @dataclass(frozen=True)
@@ -65,8 +69,20 @@ class Windows:
     ok: np.ndarray  # bool [B]
     present: np.ndarray  # bool [B, N_w, 8]
 
+    why: list[str] | None = None  # per window: "" or the reason it is not classifiable
+
     def reasons(self) -> list[str]:
-        return ["" if k else REASON_CENTER_MISSING for k in self.ok]
+        return self.why if self.why is not None else ["" if k else REASON_CENTER_MISSING for k in self.ok]
+
+
+def classify_reason(center_present: int, scale_present: int, n_frames: int, cfg: PreprocessConfig) -> str:
+    """Why a window with these counts of frames holding the centre and scale nodes cannot be
+    classified ("" when it can); preprocess_windows and the streaming recognizer both use it."""
+    if 1.0 - center_present / n_frames > cfg.max_center_missing:
+        return REASON_CENTER_MISSING
+    if cfg.scale and scale_present == 0:
+        return REASON_SCALE_MISSING
+    return ""
 
 
 def fill_missing(nodes: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -114,16 +130,20 @@ def preprocess_windows(nodes: np.ndarray, cfg: PreprocessConfig | None = None) -
         raise ValueError(f"windows must be [B, N_w, {FRAME_LAYOUT.n_nodes}, 2], got {nodes.shape}")
     c = cfg.center_node
     present = ~np.isnan(nodes).any(-1)
+    why = None
     if present.all():  # nothing to impute: the same result as the general branch, much cheaper
         ok = np.ones(nodes.shape[0], dtype=bool)
         x = nodes - nodes[:, :, c : c + 1, :]
     else:
         filled, present, ever = fill_missing(nodes)
-        ok = (1.0 - present[:, :, c].mean(axis=1)) <= cfg.max_center_missing
+        t = nodes.shape[1]
+        centre, scale = present[:, :, c].sum(axis=1), present[:, :, cfg.scale_node].sum(axis=1)
+        why = [classify_reason(int(a), int(b), t, cfg) for a, b in zip(centre, scale, strict=True)]
+        ok = np.array([not w for w in why], dtype=bool)
         x = filled - filled[:, :, c : c + 1, :]
         x = np.where(ever[:, None, :, None], x, 0.0)
         x = np.nan_to_num(x, nan=0.0)  # windows with no centre at all: not classifiable anyway
     x = features_from_centred(x, present, cfg)
     if single:
-        return Windows(x[0:1], ok[0:1], present[0:1])
-    return Windows(x, ok, present)
+        return Windows(x[0:1], ok[0:1], present[0:1], None if why is None else why[0:1])
+    return Windows(x, ok, present, why)

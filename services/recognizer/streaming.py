@@ -39,8 +39,8 @@ import torch
 from services.recognizer.checkpoint import load_checkpoint
 from services.recognizer.model import SSTGCN
 from services.recognizer.preprocess import (
-    REASON_CENTER_MISSING,
     PreprocessConfig,
+    classify_reason,
     features_from_centred,
     fill_missing,
     preprocess_windows,
@@ -198,41 +198,44 @@ class StreamingRecognizer:
             return StreamOutput(fill=self._count / n, ready=False, reason=REASON_FILLING)
         head = self._features_update(leaving) if self._primed and self.continual else None
         if head is None:
-            ok = self._full_features()
+            why = self._full_features()
             recomputed = self._layers_on([(0, n)], slide=False)
             self._primed = True
         else:
-            ok = self._ok()
+            why = self._why()
             recomputed = self._layers_on([(0, head), (n - 1, n)], slide=True)
         logits = self._frame_w @ self._rings.view(-1).numpy() + self.head_b
         e = np.exp(logits - logits.max())
         probs = (e / e.sum()).astype(np.float32)
-        if not ok:
-            return StreamOutput(
-                fill=1.0, ready=True, reason=REASON_CENTER_MISSING, recomputed_frames=recomputed
-            )
+        if why:
+            return StreamOutput(fill=1.0, ready=True, reason=why, recomputed_frames=recomputed)
         k = int(probs.argmax())
         return StreamOutput(1.0, True, probs, self.classes[k], float(probs[k]), "", recomputed)
 
     # ------------------------------------------------------------------ preprocessing
 
-    def _full_features(self) -> bool:
-        """The whole window through `preprocess_windows`; also (re)builds the fill state."""
+    def _full_features(self) -> str:
+        """The whole window through `preprocess_windows`; also (re)builds the fill state. Returns
+        why the window cannot be classified ("" when it can)."""
         win = preprocess_windows(self._raw, self.preprocess)
         self._x[:] = win.x[0]
         if self.continual:
             filled, present, _ = fill_missing(self._raw[None])
             self._filled[:] = filled[0]
             self._present[:] = present[0]
-        return bool(win.ok[0])
+        return win.reasons()[0]
 
-    def _ok(self) -> bool:
+    def _why(self) -> str:
         """`preprocess_windows`' classifiable test on the kept present flags."""
         if self._all_present:
-            return True
-        # the same float64 as preprocess_windows' `present.mean()` (an exact count over N_w), cheaper
-        miss = 1.0 - np.count_nonzero(self._present[:, self.preprocess.center_node]) / self.window_size
-        return bool(miss <= self.preprocess.max_center_missing)
+            return ""
+        cfg = self.preprocess
+        return classify_reason(
+            int(np.count_nonzero(self._present[:, cfg.center_node])),
+            int(np.count_nonzero(self._present[:, cfg.scale_node])),
+            self.window_size,
+            cfg,
+        )
 
     def _features_update(self, leaving: np.ndarray) -> int | None:
         """Slide the fill state and features by one frame; the prefix length whose features changed.

@@ -154,3 +154,9 @@ def test_recognizer_settings_uncertain_hold_follows_k_or_is_refused() -> None:
     assert RecognizerSettings(k=5, uncertain_hold_frames=8).uncertain_hold == 8
     with pytest.raises(SettingsError, match=r"uncertain_hold_frames \(3\) must be >= k \(5\)"):
         load_settings(RecognizerSettings, uncertain_hold_frames=3)
+
+
+def test_the_fsm_default_floor_is_the_services() -> None:
+    from services.recognizer.settings import RecognizerSettings
+
+    assert FSMConfig().confidence_floor == RecognizerSettings().confidence_floor

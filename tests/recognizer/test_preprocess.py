@@ -81,3 +81,17 @@ def test_scale_and_velocity_features() -> None:
     # a bigger operator (everything scaled about the left shoulder) gives the same positions
     big = w[:, :1] + 1.3 * (w - w[:, :1])
     np.testing.assert_allclose(preprocess_windows(big).x[0], out, rtol=1e-4, atol=1e-5)
+
+
+def test_a_window_that_never_sees_the_right_shoulder_is_not_classifiable() -> None:
+    from services.recognizer.preprocess import REASON_SCALE_MISSING
+
+    w = np.random.default_rng(0).random((2, 10, 8, 2)).astype(np.float32)
+    w[0, :, 1] = np.nan  # never seen
+    w[1, :9, 1] = np.nan  # seen once
+    out = preprocess_windows(w)
+    assert out.ok.tolist() == [False, True] and out.reasons() == [REASON_SCALE_MISSING, ""]
+    assert np.abs(out.x[1]).max() < 50
+    # without scaling the width does not matter: the paper's features classify it
+    paper = PreprocessConfig(scale=False, velocity=False, present_feature=False)
+    assert preprocess_windows(w, paper).ok.tolist() == [True, True]

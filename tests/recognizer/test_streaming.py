@@ -39,7 +39,7 @@ def test_streaming_equals_batch_with_dropouts(continual: bool, n_w: int, pool: s
         ref = _batch_probs(model, nodes[t - n_w + 1 : t + 1])
         assert out.ready and out.fill == 1.0
         if out.probabilities is None:
-            assert out.reason == REASON_CENTER_MISSING
+            assert out.reason == preprocess_windows(nodes[t - n_w + 1 : t + 1]).reasons()[0] != ""
             continue
         np.testing.assert_allclose(out.probabilities, ref, atol=1e-5)
         assert out.label == rec.classes[int(ref.argmax())]
@@ -119,3 +119,18 @@ def test_continual_caches_equal_recomputation(n_w: int) -> None:
         partial += a.recomputed_frames < n_w
     if n_w == 40:  # at N_w = 8 the head and tail ranges cover the window: always a full recompute
         assert partial > 250
+
+
+@pytest.mark.parametrize("continual", [True, False])
+def test_a_window_without_the_right_shoulder_is_not_classified(continual: bool) -> None:
+    """With the right shoulder missing in every frame of the window the shoulder width is the
+    0.02 floor and every feature ~30x its usual size: not classified, as preprocess_windows says."""
+    from services.recognizer.preprocess import REASON_SCALE_MISSING
+
+    nodes = synthesize(DEMO_SCRIPT[:2], seed=5).nodes[:40].copy()
+    nodes[10:, 1] = np.nan  # the right shoulder goes out of view at frame 10
+    rec = StreamingRecognizer(random_model(), 10, class_names(True), continual=continual)
+    reasons = [rec.push(f).reason for f in nodes]
+    assert reasons[9] == ""  # frames 0-9 have it
+    assert reasons[18] == ""  # frames 9-18: still once
+    assert all(r == REASON_SCALE_MISSING for r in reasons[19:])  # frames 10-19 on: never
