@@ -59,6 +59,39 @@ def test_dataset_layout_split_and_reproducibility(tmp_path: Path) -> None:
     )  # the paper's
     with pytest.raises(ValueError, match="at least 3"):
         split_counts(2)
+    # a second run into the same folder would leave the first run's images in other splits
+    with pytest.raises(FileExistsError, match="already holds a dataset"):
+        synthesize(tmp_path / "ds", 20, seed=3, progress=False)
+
+
+def test_data_yaml_quotes_its_path(tmp_path: Path) -> None:
+    import yaml
+
+    from services.recognizer.perception.detector.dataset import write_data_yaml
+
+    root = tmp_path / "my sponges #2: kitchen"
+    root.mkdir()
+    assert yaml.safe_load(write_data_yaml(root).read_text())["path"] == str(root.resolve())
+
+
+def test_polygon_labels_are_read_as_their_bounding_box(tmp_path: Path) -> None:
+    label = tmp_path / "a.txt"
+    label.write_text("0 0.1 0.2 0.5 0.2 0.5 0.6 0.1 0.6\n0 0.5 0.5 0.2 0.2\n")
+    boxes = read_yolo_label(label, 640, 480)
+    assert np.allclose(boxes, [(0.1, 0.2, 0.5, 0.6), (0.4, 0.4, 0.6, 0.6)])
+
+
+def test_the_onnx_export_follows_imgsz(tmp_path: Path) -> None:
+    """It was a fixed 256x320 whatever --imgsz the model was trained at."""
+    import json
+
+    from services.recognizer.perception.detector.train import export_shape
+
+    data = tmp_path / "data.yaml"
+    assert export_shape(data, 320) == (256, 320)  # no manifest: a 640x480 camera
+    assert export_shape(data, 640) == (480, 640)
+    (tmp_path / "manifest.json").write_text(json.dumps({"size": [1280, 720]}))
+    assert export_shape(data, 640) == (384, 640)
 
 
 def test_color_backend_finds_drawn_sponge() -> None:

@@ -19,8 +19,19 @@ def test_every_field_is_documented(cls) -> None:
     section = DOC.split(f"`{cls.SCHEMA}`", 1)
     assert len(section) == 2, f"{cls.SCHEMA} has no section"
     body = section[1].split("\n### ", 1)[0]
-    for name in cls.model_fields:
+    for name, field in cls.model_fields.items():
         assert f"| `{name}` |" in body, f"{cls.__name__}.{name} missing from docs/protocol.md"
+        row = body.split(f"| `{name}` |", 1)[1].split("\n", 1)[0]
+        for value in _literal_values(field.annotation):  # e.g. 'resume' was missing from action
+            assert repr(value) in row, f"{cls.__name__}.{name}: {value!r} missing from its row"
+
+
+def _literal_values(annotation: object) -> list[object]:
+    import typing
+
+    if typing.get_origin(annotation) is typing.Literal:
+        return list(typing.get_args(annotation))
+    return [v for a in typing.get_args(annotation) for v in _literal_values(a)]
 
 
 def test_every_stream_is_documented() -> None:

@@ -34,7 +34,11 @@ def _synth(args: argparse.Namespace) -> int:
     from services.recognizer.perception.detector.dataset import synthesize
 
     s = load_settings(SynthSettings, args)
-    path = synthesize(s.out, s.count, s.seed, s.width, s.height, progress=not args.no_progress)
+    try:
+        path = synthesize(s.out, s.count, s.seed, s.width, s.height, progress=not args.no_progress)
+    except FileExistsError as exc:
+        print(f"teleop detector synth: {exc}", file=sys.stderr)
+        return 2
     print(path)
     return 0
 

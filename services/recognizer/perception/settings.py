@@ -102,7 +102,7 @@ class SynthSettings(TeleopSettings):
 
     out: Path = Field(Path("runs/detector/synth"), description="dataset folder (data.yaml goes there)")
     count: int = Field(500, ge=3, description="number of images, split 70/20/10 train/val/test")
-    seed: int = Field(0, description="seed of the generator and of the split")
+    seed: int = Field(0, ge=0, description="seed of the generator and of the split")
     width: int = Field(640, ge=32, le=4096, description="image width, px (the camera's)")
     height: int = Field(480, ge=32, le=4096, description="image height, px")
 

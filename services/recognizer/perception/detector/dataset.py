@@ -51,7 +51,8 @@ def write_data_yaml(root: Path) -> Path:
     path = root / "data.yaml"
     path.write_text(
         f"# synthetic sponge dataset (teleop detector synth); see manifest.json\n"
-        f"path: {root.resolve()}\ntrain: images/train\nval: images/val\ntest: images/test\n"
+        # quoted (JSON is YAML): a folder name with " #" or ": " was cut short or did not parse
+        f"path: {json.dumps(str(root.resolve()))}\ntrain: images/train\nval: images/val\ntest: images/test\n"
         f"names:\n  0: {CLASS_NAME}\n"
     )
     return path
@@ -100,6 +101,13 @@ def synthesize(
     from tqdm import tqdm
 
     out = Path(out)
+    for sub in ("images", "labels"):
+        # another run's images left in place would sit in other splits than this run's plan
+        # puts them (image k is the same for any count, its split is not): train/val/test leaks
+        if (out / sub).is_dir() and any((out / sub).rglob("*.*")):
+            raise FileExistsError(
+                f"{out / sub} already holds a dataset: write to a new --out, or delete it first"
+            )
     counts = split_counts(count)
     plan = split_plan(count, seed)
     for split in SPLITS:

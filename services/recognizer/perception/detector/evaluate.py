@@ -83,6 +83,13 @@ def read_yolo_label(
             raise ValueError(f"{path}:{n}: expected 'class cx cy w h', got {line!r}")
         if int(float(parts[0])) != target_class:
             continue
+        if len(parts) > 5:  # a polygon (segment) label, x y pairs: its bounding box, as ultralytics
+            xy = np.asarray(list(map(float, parts[1:])), dtype=float)
+            if xy.size % 2:
+                raise ValueError(f"{path}:{n}: a polygon label needs x y pairs, got {len(xy)} numbers")
+            xs, ys = xy[0::2], xy[1::2]
+            out.append((float(xs.min()), float(ys.min()), float(xs.max()), float(ys.max())))
+            continue
         cx, cy, w, h = map(float, parts[1:5])
         out.append((cx - w / 2, cy - h / 2, cx + w / 2, cy + h / 2))
     return out

@@ -12,6 +12,7 @@ ONNX model for onnxruntime (the fast run-time path) and writes everything to OUT
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import shutil
@@ -44,7 +45,9 @@ class TrainConfig:
     warmup_epochs: float = 3.0
     cache: bool = True
     export_onnx: bool = True
-    onnx_shape: tuple[int, int] = (256, 320)  # (h, w) of the run-time letterboxed 640x480 frame
+    # (h, w) of the exported ONNX input; None = the run-time letterbox of the dataset's frame size
+    # at `imgsz` (640x480 at 320 -> 256x320). A fixed 256x320 ignored --imgsz.
+    onnx_shape: tuple[int, int] | None = None
     plots: bool = False
 
 
@@ -94,6 +97,18 @@ def export_onnx(weights: Path, shape: tuple[int, int]) -> Path:
         format="onnx", imgsz=list(shape), dynamic=False, simplify=False, half=False, device="cpu"
     )
     return Path(path)
+
+
+def export_shape(data: Path, imgsz: int) -> tuple[int, int]:
+    """The ONNX input (h, w) for frames of the dataset's size (its manifest's, else 640x480)."""
+    from services.recognizer.perception.detector.backends import run_shape
+
+    width, height = 640, 480
+    manifest = Path(data).parent / "manifest.json"
+    if manifest.is_file():
+        with contextlib.suppress(ValueError, TypeError, KeyError):
+            width, height = (int(v) for v in json.loads(manifest.read_text())["size"])
+    return run_shape(width, height, imgsz)
 
 
 def train(cfg: TrainConfig) -> TrainResult:
@@ -164,9 +179,10 @@ def train(cfg: TrainConfig) -> TrainResult:
             )
     onnx = None
     if cfg.export_onnx:
-        onnx = export_onnx(best, cfg.onnx_shape)
+        shape = cfg.onnx_shape or export_shape(data, cfg.imgsz)
+        onnx = export_onnx(best, shape)
         metrics["onnx"] = str(onnx)
-        metrics["onnx_shape"] = list(cfg.onnx_shape)
+        metrics["onnx_shape"] = list(shape)
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
     log.info("trained in %.0f s; weights %s; metrics in %s", train_s, best, out / "metrics.json")
     return TrainResult(best, onnx, metrics)
