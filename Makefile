@@ -10,7 +10,7 @@ STAMP := $(VENV)/.installed-stamp
 
 $(STAMP): requirements.lock pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
-	$(PY) -m pip install -q --disable-pip-version-check --upgrade "pip>=24"
+	$(PY) -m pip install -q --disable-pip-version-check "pip==26.3"
 	$(PY) -m pip install -q --disable-pip-version-check -r requirements.lock
 	@# Both declare a second OpenCV build (and mediapipe jax): install them without their deps,
 	@# which requirements.lock lists explicitly, so the headless OpenCV is the only cv2.

@@ -45,8 +45,8 @@ def test_committed_detector_reproduces_its_documented_test_map(measured) -> None
     # what docs/perception.md and the metrics file claim, measured again on the run-time path
     assert result.map50_95 == pytest.approx(recorded["onnx_test"]["map50_95"], abs=0.005)
     assert result.hit_rate == pytest.approx(recorded["onnx_test"]["hit_rate"], abs=0.001)
-    # ... and ultralytics' own validator (on the .pt it was exported from) agreed within 0.02
-    assert abs(recorded["onnx_test"]["map50_95"] - recorded["test"]["map50_95"]) < 0.02
+    # ... and agrees within 0.02 with ultralytics' own validator on the .pt it was exported from
+    assert abs(result.map50_95 - recorded["test"]["map50_95"]) < 0.02
 
 
 @pytest.mark.xfail(

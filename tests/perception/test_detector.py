@@ -51,7 +51,6 @@ def test_dataset_layout_split_and_reproducibility(tmp_path: Path) -> None:
         else:
             ((x1, y1, x2, y2),) = labels
             assert np.allclose([x1 * 640, y1 * 480, x2 * 640, y2 * 480], box, atol=0.01)
-    assert split_counts(230) == split_counts(230)
     assert (split_counts(230).train, split_counts(230).val, split_counts(230).test) == (
         161,
         46,

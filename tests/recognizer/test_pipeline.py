@@ -97,13 +97,23 @@ def test_random_scripts_regression_floors() -> None:
     assert np.mean(idle_hits) >= 0.85
 
 
-@pytest.mark.parametrize("smooth", [1, 5])
-def test_smoothing_setting_changes_what_the_fsm_sees(smooth: int) -> None:
+def test_smoothing_setting_changes_what_the_fsm_sees() -> None:
+    """smooth_frames=5 hands the FSM the mean of the last 5 frames' probabilities (and their
+    top class), smooth_frames=1 each frame's own."""
     data = synthesize(DEMO_SCRIPT[:3], fps=FPS, seed=1)
-    _, recs = _run(data, smooth_frames=smooth)
-    ready = [r for r in recs if r.label is not None]
-    assert ready and all(abs(float(np.sum(r.probabilities)) - 1.0) < 1e-4 for r in ready)
-    assert all(abs(r.confidence - float(np.max(r.probabilities))) < 1e-6 for r in ready)
+    _, raw = _run(data, smooth_frames=1)
+    _, smooth = _run(data, smooth_frames=5)
+    ready = [t for t, r in enumerate(raw) if r.label is not None]
+    assert len(ready) > 50
+    differ = 0
+    for t in ready:
+        if t - 4 < ready[0]:
+            continue
+        mean = np.mean([raw[u].probabilities for u in range(t - 4, t + 1)], axis=0)
+        np.testing.assert_allclose(smooth[t].probabilities, mean, atol=1e-5)
+        assert smooth[t].confidence == pytest.approx(float(mean.max()), abs=1e-5)
+        differ += not np.allclose(smooth[t].probabilities, raw[t].probabilities, atol=1e-3)
+    assert differ > 10
 
 
 def _obs(data, t: int, seq: int | None = None) -> Observation:

@@ -85,6 +85,8 @@ def test_repeated_waypoint_keeps_its_segment() -> None:
     tr = interp.plan([0.0, 0.0], [[0.0, 0.0], [0.0, 0.0], [0.5, 0.2]], V, A)
     assert len(tr.segments) == 3 and len(tr.waypoint_times) == 3
     assert tr.segment_index(tr.duration / 2) == 2
-    assert np.allclose(tr.sample(tr.duration / 2)[0], tr.sample(tr.duration / 2)[0])
+    assert tr.waypoint_times[:2] == [0.0, 0.0]
+    assert np.allclose(tr.sample(tr.duration / 2)[0], [0.25, 0.1])  # half way along the only move
+    assert np.allclose(tr.sample(tr.waypoint_times[2])[0], [0.5, 0.2])
     _, qs = _sampled(tr)
     assert np.all(np.isfinite(qs))

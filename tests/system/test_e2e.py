@@ -58,9 +58,12 @@ def test_impaired_links_still_correct_and_delay_explained(clean_run: dict, tmp_p
     assert s["ok"] and s["false_commands"] == 0, s
     clean = [seg["delay_s"] for seg in clean_run["segments"] if seg["expected"]]
     impaired = [seg["delay_s"] for seg in s["segments"] if seg["expected"]]
-    added = float(np.mean(impaired) - np.mean(clean))
-    # observation link + command link each add ~150 ms; loss and late frames shift the window a little
-    assert -0.3 < added < 0.3 + 0.6, (clean, impaired)
+    # Per segment, the same script and operator: the median difference (a mean is at the mercy of
+    # one borderline segment: the demo's cut started 1.3 s *earlier* under impairment once).
+    added = float(np.median(np.subtract(impaired, clean)))
+    # observation link + command link each add ~150 ms; loss and late frames shift the window a
+    # little. The lower bound is what shows the impairment was applied at all (it included 0).
+    assert 0.1 < added < 0.3 + 0.6, (clean, impaired)
 
 
 class _System:
