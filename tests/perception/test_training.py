@@ -92,7 +92,8 @@ def test_tiny_training_offline_then_onnx_runs(
     from services.recognizer.perception.detector.backends import OnnxYolo
 
     detector = OnnxYolo(onnx, conf=0.0)
-    assert detector.shape == (256, 320)  # the run-time letterboxed 640x480 frame
+    # the export follows --imgsz: a 640x480 frame letterboxed at 64 (it was a fixed 256x320)
+    assert detector.shape == (64, 64)
     boxes = detector.detect(np.zeros((480, 640, 3), np.uint8))
     assert all(0 <= b.x1 <= b.x2 <= 1 and 0 <= b.y1 <= b.y2 <= 1 for b in boxes)
 
