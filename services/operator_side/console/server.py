@@ -253,17 +253,22 @@ class Console:
         await ws.prepare(request)
         self._pages.add(ws)
         log.info("console page connected (%d open)", len(self._pages))
-        await ws.send_str(json.dumps(self.model.hello(self.ctx.transport.session_id)))
-        sender = asyncio.create_task(self._feed(ws), name="console-feed")
+        sender = None
         try:
+            try:
+                await ws.send_str(json.dumps(self.model.hello(self.ctx.transport.session_id)))
+            except ConnectionResetError:  # the page went away during the handshake
+                return ws
+            sender = asyncio.create_task(self._feed(ws), name="console-feed")
             async for msg in ws:
                 if msg.type == WSMsgType.TEXT:
                     await self._on_page_message(ws, msg.data)
                 elif msg.type == WSMsgType.ERROR:
                     break
         finally:
-            sender.cancel()
-            await asyncio.gather(sender, return_exceptions=True)
+            if sender is not None:
+                sender.cancel()
+                await asyncio.gather(sender, return_exceptions=True)
             self._pages.discard(ws)
             log.info("console page disconnected (%d open)", len(self._pages))
         return ws
