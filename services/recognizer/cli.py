@@ -319,7 +319,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--stride", type=_positive_int, default=1, help="evaluate every k-th window (default 1 = all)"
     )
-    p.add_argument("--threads", type=_positive_int, default=1, help="torch threads")
+    p.add_argument("--threads", type=int, default=1, help="torch threads (0 = torch's default)")
     p.set_defaults(func=_guarded(_eval))
 
     p = sub.add_parser(

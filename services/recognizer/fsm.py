@@ -109,16 +109,21 @@ class ActionFSM:
     def step(self, label: str | None, confidence: float, now: float) -> Decision:
         """Feed one recognition (None = no classifiable window this frame)."""
         k = self.config.k
-        lab = self._normalise(label, confidence)
         transition: Transition | None = None
+        if (
+            label is not None
+            and self.last_valid_time is not None
+            and now - self.last_valid_time > self.config.lost_timeout_s
+        ):
+            # A gap in the stream: hold as `tick` would have (a caller that only steps, or a
+            # ticker a little late, must not keep executing), and "K in a row" starts over. Before
+            # the floor is applied: a weak vote for the action from before the gap is no vote.
+            transition = self.tick(now)
+            self.candidate, self.count = None, 0
+        lab = self._normalise(label, confidence)
         if lab is None:
             transition = self.tick(now)
         else:
-            if self.last_valid_time is not None and now - self.last_valid_time > self.config.lost_timeout_s:
-                # A gap in the stream: hold as `tick` would have (a caller that only steps, or a
-                # ticker a little late, must not keep executing), and "K in a row" starts over.
-                transition = self.tick(now)
-                self.candidate, self.count = None, 0
             self.last_valid_time = now
             # idle and "no confident action" both argue for hold: they count as one candidate
             group = IDLE if lab in (IDLE, UNCERTAIN) else lab

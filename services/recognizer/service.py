@@ -142,10 +142,12 @@ class ObservationOrder:
 
     def check(self, obs: Observation) -> Literal["next", "late", "restart"]:
         verdict: Literal["next", "late", "restart"] = "next"
-        if self.seq >= 0 and obs.source == self.source and obs.seq <= self.seq:
-            if self.seq - obs.seq < self.restart_jump and obs.frame_time <= self.frame_time:
-                return "late"
-            verdict = "restart"
+        if self.seq >= 0 and obs.source == self.source:
+            jumped_back = obs.seq <= self.seq and self.seq - obs.seq >= self.restart_jump
+            if obs.frame_time <= self.frame_time and not jumped_back:
+                return "late"  # an older frame, whatever its seq (a straggler from before a restart too)
+            if obs.seq <= self.seq:
+                verdict = "restart"
         self.seq, self.source, self.frame_time = obs.seq, obs.source, obs.frame_time
         return verdict
 

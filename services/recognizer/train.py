@@ -116,14 +116,15 @@ def train_on_sessions(
         from tqdm import tqdm
     if cfg.threads > 0:
         torch.set_num_threads(cfg.threads)
+    # Seeded here, not only in train(): ablate and other callers come straight in (their weight
+    # init and dropout were unseeded). Before load_checkpoint, which draws from torch's generator
+    # too, so teleop train's stream (seeded just before this call) is the same as it always was.
+    torch.manual_seed(cfg.seed)
     start = load_checkpoint(cfg.init) if cfg.init is not None else None
     if cfg.pool is None:  # a fine-tune keeps its checkpoint's pool unless told otherwise
         cfg = replace(cfg, pool=start.model.cfg.pool if start is not None else DEFAULT_POOL)
     classes = class_names(cfg.idle)
     pre = PreprocessConfig()
-    # Seeded here, not only in train(): ablate and other callers come straight in (their weight
-    # init and dropout were unseeded). train() consumes no torch randomness before this.
-    torch.manual_seed(cfg.seed)
     tr_s, va_s, te_s = split_and_augment(cfg, sessions)
     tr, va, te = (WindowSet(s, cfg.window, classes, pre, cfg.onset_frames) for s in (tr_s, va_s, te_s))
     log.info(

@@ -529,3 +529,15 @@ def test_a_snapshot_stays_valid_json_with_extreme_times() -> None:
     snap = m.snapshot()
     json.dumps(snap, allow_nan=False)
     assert snap["latency"]["capture_to_recognition_ms"] is None
+
+
+def test_the_same_action_after_a_hold_the_page_never_saw_is_a_new_decision() -> None:
+    """The service's ticker holds the robot during a gap without publishing a recognition: the
+    page sees 'confirming cut' next. That cut is a new decision (it was not timed)."""
+    m = model(Clock())
+    m.on_recognition(rec(time=1000.0, label="cut", fsm_state="executing", fsm_action="cut"))
+    m.on_state(state(executing="cut", started_time=1000.1, mode="executing"))
+    m.on_recognition(rec(time=1004.0, label="cut", fsm_state="confirming", fsm_action="cut"))
+    m.on_recognition(rec(time=1004.2, label="cut", fsm_state="executing", fsm_action="cut"))
+    m.on_state(state(executing="cut", started_time=1004.45, mode="executing"))
+    assert m.snapshot()["latency"]["recognition_to_robot_start_ms"] == pytest.approx(250.0, abs=0.2)

@@ -160,3 +160,13 @@ def test_the_fsm_default_floor_is_the_services() -> None:
     from services.recognizer.settings import RecognizerSettings
 
     assert FSMConfig().confidence_floor == RecognizerSettings().confidence_floor
+
+
+def test_after_a_gap_a_weak_vote_for_the_old_action_is_no_vote() -> None:
+    """The floor was applied before the gap's hold: 'cut' at 0.30 still agreed with the cut from
+    before the gap and, with K = 1, restarted it at once."""
+    fsm = ActionFSM(FSMConfig(k=1, confidence_floor=0.8, lost_timeout_s=1.0))
+    fsm.step("cut", 0.9, 0.0)
+    assert fsm.current == "cut"
+    d = fsm.step("cut", 0.30, 5.0)
+    assert d.desired == "hold" and fsm.current is None

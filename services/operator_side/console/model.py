@@ -143,7 +143,11 @@ class ConsoleModel:
             if rec.fsm_action != self._executing:
                 self._pending_start = (rec.fsm_action, rec.time)
             self._executing = rec.fsm_action
-        elif rec.fsm_state in ("idle", "hold"):
+        elif rec.fsm_state in ("idle", "hold") or (
+            rec.fsm_state == "confirming" and rec.fsm_action == self._executing
+        ):
+            # the FSM confirms only an action it is not executing: this one was stopped (a hold
+            # by the service's ticker after a gap publishes no recognition of its own)
             self._executing = None
         self.recognition = rec
         self._received["recognition"] = self.now()

@@ -83,7 +83,8 @@ def read_yolo_label(
             raise ValueError(f"{path}:{n}: expected 'class cx cy w h', got {line!r}")
         if int(float(parts[0])) != target_class:
             continue
-        if len(parts) > 5:  # a polygon (segment) label, x y pairs: its bounding box, as ultralytics
+        if len(parts) > 5:  # a polygon (segment) label, x y pairs: its bounding box (how ultralytics
+            # turns a segment dataset into boxes; it refuses files mixing the two, this reads them)
             xy = np.asarray(list(map(float, parts[1:])), dtype=float)
             if xy.size % 2:
                 raise ValueError(f"{path}:{n}: a polygon label needs x y pairs, got {len(xy)} numbers")
