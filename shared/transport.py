@@ -440,7 +440,7 @@ class Transport:
         try:
             try:
                 payload = encode(reply)
-            except (CodecError, AttributeError, TypeError) as exc:
+            except CodecError as exc:
                 # Never leave a query unanswered: the caller reads no answer as "no queryable
                 # yet" and asks again, so a request whose reply fails would run over and over.
                 log.warning("reply to %s not encodable: %s", req.method, exc)

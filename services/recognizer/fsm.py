@@ -118,8 +118,7 @@ class ActionFSM:
             # A gap in the stream: hold as `tick` would have (a caller that only steps, or a
             # ticker a little late, must not keep executing), and "K in a row" starts over. Before
             # the floor is applied: a weak vote for the action from before the gap is no vote.
-            transition = self.tick(now)
-            self.candidate, self.count = None, 0
+            transition = self.tick(now)  # (which also resets the count)
         lab = self._normalise(label, confidence)
         if lab is None:
             transition = self.tick(now)

@@ -69,20 +69,33 @@ class Windows:
     ok: np.ndarray  # bool [B]
     present: np.ndarray  # bool [B, N_w, 8]
 
-    why: list[str] | None = None  # per window: "" or the reason it is not classifiable
+    scale_missing: np.ndarray | None = None  # bool [B]: not classifiable for want of the scale node
 
     def reasons(self) -> list[str]:
-        return self.why if self.why is not None else ["" if k else REASON_CENTER_MISSING for k in self.ok]
+        scale = self.scale_missing if self.scale_missing is not None else np.zeros(len(self.ok), bool)
+        return [
+            "" if k else (REASON_SCALE_MISSING if s else REASON_CENTER_MISSING)
+            for k, s in zip(self.ok, scale, strict=True)
+        ]
+
+
+def unclassifiable(
+    center_present: np.ndarray, scale_present: np.ndarray, n_frames: int, cfg: PreprocessConfig
+) -> tuple[np.ndarray, np.ndarray]:
+    """(centre missing, scale node missing) for windows with these counts of frames holding the
+    centre and the scale node; the second only where the first is not. preprocess_windows and the
+    streaming recognizer both use it."""
+    center_bad = 1.0 - np.asarray(center_present) / n_frames > cfg.max_center_missing
+    scale_bad = np.logical_and(cfg.scale, np.asarray(scale_present) == 0) & ~center_bad
+    return center_bad, scale_bad
 
 
 def classify_reason(center_present: int, scale_present: int, n_frames: int, cfg: PreprocessConfig) -> str:
-    """Why a window with these counts of frames holding the centre and scale nodes cannot be
-    classified ("" when it can); preprocess_windows and the streaming recognizer both use it."""
-    if 1.0 - center_present / n_frames > cfg.max_center_missing:
-        return REASON_CENTER_MISSING
-    if cfg.scale and scale_present == 0:
-        return REASON_SCALE_MISSING
-    return ""
+    """Why one window cannot be classified ("" when it can), from `unclassifiable`."""
+    center_bad, scale_bad = unclassifiable(
+        np.asarray(center_present), np.asarray(scale_present), n_frames, cfg
+    )
+    return REASON_CENTER_MISSING if center_bad else (REASON_SCALE_MISSING if scale_bad else "")
 
 
 def fill_missing(nodes: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -130,20 +143,20 @@ def preprocess_windows(nodes: np.ndarray, cfg: PreprocessConfig | None = None) -
         raise ValueError(f"windows must be [B, N_w, {FRAME_LAYOUT.n_nodes}, 2], got {nodes.shape}")
     c = cfg.center_node
     present = ~np.isnan(nodes).any(-1)
-    why = None
+    scale_missing = None
     if present.all():  # nothing to impute: the same result as the general branch, much cheaper
         ok = np.ones(nodes.shape[0], dtype=bool)
         x = nodes - nodes[:, :, c : c + 1, :]
     else:
         filled, present, ever = fill_missing(nodes)
-        t = nodes.shape[1]
-        centre, scale = present[:, :, c].sum(axis=1), present[:, :, cfg.scale_node].sum(axis=1)
-        why = [classify_reason(int(a), int(b), t, cfg) for a, b in zip(centre, scale, strict=True)]
-        ok = np.array([not w for w in why], dtype=bool)
+        centre_missing, scale_missing = unclassifiable(
+            present[:, :, c].sum(axis=1), present[:, :, cfg.scale_node].sum(axis=1), nodes.shape[1], cfg
+        )
+        ok = ~(centre_missing | scale_missing)
         x = filled - filled[:, :, c : c + 1, :]
         x = np.where(ever[:, None, :, None], x, 0.0)
         x = np.nan_to_num(x, nan=0.0)  # windows with no centre at all: not classifiable anyway
     x = features_from_centred(x, present, cfg)
     if single:
-        return Windows(x[0:1], ok[0:1], present[0:1], None if why is None else why[0:1])
-    return Windows(x, ok, present, why)
+        return Windows(x[0:1], ok[0:1], present[0:1], None if scale_missing is None else scale_missing[0:1])
+    return Windows(x, ok, present, scale_missing)

@@ -153,36 +153,34 @@ def test_restart_starts_a_new_window() -> None:
     assert rec.label is None and rec.window_fill == pytest.approx(1 / pipe.recognizer.window_size)
 
 
+def _stream_obs(seq: int, t: float, source: str = "synthetic") -> Observation:
+    return Observation(session="s", seq=seq, frame_time=t, nodes=np.zeros((8, 2)), source=source)
+
+
 def test_observation_order_tells_late_from_restarted() -> None:
     from services.recognizer.service import ObservationOrder
 
-    def obs(seq: int, t: float, source: str = "synthetic") -> Observation:
-        return Observation(session="s", seq=seq, frame_time=t, nodes=np.zeros((8, 2)), source=source)
-
     order = ObservationOrder()
-    assert [order.check(obs(i, 100 + i / FPS)) for i in range(50)] == ["next"] * 50
-    assert order.check(obs(47, 100 + 47 / FPS)) == "late"  # overtaken on the network
-    assert order.check(obs(50, 100 + 50 / FPS)) == "next"
+    assert [order.check(_stream_obs(i, 100 + i / FPS)) for i in range(50)] == ["next"] * 50
+    assert order.check(_stream_obs(47, 100 + 47 / FPS)) == "late"  # overtaken on the network
+    assert order.check(_stream_obs(50, 100 + 50 / FPS)) == "next"
     # the operator restarted 3 s later: seq from 0 again, newer frames (used to be "late" up to 50)
-    assert order.check(obs(0, 105.0)) == "restart"
-    assert [order.check(obs(i, 105 + i / FPS)) for i in range(1, 5)] == ["next"] * 4
-    assert order.check(obs(2, 104.0)) == "late"
-    assert order.check(obs(9, 106.0, source="perception")) == "next"  # another source: carries on
+    assert order.check(_stream_obs(0, 105.0)) == "restart"
+    assert [order.check(_stream_obs(i, 105 + i / FPS)) for i in range(1, 5)] == ["next"] * 4
+    assert order.check(_stream_obs(2, 104.0)) == "late"
+    assert order.check(_stream_obs(9, 106.0, source="perception")) == "next"  # another source: carries on
 
 
 def test_a_straggler_from_before_a_restart_is_late() -> None:
     from services.recognizer.service import ObservationOrder
 
-    def obs(seq: int, t: float) -> Observation:
-        return Observation(session="s", seq=seq, frame_time=t, nodes=np.zeros((8, 2)), source="synthetic")
-
     order = ObservationOrder()
     for i in range(50):
-        order.check(obs(i, 100 + i / FPS))
-    assert order.check(obs(0, 105.0)) == "restart"
-    assert order.check(obs(49, 102.45)) == "late"  # an old frame with a higher seq
-    assert order.check(obs(1, 105.05)) == "next"  # not a second restart
+        order.check(_stream_obs(i, 100 + i / FPS))
+    assert order.check(_stream_obs(0, 105.0)) == "restart"
+    assert order.check(_stream_obs(49, 102.45)) == "late"  # an old frame with a higher seq
+    assert order.check(_stream_obs(1, 105.05)) == "next"  # not a second restart
     # a source restarted far back, with a clock behind ours: still a restart, not late forever
-    assert order.check(obs(6000, 106.0)) == "next"
-    assert order.check(obs(0, 50.0)) == "restart"
-    assert order.check(obs(1, 50.05)) == "next"
+    assert order.check(_stream_obs(6000, 106.0)) == "next"
+    assert order.check(_stream_obs(0, 50.0)) == "restart"
+    assert order.check(_stream_obs(1, 50.05)) == "next"
