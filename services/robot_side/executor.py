@@ -281,8 +281,16 @@ class Executor:
         kin = self.sim.kin
         with self.sim.lock:
             q0, v0 = self.sim.setpoint()
+            height = preset.frame.origin[2] + SAFE_HEIGHT
+            stop = None
+            if np.any(np.abs(v0) > 1e-6) and self._lift_waypoint(q0, height) is not None:
+                # The fork is low and moving (a preemption, e.g. a flip on its way down): a quintic
+                # to the lift point from here would carry that motion on first, below where the
+                # interrupted action itself goes and into the board. Stop, then lift from rest.
+                stop = interp.plan_stop(q0, v0, kin.accel, kin.lower, kin.upper)
+                q0, v0 = stop.end, np.zeros_like(v0)
             waypoints, speeds, blend, labels = [], [], [], []
-            lift = self._lift_waypoint(q0, preset.frame.origin[2] + SAFE_HEIGHT)
+            lift = self._lift_waypoint(q0, height)
             if lift is not None:
                 waypoints, speeds, blend, labels = [lift], [self.config.transition_speed], [False], ["lift"]
             waypoints += preset.joints
@@ -300,6 +308,10 @@ class Executor:
                 lower=kin.lower,
                 upper=kin.upper,
             )
+            if stop is not None:
+                lead = len(stop.segments) + traj.lead
+                traj = interp.concat(stop, traj)
+                traj.lead = lead
             motion = self.sim.execute(traj, tag=(PRESET_TAG, action))
         self.plan = _Plan(action, motion, now, PRESET_TAG)
         self.mode = "executing"

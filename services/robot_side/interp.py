@@ -198,30 +198,39 @@ def plan(
         T[i] = max(
             rest_duration(d, vms[i], ams[i]) * (0.7 if (blend[i] or (i > 0 and blend[i - 1])) else 1.0), 1e-3
         )
+    # Pass-through velocity scale per waypoint: stretching a segment cures its speed, but not an
+    # overshoot past a joint limit that a blended end's velocity causes (a short segment after a
+    # long one swings further out the longer it gets), so such a segment also slows its ends.
+    scale = np.ones(n + 1)
     for _ in range(60):
         vel = [v0] + [np.zeros_like(q0)] * n
         for i in range(n - 1):
             if blend[i]:
                 s1 = (wps[i] - starts[i]) / T[i]
                 s2 = (wps[i + 1] - wps[i]) / T[i + 1]
-                vel[i + 1] = np.where(np.sign(s1) == np.sign(s2), (s1 + s2) / 2, 0.0)
+                vel[i + 1] = scale[i + 1] * np.where(np.sign(s1) == np.sign(s2), (s1 + s2) / 2, 0.0)
         ok = True
         coeffs = []
         for i in range(n):
             c = quintic(starts[i], vel[i], 0, wps[i], vel[i + 1], 0, T[i])
             pv, pa, pmin, pmax = _peaks(c, T[i])
             bad = np.any(pv > vms[i] * 1.0001) or np.any(pa > ams[i] * 1.0001)
-            if not bad and lower is not None:
-                bad = np.any(pmin < lower - 1e-6) or np.any(pmax > upper + 1e-6)
-            if bad:
+            out = lower is not None and (np.any(pmin < lower - 1e-6) or np.any(pmax > upper + 1e-6))
+            if bad or out:
                 T[i] *= 1.08
+                if out:  # an overshoot: stretching alone makes it worse, slow the ends too
+                    if i > 0 and blend[i - 1]:
+                        scale[i] *= 0.7
+                    if blend[i]:
+                        scale[i + 1] *= 0.7
                 ok = False
             coeffs.append(c)
         if ok:
             break
     else:
-        if np.any(np.abs(v0) > 1e-9):
-            return stop_first()
+        # No blended timing fits: stop at every waypoint instead (from rest that always fits;
+        # from a moving start it decelerates first if it must). Never return a path out of limits.
+        return plan(q0, wps, vms, ams, v_start=v0, labels=labels, lower=lower, upper=upper)
     segments = []
     t = 0.0
     for i in range(n):

@@ -323,7 +323,8 @@ class SawyerSim:
         t = self.sim_time + self.dt - m.start  # the target for the end of this step
         q, qd = m.trajectory.sample(t)
         self._setpoint_q = np.clip(q, self.kin.lower, self.kin.upper)
-        self._setpoint_qd = qd
+        # A joint held at its limit gets no velocity feed-forward pushing it further.
+        self._setpoint_qd = np.where(self._setpoint_q != q, 0.0, qd)
         self._apply_setpoint()
         if not m.done and t >= m.trajectory.duration:
             m.done = True

@@ -142,6 +142,28 @@ def test_preempting_a_fast_plunge_stays_in_limits_and_above_the_table(script) ->
     assert script.ex.plan.motion.trajectory.duration < 20.0
 
 
+@pytest.mark.parametrize("second", ["stab", "cut", "push"])
+def test_preempting_a_flip_on_its_way_down_keeps_the_fork_off_the_board(script, second) -> None:
+    """At 4.5 s the flip's fork is diving to the sponge's edge: a quintic to the lift point from
+    that motion carried it on below the flip's own path, into the board (172 N). It now stops
+    first and lifts from rest."""
+    import pybullet as pb
+
+    sim = script.sim
+    script.run(4.5, "flip")
+    assert sim.setpoint()[1].any() and script.ex.state().executing == "flip"
+    force = 0.0
+
+    def watch() -> None:
+        nonlocal force
+        cps = pb.getContactPoints(sim.robot, sim.board, physicsClientId=sim.client)
+        force = max([force] + [c[9] for c in cps])
+
+    script.run(2.0, second, watch=watch)
+    assert script.ex.state().executing == second
+    assert force == 0.0
+
+
 def test_hold_decelerates_and_holds_in_place(script) -> None:
     script.run(1.2, "cut")
     script.run(1.0, "hold")

@@ -90,3 +90,35 @@ def test_repeated_waypoint_keeps_its_segment() -> None:
     assert np.allclose(tr.sample(tr.waypoint_times[2])[0], [0.5, 0.2])
     _, qs = _sampled(tr)
     assert np.all(np.isfinite(qs))
+
+
+def test_a_blended_waypoint_never_swings_the_path_past_the_limits() -> None:
+    """A short segment after a blended corner swung further out the longer it was stretched: a
+    22 rad plan for a joint limited to 3.04 rad, returned anyway. The pass-through velocity is
+    now slowed too, and without a blended fit the arm stops at the corner."""
+    from services.robot_side.kinematics import NEUTRAL, default_kinematics
+
+    kin = default_kinematics()
+    q0 = np.array(NEUTRAL)
+    w1 = q0.copy()
+    w1[3] = 2.9
+    w2 = w1.copy()
+    w2[3], w2[0] = 2.95, 2.5
+    tr = interp.plan(
+        q0, [w1, w2], kin.velocity * 0.7, kin.accel, blend=[True, False], lower=kin.lower, upper=kin.upper
+    )
+    _, q = _sampled(tr, 2e-3)
+    assert np.all(q <= kin.upper + 1e-6) and np.all(q >= kin.lower - 1e-6)
+    assert tr.duration < 30.0
+    v, a = tr.peaks()
+    assert np.all(v <= kin.velocity * 0.7 * 1.001) and np.all(a <= kin.accel * 1.001)
+    rng = np.random.default_rng(0)
+    for _ in range(100):  # random blended paths from rest stay within the limits
+        wps = [kin.lower + rng.random(7) * (kin.upper - kin.lower) for _ in range(int(rng.integers(2, 5)))]
+        blend = list(rng.random(len(wps)) < 0.7)
+        tr = interp.plan(
+            q0, wps, kin.velocity * 0.5, kin.accel, blend=blend, lower=kin.lower, upper=kin.upper
+        )
+        for seg in tr.segments:
+            _, _, lo, hi = interp._peaks(seg.coeffs, seg.duration)
+            assert np.all(lo >= kin.lower - 1e-6) and np.all(hi <= kin.upper + 1e-6)
