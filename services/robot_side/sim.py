@@ -43,6 +43,7 @@ FORK_HANDLE_LEN = 0.10
 FORK_HEAD_LEN = 0.05
 FORK_LENGTH = FORK_HANDLE_LEN + FORK_HEAD_LEN  # right_hand origin -> tine tips, m
 FORK_TOOL = transform((0.0, 0.0, FORK_LENGTH))  # right_hand -> utensil_tip
+LINK_RADIUS = 0.06  # m around the wrist and forearm joint frames, for the kinematic clearance check
 
 _FORK_URDF = f"""
   <joint name="utensil_mount" type="fixed">
@@ -424,6 +425,50 @@ class SawyerSim:
         with self.lock:
             pb.resetBasePositionAndOrientation(self.sponge, pos, quat, physicsClientId=self.client)
             pb.resetBaseVelocity(self.sponge, [0, 0, 0], [0, 0, 0], physicsClientId=self.client)
+
+    def surface_below(self, x: float, y: float) -> float:
+        """Height of the fixed scene's top surface under (x, y): the board, the table, or -inf."""
+        sc = self.scene
+        if (
+            abs(x - sc.board_center[0]) <= sc.board_size[0] / 2
+            and abs(y - sc.board_center[1]) <= sc.board_size[1] / 2
+        ):
+            return sc.board_top_z
+        if (
+            abs(x - sc.table_center[0]) <= sc.table_size[0] / 2
+            and abs(y - sc.table_center[1]) <= sc.table_size[1] / 2
+        ):
+            return sc.table_top_z
+        return -math.inf
+
+    def clearance(self, q) -> float:
+        """Smallest height (m) of the arm above the table or board for joint angles `q`.
+
+        The fork tip counts as a point, the wrist and forearm joints as balls of `LINK_RADIUS`
+        around their frames: a kinematic check, cheap enough to run along a whole planned path
+        before it starts (the sponge is not part of it: the actions touch it on purpose).
+        """
+        frames, hand = self.kin.frames(q)
+        tip = hand @ FORK_TOOL
+        points = [(tip[:3, 3], 0.0), (hand[:3, 3], LINK_RADIUS)] + [
+            (f[:3, 3], LINK_RADIUS) for f in frames[3:]
+        ]
+        return min(float(p[2] - r - self.surface_below(p[0], p[1])) for p, r in points)
+
+    def path_clearance(self, trajectory, dt: float = 0.05) -> float:
+        """The smallest `clearance` along a planned joint trajectory, sampled every `dt` s."""
+        n = max(1, int(math.ceil(trajectory.duration / dt)))
+        return min(
+            self.clearance(trajectory.sample(min(i * dt, trajectory.duration))[0]) for i in range(n + 1)
+        )
+
+    def fork_on_fixed_scene(self) -> bool:
+        """Whether the fork touches the table or the board (not the sponge, which it works on)."""
+        with self.lock:
+            return any(
+                pb.getContactPoints(self.robot, body, physicsClientId=self.client)
+                for body in (self.table, self.board)
+            )
 
     def arm_in_contact(self) -> bool:
         """Whether a link of the arm other than the fork touches anything."""

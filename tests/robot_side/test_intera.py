@@ -262,3 +262,28 @@ def test_the_clients_speed_and_accel_survive_a_waypoints_own_options() -> None:
     assert opts["corner_distance"] == 0.05
     client.send_trajectory([{"joint_angles": list(NEUTRAL), "options": {"max_joint_speed_ratio": 0.5}}])
     assert sent["trajectory"]["waypoints"][0]["options"]["max_joint_speed_ratio"] == 0.5  # its own wins
+
+
+def test_a_target_inside_the_table_is_refused_before_moving(limb, sim) -> None:
+    """IK put the fork 5 cm into the table and move_to_joint_positions pressed it into the board
+    at ~3 kN until its timeout, has_collided() never True (the fork was left out)."""
+    from services.robot_side.intera.errors import PlannedCollisionError
+
+    below = {"position": [0.60, 0.30, sim.scene.table_top_z - 0.05], "orientation": [0.7071, 0.7071, 0, 0]}
+    assert limb.ik_request(below, end_point="utensil_tip") is False
+    sol = limb.ik_request(below, end_point="utensil_tip", allow_collision=True)
+    assert isinstance(sol, dict)
+    assert limb.fk_request(sol).inCollision == [True]
+    assert limb.fk_request(limb.joint_angles()).inCollision == [False]
+    snap = _snapshot(sim)
+    with pytest.raises(PlannedCollisionError, match="into the table or board"):
+        limb.move_to_joint_positions(sol, timeout=2.0)
+    traj = MotionTrajectory(limb=limb)
+    traj.append_waypoint(MotionWaypoint(joint_angles=[sol[n] for n in limb.joint_names()], limb=limb))
+    result = traj.send_trajectory(timeout=2.0)
+    assert not result and result.errorId == "PLANNED_MOTION_COLLISION"
+    assert _unchanged(sim, snap) and not limb.has_collided()
+    # the presets themselves keep clear of the table and the board
+    assert limb.move_to_joint_positions(
+        dict(zip(limb.joint_names(), MOTION_DEFAULT, strict=True)), timeout=10.0
+    )

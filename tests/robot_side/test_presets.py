@@ -68,6 +68,8 @@ def test_preset_within_limits_and_checked_by_fk(sim, action) -> None:
     ts = np.linspace(0, tr.duration, 400)
     qs = np.array([tr.sample(t)[0] for t in ts])
     assert np.all(qs >= k.lower - 1e-6) and np.all(qs <= k.upper + 1e-6)
+    # the kinematic check that refuses API motions into the table passes every preset
+    assert sim.path_clearance(tr, 0.02) > 0.0
 
 
 @pytest.mark.parametrize("action", ["cut", "stab", "push"])

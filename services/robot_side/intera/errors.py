@@ -44,5 +44,11 @@ class UnreachablePoseError(CommandRefused):
     error_id = "CARTESIAN_INTERPOLATION_FAILED"
 
 
+class PlannedCollisionError(CommandRefused):
+    """A motion whose planned path would take the arm or the fork into the table or the board."""
+
+    error_id = "PLANNED_MOTION_COLLISION"
+
+
 class UnknownEndpointError(CommandRefused):
     error_id = "ENDPOINT_DOES_NOT_EXIST"

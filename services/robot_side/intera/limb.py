@@ -26,6 +26,7 @@ from ..sim import FORK_TOOL, SawyerSim
 from .errors import (
     CommandRefused,
     JointLimitError,
+    PlannedCollisionError,
     UnknownEndpointError,
     UnknownJointError,
     finite_number,
@@ -191,8 +192,9 @@ class Limb:
         return {"linear": Point(*map(float, v)), "angular": Point(*map(float, w))}
 
     def has_collided(self) -> bool:
-        """True while a link of the arm (not the fork) touches something."""
-        return self.sim.arm_in_contact()
+        """True while a link of the arm touches something, or the fork the table or the board
+        (the fork touching the sponge is its work, not a collision)."""
+        return self.sim.arm_in_contact() or self.sim.fork_on_fixed_scene()
 
     # ---------------------------------------------------------------- commands
 
@@ -235,6 +237,16 @@ class Limb:
                 lower=kin.lower,
                 upper=kin.upper,
             )
+            # Refused before anything moves if the path dips into the table or the board (or,
+            # from a start already that low, any lower than it starts).
+            floor = min(0.0, self.sim.clearance(q0)) - 1e-3
+            low = self.sim.path_clearance(traj)
+            if low < floor:
+                raise PlannedCollisionError(
+                    f"the planned path takes the arm {-low * 1000:.0f} mm into the table or board"
+                    if low < 0
+                    else "the planned path goes lower into the table or board than the arm already is"
+                )
             return self.sim.execute(traj, on_done=on_done, tag=tag)
 
     def stop(self, tag: object = (API_TAG, "stop")):
@@ -272,7 +284,7 @@ class Limb:
             if test is not None and test():
                 outcome["why"] = "test"
                 return True
-            if self.sim.arm_in_contact():
+            if self.has_collided():
                 outcome["why"] = "collision"
                 return True
             return False
@@ -331,6 +343,9 @@ class Limb:
         except IKError as exc:
             log.info("ik_request: INVALID POSE (%s)", exc)
             return False
+        if not allow_collision and self.sim.clearance(sol) < 0:
+            log.info("ik_request: IK_IN_COLLISION (the solution puts the arm into the table or board)")
+            return False
         return dict(zip(self._joint_names, map(float, sol), strict=True))
 
     def fk_request(
@@ -345,7 +360,7 @@ class Limb:
             return False
         r = self.sim.kin.fk(q, tool)
         stamped = PoseStamped(Header("base", self.sim.sim_time), Pose.from_arrays(r.position, r.orientation))
-        return FKResponse([stamped], [True], [False])
+        return FKResponse([stamped], [True], [self.sim.clearance(q) < 0])
 
     def joint_angles_to_cartesian_pose(self, joint_angles, end_point: str = "right_hand") -> Pose | None:
         resp = self.fk_request(joint_angles, end_point)

@@ -444,14 +444,18 @@ class MotionTrajectory:
         self._n_user = len(self.waypoints)
         self._user_index = [i for i, lab in enumerate(labels) if lab is not SAMPLE_LABEL]
         self._result = None
-        self._motion = self.limb.execute_path(
-            targets,
-            [o.max_joint_speed_ratio for o in opts],
-            accel=[np.minimum(np.array(o.max_joint_accel), kin.accel) for o in opts],
-            labels=labels,
-            blend=blend,
-            tag=(API_TAG, self.label),
-        )
+        try:
+            self._motion = self.limb.execute_path(
+                targets,
+                [o.max_joint_speed_ratio for o in opts],
+                accel=[np.minimum(np.array(o.max_joint_accel), kin.accel) for o in opts],
+                labels=labels,
+                blend=blend,
+                tag=(API_TAG, self.label),
+            )
+        except CommandRefused as exc:  # e.g. a path through the table: refused before it moves
+            self._motion = None
+            return self._refuse(exc.error_id, str(exc))
         if not wait_for_result:
             return True
         return self.wait_for_result(timeout)
