@@ -173,6 +173,14 @@ class Executor:
                 self.mode = "hold"  # the next recognizer command decides what comes next
         return self._count("control")
 
+    def latch_stop(self, why: str) -> None:
+        """Stop as the operator's console does (latched until its resume), for a stop that comes
+        another way (the request/reply API's stop_trajectory) while a commanded action runs: a
+        plain stop there was undone by the executor on its next tick."""
+        if not self.operator_stopped:
+            log.warning("%s: halting until the operator resumes", why)
+        self.operator_stopped = True
+
     def on_peer(self, alive: bool, now: float | None = None) -> None:
         """The recognizer's liveliness token appeared (True) or went away (False)."""
         now = self.clock() if now is None else now

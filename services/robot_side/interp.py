@@ -116,10 +116,13 @@ def hold_trajectory(q) -> JointTrajectory:
     return JointTrajectory([], np.asarray(q, dtype=float).copy())
 
 
-def _fit_segment(q0, v0, q1, v_max, a_max, lower, upper) -> tuple[np.ndarray, float] | None:
-    """Quintic from (q0, v0, 0) to (q1, 0, 0) within limits, with the shortest duration found;
-    None when a moving start cannot be fitted (a longer segment only swings further out)."""
-    T = rest_duration(np.asarray(q1) - q0, v_max, a_max)
+def _fit_segment(
+    q0, v0, q1, v_max, a_max, lower, upper, min_T: float = 0.0
+) -> tuple[np.ndarray, float] | None:
+    """Quintic from (q0, v0, 0) to (q1, 0, 0) within limits, with the shortest duration found
+    (at least `min_T`); None when a moving start cannot be fitted (a longer segment only swings
+    further out)."""
+    T = max(rest_duration(np.asarray(q1) - q0, v_max, a_max), min_T)
     moving = np.any(np.abs(v0) > 1e-9)
     if not moving:
         T = max(T, 1e-3) if np.any(np.abs(np.asarray(q1) - q0) > 1e-12) else 0.0
@@ -146,8 +149,11 @@ def plan(
     blend=None,
     lower=None,
     upper=None,
+    min_durations=None,
 ) -> JointTrajectory:
     """Quintic path q_start -> waypoints[0] -> ... within v_max / a_max (per segment or shared).
+
+    `min_durations[i]`, if given, is the shortest time segment i may take (a Cartesian speed limit).
 
     The arm stops at every waypoint except those with blend[i] True, which it passes at the
     velocity the JTAS minjerk rule gives: the mean of the two adjacent segment slopes where they
@@ -161,6 +167,7 @@ def plan(
     ams = [np.asarray(a, dtype=float) for a in (a_max if isinstance(a_max, list) else [a_max] * n)]
     labels = list(labels) if labels is not None else [""] * n
     blend = [bool(b) for b in blend] if blend is not None else [False] * n
+    mins = [float(m) for m in min_durations] if min_durations is not None else [0.0] * n
     if n == 0:
         return hold_trajectory(q0)
     blend[-1] = False
@@ -169,7 +176,9 @@ def plan(
         # The arm moves faster than this path may, or no single quintic from its motion stays in
         # limits: decelerate within a_max, then plan from rest (which always fits).
         stop = plan_stop(q0, v0, ams[0], lower, upper)
-        rest = plan(stop.end, wps, vms, ams, labels=labels, blend=blend, lower=lower, upper=upper)
+        rest = plan(
+            stop.end, wps, vms, ams, labels=labels, blend=blend, lower=lower, upper=upper, min_durations=mins
+        )
         out = concat(stop, rest)
         out.lead = len(stop.segments)
         return out
@@ -181,7 +190,7 @@ def plan(
         t = 0.0
         q, v = q0, v0
         for i, w in enumerate(wps):
-            fit = _fit_segment(q, v, w, vms[i], ams[i], lower, upper)
+            fit = _fit_segment(q, v, w, vms[i], ams[i], lower, upper, mins[i])
             if fit is None:
                 return stop_first()
             c, T = fit
@@ -196,7 +205,9 @@ def plan(
     for i in range(n):
         d = np.abs(wps[i] - starts[i])
         T[i] = max(
-            rest_duration(d, vms[i], ams[i]) * (0.7 if (blend[i] or (i > 0 and blend[i - 1])) else 1.0), 1e-3
+            rest_duration(d, vms[i], ams[i]) * (0.7 if (blend[i] or (i > 0 and blend[i - 1])) else 1.0),
+            mins[i],
+            1e-3,
         )
     # Pass-through velocity scale per waypoint: stretching a segment cures its speed, but not an
     # overshoot past a joint limit that a blended end's velocity causes (a short segment after a
@@ -230,7 +241,9 @@ def plan(
     else:
         # No blended timing fits: stop at every waypoint instead (from rest that always fits;
         # from a moving start it decelerates first if it must). Never return a path out of limits.
-        return plan(q0, wps, vms, ams, v_start=v0, labels=labels, lower=lower, upper=upper)
+        return plan(
+            q0, wps, vms, ams, v_start=v0, labels=labels, lower=lower, upper=upper, min_durations=mins
+        )
     segments = []
     t = 0.0
     for i in range(n):

@@ -34,6 +34,8 @@ from shared.service import ServiceContext
 
 from .executor import Executor, ExecutorConfig
 from .intera import CommandRefused, Limb, MotionTrajectory
+from .intera.errors import UnknownEndpointError
+from .intera.limb import ENDPOINTS
 from .settings import RobotSettings
 from .sim import CameraConfig, SawyerSim, check_sponge_position
 
@@ -242,12 +244,12 @@ class RobotApi:
     def m_ik_request(
         self, pose: dict[str, Any], end_point: str = "right_hand", joint_seed=None, nullspace_goal=None
     ) -> Any:
+        if end_point not in ENDPOINTS:  # ik_request would only say False
+            raise UnknownEndpointError(f"unknown end point {end_point!r}; known: {list(ENDPOINTS)}")
         return self.limb.ik_request(pose, end_point, joint_seed=joint_seed, nullspace_goal=nullspace_goal)
 
     def m_fk_request(self, joint_angles, end_point: str = "right_hand") -> Any:
-        pose = self.limb.joint_angles_to_cartesian_pose(joint_angles, end_point)
-        if pose is None:
-            raise CommandRefused("invalid joint angles")
+        pose, _ = self.limb.forward_kinematics(joint_angles, end_point)
         return {"position": list(pose.position), "orientation": list(pose.orientation)}
 
     # -- motions
@@ -277,6 +279,30 @@ class RobotApi:
         return result.to_dict()
 
     def m_stop_trajectory(self) -> dict[str, Any]:
+        ex = self.rt.executor
+        if ex.busy():
+            # The executor would restart the commanded action on its next tick: latch the stop
+            # there instead, as the console's STOP does, and wait for the arm to come to rest.
+            latched = threading.Event()
+
+            def latch() -> None:
+                ex.latch_stop("stop_trajectory over the API during a commanded action")
+                ex.update(ex.clock())
+                latched.set()
+
+            self.rt.post(latch)
+            if not latched.wait(5.0):
+                raise CommandRefused("the simulation did not answer")
+            motion = self.rt.sim.motion
+            rested = self.rt.sim.wait_until(lambda: motion.done or bool(motion.interrupted), 5.0)
+            return {
+                "result": bool(rested and not motion.interrupted),
+                "errorId": "" if rested else "TIMEOUT",
+                "last_successful_waypoint": 0,
+                "message": "stopped the commanded action; latched like the operator's stop: "
+                "resume from the operator console",
+                "trajectory_duration": motion.trajectory.duration,
+            }
         traj = MotionTrajectory(limb=self.limb)
         return traj.stop_trajectory(wait_for_result=True, timeout=5.0).to_dict()
 

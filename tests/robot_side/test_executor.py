@@ -292,6 +292,59 @@ def test_the_api_refuses_motions_while_the_operator_stop_holds(sim) -> None:
     assert asyncio.run(api.handle(Request(session="t", method="joint_names"))).ok  # getters still answer
 
 
+def test_an_api_stop_during_a_commanded_action_stops_and_latches() -> None:
+    """stop_trajectory over the API while the recognizer commands cut: the executor restarted
+    cut on its next tick and the reply was a failure with an empty errorId. It now latches like
+    the console's STOP, and the arm stays at rest while commands keep coming."""
+    import asyncio
+    import functools
+    import threading
+    import time
+
+    from services.robot_side.service import RobotApi, RobotRuntime
+    from services.robot_side.settings import RobotSettings
+    from services.robot_side.sim import SawyerSim
+    from shared.schemas import Request
+
+    sim = SawyerSim(realtime=True)
+    rt = RobotRuntime(
+        RobotSettings(realtime=True, camera_hz=0), "t", clock=lambda: T0 + sim.sim_time, sim=sim
+    )
+    api = RobotApi(rt)
+    loop = threading.Thread(target=rt.run, daemon=True)
+    loop.start()
+    feeding = threading.Event()
+    feeding.set()
+
+    def feed() -> None:
+        i = 0
+        while feeding.is_set():
+            c = ActionCommand(
+                session="t", command_id=i, action="cut", issued_time=rt.executor.clock(), epoch=1
+            )
+            rt.post(functools.partial(rt.executor.on_command, c))
+            i += 1
+            time.sleep(0.1)
+
+    feeder = threading.Thread(target=feed, daemon=True)
+    feeder.start()
+    try:
+        deadline = time.monotonic() + 10
+        while not rt.executor.busy() and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert rt.executor.busy()
+        reply = asyncio.run(api.handle(Request(session="t", method="stop_trajectory")))
+        assert reply.ok and reply.result["result"] is True and "latched" in reply.result["message"]
+        time.sleep(0.5)
+        assert rt.executor.mode == "stopped" and float(np.max(np.abs(sim.joint_state().velocities))) < 1e-3
+    finally:
+        feeding.clear()
+        feeder.join(2)
+        rt.stop()
+        loop.join(3)
+        rt.close()
+
+
 def test_the_sim_loop_survives_a_failing_publish_but_not_a_failing_tick(sim) -> None:
     from services.robot_side.service import RobotRuntime
     from services.robot_side.settings import RobotSettings

@@ -287,3 +287,119 @@ def test_a_target_inside_the_table_is_refused_before_moving(limb, sim) -> None:
     assert limb.move_to_joint_positions(
         dict(zip(limb.joint_names(), MOTION_DEFAULT, strict=True)), timeout=10.0
     )
+
+
+def test_move_to_joint_positions_returns_when_its_motion_is_stopped(limb) -> None:
+    """It waited out its whole timeout after a stop (the arm would never arrive), then said
+    'timeout'."""
+    import threading
+    import time
+
+    from services.robot_side.intera import SawyerSim
+
+    sim = SawyerSim(realtime=True)
+    limb = Limb(sim)
+    running = threading.Event()
+    running.set()
+
+    def drive() -> None:
+        with sim.driving():
+            while running.is_set():
+                sim.step()
+
+    driver = threading.Thread(target=drive, daemon=True)
+    driver.start()
+    out = {}
+
+    def mover() -> None:
+        t0 = time.monotonic()
+        out["ok"] = limb.move_to_joint_positions({"right_j0": 1.5}, timeout=8.0)
+        out["s"] = time.monotonic() - t0
+
+    th = threading.Thread(target=mover)
+    try:
+        th.start()
+        time.sleep(0.5)
+        assert MotionTrajectory(limb=limb).stop_trajectory(timeout=2.0)
+        th.join(5)
+        assert out["ok"] is False and out["s"] < 2.0
+    finally:
+        running.clear()
+        driver.join(2)
+        sim.close()
+
+
+def test_an_arm_resting_on_a_limit_can_start_from_its_measured_angles(limb, sim) -> None:
+    """Resting on j5's limit the measured angle is ~3e-8 rad beyond it: a trajectory starting at
+    joint_ordered_angles(), fk_request and an IK seed from it were refused as out of limits."""
+    target = dict(zip(limb.joint_names(), NEUTRAL, strict=True))
+    target["right_j5"] = float(sim.kin.upper[5])
+    assert limb.move_to_joint_positions(target, timeout=15.0)
+    here = limb.joint_ordered_angles()
+    assert limb.fk_request(here)
+    traj = MotionTrajectory(limb=limb)
+    traj.append_waypoint(MotionWaypoint(joint_angles=here, limb=limb))
+    traj.append_waypoint(MotionWaypoint(joint_angles=list(NEUTRAL), limb=limb))
+    assert traj.send_trajectory(timeout=20.0)
+    with pytest.raises(JointLimitError, match=r"0\.0100 rad outside"):
+        limb.target_vector({"right_j5": float(sim.kin.upper[5]) + 0.01})
+
+
+def test_a_cartesian_turn_about_the_tip_keeps_the_tip_in_place(limb, sim) -> None:
+    """Samples were spaced by position change only: a 40 degree turn about the fork tip got
+    none, and the tip swung 40 mm off its point."""
+    from services.robot_side.kinematics import matrix_to_quat
+    from services.robot_side.sim import FORK_TOOL
+
+    tip = sim.kin.fk_matrix(sim.setpoint()[0], FORK_TOOL)
+    p, a = tip[:3, 3].copy(), math.radians(40)
+    rx = np.array([[1, 0, 0], [0, math.cos(a), -math.sin(a)], [0, math.sin(a), math.cos(a)]])
+    traj = MotionTrajectory(limb=limb, trajectory_options=TrajectoryOptions("CARTESIAN"))
+    wp = MotionWaypoint(limb=limb, active_endpoint="utensil_tip")
+    wp.set_cartesian_pose({"position": list(p), "orientation": list(matrix_to_quat(rx @ tip[:3, :3]))})
+    traj.append_waypoint(wp)
+    dev: list[float] = []
+    sim.add_step_hook(lambda: dev.append(float(np.linalg.norm(sim.tip_position() - p))))
+    assert traj.send_trajectory(timeout=30)
+    assert max(dev) < 3e-3
+
+
+def test_a_cartesian_line_keeps_to_its_max_linear_speed(limb, sim) -> None:
+    """max_linear_speed was stored and ignored: a 20 cm line at 0.05 m/s took 1.8 s, 0.15 m/s peak."""
+    start = limb.endpoint_pose()
+    goal = np.array(start["position"]) + [0.2, 0.0, 0.0]
+    wp = MotionWaypoint(limb=limb, options=MotionWaypointOptions(max_linear_speed=0.05))
+    wp.set_cartesian_pose({"position": goal, "orientation": start["orientation"]})
+    traj = MotionTrajectory(limb=limb, trajectory_options=TrajectoryOptions("CARTESIAN"))
+    traj.append_waypoint(wp)
+    speeds: list[float] = []
+    sim.add_step_hook(lambda: speeds.append(float(np.linalg.norm(sim.hand_pose()[2]))))
+    result = traj.send_trajectory(timeout=30)
+    assert result and result.trajectory_duration >= 0.2 / 0.05
+    assert max(speeds) <= 0.05 * 1.05
+
+
+def test_api_errors_say_what_was_wrong(sim) -> None:
+    """fk_request said only 'invalid joint angles', ik_request with an unknown end point replied
+    ok with False, and a list for a waypoint escaped as AttributeError."""
+    import asyncio
+
+    from services.robot_side.service import RobotApi, RobotRuntime
+    from services.robot_side.settings import RobotSettings
+    from shared.schemas import Request
+
+    api = RobotApi(RobotRuntime(RobotSettings(realtime=False, camera_hz=0), "t", sim=sim))
+
+    def call(method: str, **args) -> str:
+        reply = asyncio.run(api.handle(Request(session="t", method=method, args=args)))
+        assert not reply.ok
+        return reply.error
+
+    assert "right_j1 = 99.0000 rad is" in call("fk_request", joint_angles={"right_j1": 99.0})
+    assert "unknown end point 'tool0'" in call(
+        "fk_request", joint_angles={"right_j1": 0.0}, end_point="tool0"
+    )
+    pose = {"position": [0.5, 0.1, 0.2], "orientation": None}
+    assert "unknown end point 'tool0'" in call("ik_request", pose=pose, end_point="tool0")
+    assert "waypoints[0] must be a map" in call("send_trajectory", trajectory={"waypoints": [[0] * 7]})
+    assert api.refused == 4

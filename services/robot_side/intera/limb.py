@@ -39,6 +39,7 @@ JOINT_ANGLE_TOLERANCE = 0.008726646  # rad (intera_interface settings.py)
 ENDPOINTS = {"right_hand": None, "utensil_tip": FORK_TOOL}
 NAMED_POSES = {"neutral": NEUTRAL, "shipping": SHIPPING}
 API_TAG = "api"  # sim motion tag of motions started through this API
+LIMIT_SLACK = 1e-3  # rad a joint target may lie beyond its limit (clipped), as a measured angle can
 
 
 class JointLimits:
@@ -149,9 +150,12 @@ class Limb:
             q[i] = finite_number(v, f"angle of {n}")
         lo, hi = self.sim.kin.lower, self.sim.kin.upper
         for i, n, _ in items:
-            if not lo[i] - 1e-9 <= q[i] <= hi[i] + 1e-9:
+            # LIMIT_SLACK: an arm resting on a limit reads a hair beyond it, and the Intera idiom of
+            # starting a trajectory at joint_ordered_angles() must still work (then clipped).
+            if not lo[i] - LIMIT_SLACK <= q[i] <= hi[i] + LIMIT_SLACK:
+                over = q[i] - hi[i] if q[i] > hi[i] else lo[i] - q[i]
                 raise JointLimitError(
-                    f"{n} = {q[i]:.4f} rad is outside its limits [{lo[i]:.4f}, {hi[i]:.4f}]"
+                    f"{n} = {q[i]:.4f} rad is {over:.4f} rad outside its limits [{lo[i]:.4f}, {hi[i]:.4f}]"
                 )
         return np.clip(q, lo, hi)
 
@@ -221,6 +225,7 @@ class Limb:
         blend: list[bool] | None = None,
         on_done: Callable[[], None] | None = None,
         tag: object = (API_TAG, "path"),
+        min_durations: list[float] | None = None,
     ):
         """Plan from the current setpoint through `waypoints` and hand it to the controller."""
         kin = self.sim.kin
@@ -236,6 +241,7 @@ class Limb:
                 blend=blend,
                 lower=kin.lower,
                 upper=kin.upper,
+                min_durations=min_durations,
             )
             # Refused before anything moves if the path dips into the table or the board (or,
             # from a start already that low, any lower than it starts).
@@ -265,21 +271,25 @@ class Limb:
     ) -> bool:
         """Move and block until every commanded joint is within `threshold` rad of its target.
 
-        Returns True when it arrived and False on timeout (sim seconds), collision or `test()`
-        returning True — the SDK returns None in every case.
+        Returns True when it arrived and False on timeout (sim seconds), collision, `test()`
+        returning True, or its motion being stopped or replaced — the SDK returns None in every case.
         """
         timeout = finite_number(timeout, "timeout")
         threshold = finite_number(threshold, "threshold")
         target = self.target_vector(positions)
         names = list(positions) if isinstance(positions, Mapping) else self._joint_names
         idx = [self._index(n) for n in names]
-        self.execute_path([target], [self._speed_ratio], tag=(API_TAG, "move_to_joint_positions"))
+        motion = self.execute_path([target], [self._speed_ratio], tag=(API_TAG, "move_to_joint_positions"))
         outcome = {"why": "timeout"}
 
         def finished() -> bool:
             q = self.sim._state.positions  # read under the sim lock (wait_until holds it)
             if np.all(np.abs(q[idx] - target[idx]) < threshold):
                 outcome["why"] = "arrived"
+                return True
+            if motion.interrupted or self.sim.motion is not motion:
+                # stopped or replaced: it will not arrive, so don't wait out the timeout
+                outcome["why"] = motion.interrupted or "preempted"
                 return True
             if test is not None and test():
                 outcome["why"] = "test"
@@ -348,19 +358,25 @@ class Limb:
             return False
         return dict(zip(self._joint_names, map(float, sol), strict=True))
 
+    def forward_kinematics(
+        self, joint_angles: Mapping[str, float] | list[float], end_point: str = "right_hand"
+    ) -> tuple[Pose, bool]:
+        """(pose of `end_point`, in collision) for one configuration; raises CommandRefused naming
+        what was wrong (fk_request, like the SDK, only says False)."""
+        q = self.target_vector(joint_angles, base=self.sim.joint_state().positions)
+        r = self.sim.kin.fk(q, self._tool(end_point))
+        return Pose.from_arrays(r.position, r.orientation), self.sim.clearance(q) < 0
+
     def fk_request(
         self, joint_angles: Mapping[str, float] | list[float], end_point: str = "right_hand"
     ) -> FKResponse | bool:
         """SolvePositionFK-style response for one configuration (False on bad input)."""
         try:
-            q = self.target_vector(joint_angles, base=self.sim.joint_state().positions)
-            tool = self._tool(end_point)
+            pose, collision = self.forward_kinematics(joint_angles, end_point)
         except CommandRefused as exc:
             log.error("fk_request: %s", exc)
             return False
-        r = self.sim.kin.fk(q, tool)
-        stamped = PoseStamped(Header("base", self.sim.sim_time), Pose.from_arrays(r.position, r.orientation))
-        return FKResponse([stamped], [True], [self.sim.clearance(q) < 0])
+        return FKResponse([PoseStamped(Header("base", self.sim.sim_time), pose)], [True], [collision])
 
     def joint_angles_to_cartesian_pose(self, joint_angles, end_point: str = "right_hand") -> Pose | None:
         resp = self.fk_request(joint_angles, end_point)

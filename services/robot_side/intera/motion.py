@@ -62,6 +62,8 @@ ACCEL_PRESETS: dict[str, tuple[float, ...]] = {
 SPEED_PRESETS = {"slow": 0.25, "medium": 0.6, "fast": 0.9, "express": 1.0}
 N_JOINTS = 7
 CARTESIAN_STEP = 0.01  # m between IK samples on a straight-line segment
+CARTESIAN_PEAK = 1.6  # peak over mean tip speed of a blended straight line (measured 1.52)
+CARTESIAN_ANGLE_STEP = 0.02  # rad of re-orientation between IK samples (a turn about the tip)
 SAMPLE_LABEL = "(line sample)"  # label object of the IK samples between two Cartesian waypoints
 SETTLE_S = 1.0  # how long the goal check waits for the arm to settle within its tolerances
 
@@ -340,13 +342,30 @@ class MotionTrajectory:
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any], limb: Limb) -> MotionTrajectory:
+        """From the dict `to_dict` makes (what crosses the request/reply API); a wrong shape is
+        refused naming the field."""
+        if not isinstance(d, Mapping):
+            raise CommandRefused(f"a trajectory must be a map, got {type(d).__name__}")
+        topts = d.get("trajectory_options") or {}
+        waypoints = d.get("waypoints") or []
+        if not isinstance(topts, Mapping):
+            raise CommandRefused(f"trajectory_options must be a map, got {type(topts).__name__}")
+        if not isinstance(waypoints, list | tuple):
+            raise CommandRefused(f"waypoints must be a list, got {type(waypoints).__name__}")
+        for i, w in enumerate(waypoints):
+            if not isinstance(w, Mapping):
+                raise CommandRefused(
+                    f"waypoints[{i}] must be a map like {{'joint_angles': [...]}}, got {type(w).__name__}"
+                )
+            if not isinstance(w.get("options") or {}, Mapping):
+                raise CommandRefused(f"waypoints[{i}].options must be a map")
         t = cls(
             label=d.get("label"),
             joint_names=d.get("joint_names"),
             limb=limb,
-            trajectory_options=TrajectoryOptions(**(d.get("trajectory_options") or {})),
+            trajectory_options=TrajectoryOptions(**topts),
         )
-        for w in d.get("waypoints") or []:
+        for w in waypoints:
             t.append_waypoint(MotionWaypoint.from_dict(w, limb))
         return t
 
@@ -372,8 +391,12 @@ class MotionTrajectory:
                 f"pose {np.round(p, 4).tolist()} for {endpoint} is unreachable: {exc}"
             ) from None
 
-    def resolve(self) -> tuple[list[np.ndarray], list[MotionWaypointOptions], list[bool], list[str]]:
-        """Joint targets for every waypoint (and the straight-line samples); raises CommandRefused."""
+    def resolve(
+        self,
+    ) -> tuple[list[np.ndarray], list[MotionWaypointOptions], list[bool], list[str], list[float]]:
+        """Joint targets for every waypoint (and the straight-line samples), their options, blend
+        flags, labels and shortest segment times (a Cartesian segment's max_linear_speed and
+        max_rotational_speed); raises CommandRefused."""
         unknown = [n for n in self.joint_names if n not in self.limb.joint_names()]
         if unknown:
             raise CommandRefused(f"unknown joint names {unknown}")
@@ -384,8 +407,9 @@ class MotionTrajectory:
             raise CommandRefused(f"unknown interpolation_type {self.trajectory_options.interpolation_type!r}")
         kin = self.limb.sim.kin
         q_prev = self.limb.sim.setpoint()[0]
-        targets, opts, blend, labels = [], [], [], []
+        targets, opts, blend, labels, min_times = [], [], [], [], []
         for i, wp in enumerate(self.waypoints):
+            step_time = 0.0  # shortest time per segment (only straight-line segments have one)
             if wp.is_cartesian():
                 tool = self.limb._tool(wp.active_endpoint)
                 p, q = wp.pose
@@ -396,8 +420,16 @@ class MotionTrajectory:
                     start = kin.fk_matrix(q_prev, tool)
                     dist = float(np.linalg.norm(p - start[:3, 3]))
                     q_end = q if q is not None else matrix_to_quat(start[:3, :3])
-                    n = int(math.ceil(dist / CARTESIAN_STEP))
                     q0 = matrix_to_quat(start[:3, :3])
+                    unit_end = np.asarray(q_end, dtype=float) / np.linalg.norm(q_end)
+                    angle = 2.0 * math.acos(min(1.0, abs(float(np.dot(q0, unit_end)))))
+                    n = max(1, int(math.ceil(max(dist / CARTESIAN_STEP, angle / CARTESIAN_ANGLE_STEP))))
+                    o = wp.options
+                    # the blended samples cruise at distance / time, the ends speed up to it:
+                    # CARTESIAN_PEAK keeps the peak tip speed, not just the mean, within the option
+                    step_time = (
+                        CARTESIAN_PEAK * max(dist / o.max_linear_speed, angle / o.max_rotational_speed) / n
+                    )
                     for k in range(1, n):
                         s = k / n
                         qi = self._ik(
@@ -411,6 +443,7 @@ class MotionTrajectory:
                         opts.append(wp.options)
                         blend.append(True)
                         labels.append(SAMPLE_LABEL)
+                        min_times.append(step_time)
                         q_prev = qi
                 qt = self._ik(p, q, wp.active_endpoint, q_prev, rest)
             else:
@@ -419,8 +452,9 @@ class MotionTrajectory:
             opts.append(wp.options)
             blend.append(wp.options.corner_distance > 0)
             labels.append(wp.options.label)
+            min_times.append(step_time)
             q_prev = qt
-        return targets, opts, blend, labels
+        return targets, opts, blend, labels, min_times
 
     # ---------------------------------------------------------------- running
 
@@ -433,7 +467,7 @@ class MotionTrajectory:
         whose errorId and message say why; the arm has not moved.
         """
         try:
-            targets, opts, blend, labels = self.resolve()
+            targets, opts, blend, labels, min_times = self.resolve()
         except UnknownEndpointError as exc:
             return self._refuse(exc.error_id, str(exc))
         except CommandRefused as exc:
@@ -452,6 +486,7 @@ class MotionTrajectory:
                 labels=labels,
                 blend=blend,
                 tag=(API_TAG, self.label),
+                min_durations=min_times,
             )
         except CommandRefused as exc:  # e.g. a path through the table: refused before it moves
             self._motion = None
@@ -518,8 +553,13 @@ class MotionTrajectory:
         if not wait_for_result:
             return True
         ok = sim.wait_until(lambda: stop.done or bool(stop.interrupted), timeout)
+        if ok and not stop.interrupted:
+            return MotionCommandResult(True, "", 0, "", stop.trajectory.duration)
+        if stop.interrupted:
+            why = f"the stop was {stop.interrupted} by another motion before the arm came to rest"
+            return MotionCommandResult(False, PREEMPTED, 0, why, stop.trajectory.duration)
         return MotionCommandResult(
-            ok and not stop.interrupted, "" if ok else TIMEOUT, 0, "", stop.trajectory.duration
+            False, TIMEOUT, 0, f"not at rest after {timeout} s", stop.trajectory.duration
         )
 
     def get_state(self) -> str:
