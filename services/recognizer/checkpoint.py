@@ -106,10 +106,9 @@ def load_checkpoint(path: str | Path | None = None) -> Checkpoint:
     unknown = [c for c in classes if c not in (*ACTION_CLASSES, IDLE)]
     if unknown or len(set(classes)) != len(classes):
         raise bad("classes", f"must be distinct names among {[*ACTION_CLASSES, IDLE]}, got {list(classes)}")
-    try:
-        window_size = int(blob["window_size"])
-    except (TypeError, ValueError):
-        raise bad("window_size", f"must be an integer, got {blob['window_size']!r}") from None
+    window_size = blob["window_size"]
+    if not isinstance(window_size, int) or isinstance(window_size, bool):  # 40.9 was cut to 40
+        raise bad("window_size", f"must be an integer, got {window_size!r}")
     if window_size < 1:
         raise bad("window_size", f"must be >= 1, got {window_size}")
     built: dict[str, Any] = {}
@@ -131,20 +130,32 @@ def load_checkpoint(path: str | Path | None = None) -> Checkpoint:
             "preprocess",
             f"makes {n_features} features per node, the model takes {cfg.in_channels} (model.in_channels)",
         )
-    model = SSTGCN(cfg)
+    try:
+        model = SSTGCN(cfg)
+    except (RuntimeError, TypeError, ValueError) as exc:  # e.g. a negative hidden size
+        raise bad("model", f"does not build an S-ST-GCN ({exc})") from None
     try:
         model.load_state_dict(blob["state_dict"])
     except (RuntimeError, TypeError, AttributeError) as exc:
         raise bad("state_dict", f"does not fit the model ({exc})") from None
     model.eval()
+    fps = blob.get("fps", 20.0)
+    if not isinstance(fps, int | float) or isinstance(fps, bool) or not 0 < fps <= 1000:
+        raise bad("fps", f"must be a frame rate in (0, 1000], got {fps!r}")
+    extras = {}
+    for key in ("metrics", "train"):
+        value = blob.get(key, {})
+        if not isinstance(value, dict):
+            raise bad(key, f"must be a table, got {type(value).__name__}")
+        extras[key] = dict(value)
     return Checkpoint(
         model=model,
         layout=layout,
         window_size=window_size,
         classes=list(classes),
         preprocess=built["preprocess"],
-        fps=float(blob.get("fps", 20.0)),
-        metrics=dict(blob.get("metrics", {})),
-        train=dict(blob.get("train", {})),
+        fps=float(fps),
+        metrics=extras["metrics"],
+        train=extras["train"],
         path=path,
     )

@@ -8,7 +8,8 @@ idle). Beyond the paper, so the robot never moves when nobody asks it to:
 - a confidence floor: a prediction below it counts as "no confident action" (unless it is the
   action already being executed, which it only confirms);
 - while executing, a run of idle and no-confident-action frames leads to hold once it is K
-  long and at least half of it is idle, or once it is `uncertain_hold` long (1 s at 20 fps)
+  long and at least half of it is idle, once it ends in K idle frames in a row, or once it is
+  `uncertain_hold` long (1 s at 20 fps)
   with hardly any idle in it: an operator who stops is seen as idle within K frames, whereas a
   model unsure between two actions mid-action (it happens when an action's rhythm changes) is
   the paper's "inconsistent predictions are ignored", bounded so it cannot run on for ever;
@@ -24,6 +25,7 @@ The service turns decisions into ActionCommands.
 from __future__ import annotations
 
 import logging
+import math
 from dataclasses import dataclass, field
 
 from shared.schemas import ACTION_CLASSES, IDLE
@@ -32,6 +34,7 @@ log = logging.getLogger(__name__)
 
 UNCERTAIN = "uncertain"
 HOLD = "hold"
+MAX_LOST_TIMEOUT_S = 10.0  # longest hold-on-lost-operator delay a setting may ask for
 
 
 @dataclass(frozen=True)
@@ -48,6 +51,10 @@ class FSMConfig:
             raise ValueError(f"FSM uncertain_hold must be >= k ({self.k}), got {self.uncertain_hold}")
         if not 0.0 <= self.confidence_floor <= 1.0:
             raise ValueError(f"confidence floor must be in [0, 1], got {self.confidence_floor}")
+        if not 0.0 < self.lost_timeout_s <= MAX_LOST_TIMEOUT_S:  # inf would never hold on a lost operator
+            raise ValueError(
+                f"lost_timeout_s must be in (0, {MAX_LOST_TIMEOUT_S}], got {self.lost_timeout_s}"
+            )
 
 
 @dataclass(frozen=True)
@@ -78,6 +85,7 @@ class ActionFSM:
     candidate: str | None = None
     count: int = 0
     idle_votes: int = 0  # idle frames in the current hold-candidate run (the rest were uncertain)
+    idle_streak: int = 0  # idle frames in a row at the end of that run
     held: bool = False  # True once we went to hold (vs. never having acted)
     last_valid_time: float | None = None
     reason: str = "start"
@@ -110,6 +118,8 @@ class ActionFSM:
         """Feed one recognition (None = no classifiable window this frame)."""
         k = self.config.k
         transition: Transition | None = None
+        if label is not None and not math.isfinite(confidence):
+            label = None  # a NaN probability is no recognition (and NaN < floor would be False)
         if (
             label is not None
             and self.last_valid_time is not None
@@ -133,10 +143,17 @@ class ActionFSM:
                 if group == self.candidate:
                     self.count += 1
                 else:
-                    self.candidate, self.count, self.idle_votes = group, 1, 0
+                    self.candidate, self.count, self.idle_votes, self.idle_streak = group, 1, 0, 0
                 self.idle_votes += lab == IDLE
+                self.idle_streak = self.idle_streak + 1 if lab == IDLE else 0
                 if target is not None and self.count >= k:
                     transition = self._switch(now, target, f"{target} recognised {k} times in a row")
+                    self.candidate, self.count = None, 0
+                elif target is None and self.idle_streak >= k and self.idle_streak < self.count:
+                    # K idle in a row hold whatever uncertainty came before them in the run
+                    transition = self._switch(
+                        now, None, f"idle recognised {k} times in a row (after {self.count - k} uncertain)"
+                    )
                     self.candidate, self.count = None, 0
                 elif target is None and self.count >= k and 2 * self.idle_votes >= self.count:
                     if self.idle_votes == self.count:

@@ -53,6 +53,19 @@ class PreprocessConfig:
     scale_node: int = 1  # right shoulder: scale = |right shoulder - left shoulder| of the frame
     min_scale: float = 0.02
 
+    def __post_init__(self) -> None:
+        # Checked here, not on the 40th frame: a checkpoint with center_node 9 loaded, reported
+        # ready, and died in a numpy broadcast error once its window was full.
+        n = len(FRAME_LAYOUT.nodes)
+        for name in ("center_node", "scale_node"):
+            v = getattr(self, name)
+            if not isinstance(v, int) or isinstance(v, bool) or not 0 <= v < n:
+                raise ValueError(f"{name} must be a node index in [0, {n}), got {v!r}")
+        if not 0.0 <= self.max_center_missing <= 1.0:
+            raise ValueError(f"max_center_missing must be in [0, 1], got {self.max_center_missing!r}")
+        if not self.min_scale > 0:
+            raise ValueError(f"min_scale must be > 0, got {self.min_scale!r}")
+
     @property
     def n_features(self) -> int:
         return 2 + 2 * int(self.velocity) + int(self.present_feature)

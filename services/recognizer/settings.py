@@ -33,7 +33,7 @@ class RecognizerSettings(TeleopSettings):
         "at least k (none = max(20, k))",
     )
     lost_timeout_s: float = Field(
-        1.0, gt=0, description="FSM: hold after this long without a classifiable window"
+        1.0, gt=0, le=10.0, description="FSM: hold after this long without a classifiable window"
     )
     smooth_frames: int = Field(
         1,

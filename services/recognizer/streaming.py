@@ -49,6 +49,8 @@ from services.recognizer.window_graph import window_norm
 from shared.schemas import N_NODES
 
 REASON_FILLING = "window filling"
+REASON_NONFINITE = "non-finite class scores"
+MAX_COORDINATE = 10.0  # |normalised coordinate| beyond which a node counts as not detected
 
 
 @dataclass
@@ -189,6 +191,9 @@ class StreamingRecognizer:
         nodes = np.asarray(nodes, dtype=np.float32)
         if nodes.shape != (N_NODES, 2):
             raise ValueError(f"nodes must be [{N_NODES}, 2], got {nodes.shape}")
+        # Normalised coordinates far outside the image are no detection: a finite 1e36 made every
+        # probability NaN (argmax then said "cut"). NaN stays NaN (the comparison is False).
+        nodes = np.where(np.abs(nodes) <= MAX_COORDINATE, nodes, np.float32(np.nan))
         n = self.window_size
         leaving = self._present[0].copy()
         self._raw[:-1] = self._raw[1:]
@@ -207,6 +212,8 @@ class StreamingRecognizer:
         logits = self._frame_w @ self._rings.view(-1).numpy() + self.head_b
         e = np.exp(logits - logits.max())
         probs = (e / e.sum()).astype(np.float32)
+        if not why and not np.all(np.isfinite(probs)):
+            why = REASON_NONFINITE
         if why:
             return StreamOutput(fill=1.0, ready=True, reason=why, recomputed_frames=recomputed)
         k = int(probs.argmax())

@@ -37,12 +37,23 @@ def _shipped_blob() -> dict[str, Any]:
         ("classes", 5),
         ("classes", ["cut", "stab", "flip", "wipe", "idle"]),
         ("classes", ["cut", "cut", "flip", "push", "idle"]),
+        # raw ValueError / TypeError / RuntimeError, or loaded and died on the 40th frame, before:
+        ("window_size", 40.9),
+        ("fps", "abc"),
+        ("metrics", [1, 2]),
+        ("train", 5),
+        ("preprocess", {"center_node": 9}),
+        ("preprocess", {"scale_node": -20}),
+        ("preprocess", {"max_center_missing": 2.0}),
+        ("model", {"hidden": -4}),
     ],
 )
 def test_a_bad_key_is_named_with_the_file(tmp_path: Path, key: str, value: Any) -> None:
     blob = _shipped_blob()
     if value == "extra":
         value = {**blob[key], "surprise": 1}
+    elif isinstance(value, dict):
+        value = {**blob[key], **value}
     blob[key] = value
     path = tmp_path / "damaged.pt"
     torch.save(blob, path)

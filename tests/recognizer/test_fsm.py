@@ -170,3 +170,23 @@ def test_after_a_gap_a_weak_vote_for_the_old_action_is_no_vote() -> None:
     assert fsm.current == "cut"
     d = fsm.step("cut", 0.30, 5.0)
     assert d.desired == "hold" and fsm.current is None
+
+
+def test_k_idle_in_a_row_hold_after_a_stretch_of_uncertainty() -> None:
+    """10 uncertain frames then the operator stops: the run was 15 long with 5 idle, under half,
+    so hold came only at 10 idle frames (0.25 s more of an unwanted action)."""
+    labels = ["cut"] * 5 + [("push", 0.5)] * 10 + ["idle"] * 5
+    fsm, out = run(labels, floor=0.8)
+    assert out[4] == "cut" and out[-2] == "cut" and out[-1] == "hold"
+    assert fsm.transitions[-1].reason == "idle recognised 5 times in a row (after 10 uncertain)"
+
+
+def test_a_nan_confidence_is_no_recognition() -> None:
+    fsm, out = run([("cut", float("nan"))] * 6)
+    assert out == ["hold"] * 6 and fsm.count == 0
+
+
+@pytest.mark.parametrize("bad", [0.0, -1.0, float("inf"), 1e9])
+def test_lost_timeout_must_be_positive_and_bounded(bad: float) -> None:
+    with pytest.raises(ValueError, match="lost_timeout_s"):
+        FSMConfig(lost_timeout_s=bad)

@@ -134,3 +134,19 @@ def test_a_window_without_the_right_shoulder_is_not_classified(continual: bool) 
     assert reasons[9] == ""  # frames 0-9 have it
     assert reasons[18] == ""  # frames 9-18: still once
     assert all(r == REASON_SCALE_MISSING for r in reasons[19:])  # frames 10-19 on: never
+
+
+@pytest.mark.parametrize("continual", [True, False])
+def test_a_coordinate_far_outside_the_image_is_no_detection(continual: bool) -> None:
+    """A finite wrist at 1e36 made every probability NaN; argmax then said 'cut' and the FSM,
+    NaN < floor being False, took it as a confident action. It now counts as not detected."""
+    rec = StreamingRecognizer(random_model(), 6, class_names(True), continual=continual)
+    ref = StreamingRecognizer(random_model(), 6, class_names(True), continual=continual)
+    nodes = synthesize(DEMO_SCRIPT[:1], seed=1).nodes
+    for t in range(12):
+        bad, nan = nodes[t].copy(), nodes[t].copy()
+        bad[3] = 1e36
+        nan[3] = np.nan
+        out, want = rec.push(bad), ref.push(nan)
+    assert out.ready and out.probabilities is not None and np.all(np.isfinite(out.probabilities))
+    assert out.label == want.label and np.allclose(out.probabilities, want.probabilities)
