@@ -5,6 +5,7 @@ Frames for the recognizer's perception. All are plain iterators; pacing is the s
 
 from __future__ import annotations
 
+import logging
 import re
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -13,9 +14,15 @@ from pathlib import Path
 import numpy as np
 
 from services.operator_side.settings import OperatorSettings
+from shared.image_files import IMAGE_SUFFIXES, image_files
 from shared.schemas import ACTION_CLASSES
 
-IMAGE_SUFFIXES = {".jpg", ".jpeg", ".png", ".bmp"}
+log = logging.getLogger(__name__)
+
+#: Native frame rates a video is played at; outside this (0 when the container does not say,
+#: or a bogus 1000) it plays at DEFAULT_VIDEO_FPS unless --fps is given.
+VIDEO_FPS_RANGE = (1.0, 120.0)
+DEFAULT_VIDEO_FPS = 20.0
 
 
 class SourceError(ValueError):
@@ -125,7 +132,22 @@ class VideoSource(Source):
             what = f"camera {target}" if isinstance(target, int) else f"video file {target}"
             raise SourceError(f"cannot open {what}")
         native = self.cap.get(cv2.CAP_PROP_FPS) or 0.0
-        self.fps = fps or (native if 1.0 <= native <= 120.0 else 20.0)
+        lo, hi = VIDEO_FPS_RANGE
+        if fps:
+            self.fps = fps
+        elif lo <= native <= hi:
+            self.fps = native
+        else:
+            self.fps = DEFAULT_VIDEO_FPS
+            what = f"camera {target}" if isinstance(target, int) else f"video file {target}"
+            log.warning(
+                "%s reports %g fps, outside %g-%g: playing it at %g fps (give --fps to choose)",
+                what,
+                native,
+                lo,
+                hi,
+                DEFAULT_VIDEO_FPS,
+            )
 
     def items(self) -> Iterator[ImageItem]:
         import cv2
@@ -157,9 +179,9 @@ class ImageFolderSource(Source):
         p = Path(folder)
         if not p.is_dir():
             raise SourceError(f"image folder {folder} does not exist")
-        self.paths = sorted(f for f in p.iterdir() if f.suffix.lower() in IMAGE_SUFFIXES)
+        self.paths = image_files(p)  # natural order, the suffixes `teleop extract` reads
         if not self.paths:
-            raise SourceError(f"image folder {folder} holds no {'/'.join(sorted(IMAGE_SUFFIXES))} files")
+            raise SourceError(f"image folder {folder} holds no {'/'.join(IMAGE_SUFFIXES)} files")
         self.fps = fps
         self.loop = loop
 

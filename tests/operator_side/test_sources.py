@@ -138,3 +138,36 @@ def test_a_looped_video_with_no_decodable_frame_is_refused(tmp_path) -> None:
     reader.join(10.0)
     assert outcome, "the looped video source spun without yielding or failing"
     assert isinstance(outcome[0], SourceError) and "no decodable frames" in str(outcome[0])
+
+
+def test_image_folder_plays_extracts_suffixes_in_natural_order(tmp_path) -> None:
+    """frame_2 before frame_10 (a text sort put 10 second), and .tif / .webp as `teleop extract` reads them."""
+    folder = tmp_path / "imgs"
+    folder.mkdir()
+    for i, suffix in ((1, ".png"), (2, ".tif"), (10, ".webp"), (3, ".jpg")):
+        assert cv2.imwrite(str(folder / f"frame_{i}{suffix}"), np.full((48, 64, 3), i * 20, np.uint8))
+    (folder / "notes.txt").write_text("not an image")
+    src = open_source(OperatorSettings(source="images", input=str(folder)), False)
+    assert [p.name for p in src.paths] == ["frame_1.png", "frame_2.tif", "frame_3.jpg", "frame_10.webp"]
+    values = [int(item.image[0, 0, 0]) for item in src.items()]
+    assert [round(v / 20) for v in values] == [1, 2, 3, 10]
+
+
+def test_a_video_with_an_implausible_frame_rate_is_named_in_a_warning(
+    tmp_path, caplog: pytest.LogCaptureFixture
+) -> None:
+    video = tmp_path / "fast.avi"
+    w = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 500.0, (64, 48))
+    for i in range(3):
+        w.write(np.full((48, 64, 3), i * 50, np.uint8))
+    w.release()
+    with caplog.at_level("WARNING", logger="services.operator_side.sources"):
+        src = open_source(OperatorSettings(source="video", input=str(video)), False)
+    src.close()
+    assert src.fps == 20.0  # the clamp stays
+    assert any("fast.avi" in r.getMessage() and "500 fps" in r.getMessage() for r in caplog.records)
+    caplog.clear()
+    with caplog.at_level("WARNING", logger="services.operator_side.sources"):
+        src = open_source(OperatorSettings(source="video", input=str(video), fps=12.0), True)
+    src.close()
+    assert src.fps == 12.0 and not caplog.records  # an explicit --fps says it was chosen

@@ -216,3 +216,59 @@ def test_evaluator_reads_a_roboflow_export(tmp_path: Path) -> None:
     assert len(truth) == 1
     with pytest.raises(ValueError, match="no 'extra' split"):
         split_items(export / "data.yaml", "extra")
+
+
+def test_color_score_ranks_the_boxes_as_the_backend_orders_them() -> None:
+    """A large sponge a hand partly covers against a small filled yellow patch: both used to score
+    1.0 (fill and size saturate), so the perceiver's max-score pick was the patch."""
+    import cv2
+
+    img = np.full((480, 640, 3), (70, 105, 140), np.uint8)
+    cv2.rectangle(img, (400, 300), (520, 380), (0, 220, 240), -1)  # the sponge, 120x80 px
+    cv2.rectangle(img, (400, 300), (460, 330), (60, 80, 120), -1)  # a hand over one corner
+    cv2.rectangle(img, (100, 100), (124, 124), (0, 220, 240), -1)  # a sticky note
+    boxes = ColorDetector().detect(img)
+    assert len(boxes) == 2
+    assert [b.score for b in boxes] == sorted((b.score for b in boxes), reverse=True)
+    best = max(boxes, key=lambda b: b.score)
+    assert best is boxes[0]
+    assert abs(best.center[0] * 640 - 460) < 4 and abs(best.center[1] * 480 - 340) < 4
+    assert 0.25 <= best.score <= 1.0 and boxes[1].score < 0.25
+
+
+def test_scenes_of_a_wide_low_frame() -> None:
+    """640x100: the sponge's length follows the width, and half of it exceeded half the height
+    (rng.uniform(high < low) raised ValueError from `teleop detector synth --height 100`)."""
+    from services.recognizer.perception.detector.scene import make_scene
+
+    for seed in range(12):
+        scene = make_scene(np.random.default_rng(seed), 640, 100)
+        assert scene.image.shape == (100, 640, 3)
+        if scene.box is not None:
+            x1, y1, x2, y2 = scene.box
+            assert 0 <= x1 < x2 <= 640 and 0 <= y1 < y2 <= 100
+
+
+def test_perception_settings_refuse_what_the_detector_would_crash_on(tmp_path: Path) -> None:
+    from services.recognizer.perception.settings import PerceptionSettings
+
+    with pytest.raises(ValueError, match="color_high .* is below color_low"):
+        PerceptionSettings(color_low=[30, 110, 120], color_high=[20, 255, 255])
+    with pytest.raises(ValueError, match=r"must be a \.onnx or \.pt file"):
+        PerceptionSettings(weights=tmp_path / "notes.txt")
+    with pytest.raises(ValueError, match="backend 'yolo' needs detector weights"):
+        PerceptionSettings(backend="yolo", weights=tmp_path / "none.onnx")
+    assert PerceptionSettings(weights=tmp_path / "none.onnx").backend == "auto"  # auto falls back
+
+
+def test_prepare_offline_provides_the_unicode_font(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A class name that is not ASCII makes ultralytics' plotting ask for Arial.Unicode.ttf (a download)."""
+    from services.recognizer.perception.detector.offline import prepare_offline
+
+    for var in ("YOLO_OFFLINE", "YOLO_VERBOSE"):  # prepare_offline sets them: restore after
+        monkeypatch.setenv(var, "1" if var == "YOLO_OFFLINE" else "False")
+    monkeypatch.setenv("YOLO_CONFIG_DIR", str(tmp_path / "cfg"))
+    cfg = prepare_offline()
+    fonts = cfg / "Ultralytics"
+    assert (fonts / "Arial.ttf").stat().st_size > 100_000
+    assert (fonts / "Arial.Unicode.ttf").read_bytes() == (fonts / "Arial.ttf").read_bytes()

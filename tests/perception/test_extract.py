@@ -125,3 +125,94 @@ def test_extract_errors_are_clear(tmp_path: Path, capsys: pytest.CaptureFixture[
     assert "not a video" in capsys.readouterr().err
     assert perception_main(["extract", str(tmp_path / "empty"), "--out", str(tmp_path), "--fps", "0"]) == 2
     assert "fps must be a positive number" in capsys.readouterr().err  # was a ZeroDivisionError
+
+
+def _preview_frames(path: Path) -> int:
+    cap = cv2.VideoCapture(str(path))
+    n = int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
+    cap.release()
+    return n
+
+
+def test_image_folder_in_natural_order_with_an_aligned_preview(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """frame_2 before frame_10 (a text sort played 0, 1, 10, 2), and a preview frame for every
+    session frame, an unreadable first image included (the preview skipped it, so it ran one short)."""
+    folder = tmp_path / "imgs"
+    folder.mkdir()
+    (folder / "frame_0.jpg").write_bytes(b"not an image")
+    for i in (1, 2, 10):
+        cv2.imwrite(str(folder / f"frame_{i}.png"), operator_frame(sponge=(0.2 + 0.04 * i, 0.85)).image)
+    capsys.readouterr()  # the command's log goes to stderr (its setup_logging replaces caplog's handler)
+    rc = perception_main(
+        ["extract", str(folder), "--out", str(tmp_path / "out"), "--preview", str(tmp_path / "pv")]
+        + ["--backend", "color", "--no-progress"]
+    )
+    assert rc == 0
+    data = load_session(tmp_path / "out" / "imgs.npz")
+    assert data.nodes.shape[0] == 4 and np.isnan(data.nodes[0]).all()
+    np.testing.assert_allclose(data.nodes[1:, 7, 0], [0.24, 0.28, 0.6], atol=0.01)
+    preview = tmp_path / "pv.mp4"  # no suffix given: .mp4, as with several inputs
+    assert data.meta["preview"] == str(preview)
+    assert _preview_frames(preview) == 4
+    assert f"and preview {preview}" in capsys.readouterr().err
+
+
+def test_a_preview_with_no_processed_frame_is_not_announced(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    folder = tmp_path / "broken"
+    folder.mkdir()
+    (folder / "a.jpg").write_bytes(b"not an image")
+    capsys.readouterr()  # the command's log goes to stderr (its setup_logging replaces caplog's handler)
+    preview = tmp_path / "pv.mp4"
+    rc = perception_main(
+        ["extract", str(folder), "--out", str(tmp_path / "out"), "--preview", str(preview)]
+        + ["--backend", "color", "--no-progress"]
+    )
+    assert rc == 0
+    assert "preview" not in load_session(tmp_path / "out" / "broken.npz").meta
+    assert not preview.exists()
+    log = capsys.readouterr().err
+    assert "and preview" not in log and "no preview was written" in log
+
+
+def test_dot_names_its_session_after_the_folder(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    folder = tmp_path / "clipdir"
+    folder.mkdir()
+    cv2.imwrite(str(folder / "000.jpg"), operator_frame().image)
+    monkeypatch.chdir(folder)
+    out = tmp_path / "out"
+    assert perception_main(["extract", ".", "--out", str(out), "--backend", "color", "--no-progress"]) == 0
+    assert [p.name for p in out.iterdir()] == ["clipdir.npz"]  # was out/.npz
+
+
+def test_every_input_is_checked_before_any_is_processed(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    folder = tmp_path / "good"
+    folder.mkdir()
+    cv2.imwrite(str(folder / "000.jpg"), operator_frame().image)
+    out = tmp_path / "out"
+    rc = perception_main(
+        ["extract", str(folder), str(tmp_path / "typo.mp4"), "--out", str(out), "--backend", "color"]
+    )
+    assert rc == 2 and "typo.mp4: no such file" in capsys.readouterr().err
+    assert not (out / "good.npz").exists()  # was written, minutes before the typo failed
+
+
+def test_extract_refuses_bad_detector_settings_up_front(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    folder = tmp_path / "good"
+    folder.mkdir()
+    cv2.imwrite(str(folder / "000.jpg"), operator_frame().image)
+    for flags, words in (
+        (["--backend", "yolo", "--weights", str(tmp_path / "none.onnx")], "none.onnx does not exist"),
+        (["--weights", str(tmp_path / "notes.txt")], "must be a .onnx or .pt file"),
+        (["--color-low", "40,110,120", "--color-high", "20,255,255"], "is below color_low"),
+    ):
+        assert perception_main(["extract", str(folder), "--out", str(tmp_path / "out"), *flags]) == 2
+        err = capsys.readouterr().err
+        assert err.startswith("teleop extract: ") and words in err and "Traceback" not in err

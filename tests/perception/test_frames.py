@@ -80,11 +80,50 @@ def _huge_header_jpeg(image: np.ndarray) -> bytes:
     return bytes(data)
 
 
-def test_a_jpeg_claiming_a_huge_size_is_corrupt(photo: PhotoFrame) -> None:
+def test_a_jpeg_claiming_a_huge_size_is_refused(photo: PhotoFrame) -> None:
     frame = jpeg_frame(photo.image, seq=5, data=_huge_header_jpeg(photo.image))
-    with pytest.raises(FrameError) as info:
+    with pytest.raises(FrameError, match="declares") as info:
         decode_frame(frame)
-    assert info.value.reason == "corrupt"
+    assert info.value.reason == "size_mismatch"  # read off the header, before imdecode (was "corrupt")
+
+
+def _png_declaring(width: int, height: int) -> bytes:
+    """A PNG signature and IHDR declaring width x height, then a few bytes of pixel data."""
+    import struct
+    import zlib
+
+    def chunk(kind: bytes, body: bytes) -> bytes:
+        crc = struct.pack(">I", zlib.crc32(kind + body) & 0xFFFFFFFF)
+        return struct.pack(">I", len(body)) + kind + body + crc
+
+    ihdr = struct.pack(">IIBBBBB", width, height, 8, 2, 0, 0, 0)
+    idat = zlib.compress(b"\x00" * (1 + 3 * min(width, 64)))
+    return b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr) + chunk(b"IDAT", idat) + chunk(b"IEND", b"")
+
+
+@pytest.mark.parametrize(("width", "height"), [(30000, 30000), (12000, 12000), (8193, 480), (1280, 480)])
+def test_the_encoded_size_is_checked_before_decoding(
+    width: int, height: int, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A ~3 MB PNG of zeros can declare 30000x30000: imdecode allocated 2.7 GB before noticing."""
+    import services.recognizer.perception.frames as frames
+
+    def never(*args: object) -> None:
+        raise AssertionError("imdecode ran on a frame its header already rules out")
+
+    monkeypatch.setattr(frames.cv2, "imdecode", never)
+    frame = Frame(
+        session="t",
+        seq=7,
+        capture_time=0.0,
+        width=640,
+        height=480,
+        encoding="png",
+        data=_png_declaring(width, height),
+    )
+    with pytest.raises(FrameError, match="frame 7: the png data declares") as info:
+        decode_frame(frame)
+    assert info.value.reason == "size_mismatch"
 
 
 @pytest.mark.parametrize("shape", [(1, 640, 3), (2000, 1, 3), (8, 8, 3)])

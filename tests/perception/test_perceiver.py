@@ -6,6 +6,7 @@ import argparse
 import threading
 from collections.abc import Iterator
 
+import cv2
 import numpy as np
 import pytest
 
@@ -217,3 +218,42 @@ def test_background_detection_never_holds_a_frame_back() -> None:
         late = p.process(frame.image, 4, 51.0)  # every result is too old: waits for a fresh one
         assert late.object_age_frames == 0 and late.timings_ms["object_age"] == 0.0
     assert det.calls == 4  # frames 0, 1, 3, 4
+
+
+class _StillPose:
+    """A pose stage that costs nothing: these tests are about the object node."""
+
+    def process(self, image: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return np.full((7, 2), 0.5, np.float32), np.ones(7, np.float32)
+
+    def close(self) -> None:
+        pass
+
+
+class _Scores:
+    name = "fixed"
+
+    def __init__(self, *boxes: Box) -> None:
+        self.boxes = list(boxes)
+
+    def detect(self, image: np.ndarray) -> list[Box]:
+        return list(self.boxes)
+
+
+def test_the_score_floor_holds_for_every_backend() -> None:
+    """`conf` is the perceiver's floor, not only the YOLO decoder's: the colour backend had none."""
+    image = np.full((480, 640, 3), (70, 105, 140), np.uint8)
+    weak = _Scores(Box(0.1, 0.1, 0.2, 0.2, 0.1), Box(0.5, 0.5, 0.6, 0.6, 0.9, cls=1))
+    for conf, found in ((0.25, False), (0.05, True)):
+        s = PerceptionSettings(backend="color", detect_every=1, conf=conf)
+        with Perceiver(s, detector=weak, pose=_StillPose()) as p:
+            r = p.process(image, 0, 0.0)
+        assert r.object_found is found and bool(np.isfinite(r.nodes[7]).all()) is found
+        if found:
+            assert r.confidence[7] == pytest.approx(0.1)  # the other class's 0.9 box never counts
+    # the real colour backend on a thin yellow stripe: one large, sparse blob scoring under 0.25
+    cv2.line(image, (100, 100), (400, 400), (0, 220, 240), 14)
+    with Perceiver(PerceptionSettings(backend="color", detect_every=1), pose=_StillPose()) as p:
+        assert 0 < p.detector.detect(image)[0].score < 0.25
+        r = p.process(image, 0, 0.0)
+    assert not r.object_found and np.isnan(r.nodes[7]).all() and np.isnan(r.confidence[7])

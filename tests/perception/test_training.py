@@ -101,3 +101,134 @@ def test_tiny_training_offline_then_onnx_runs(
 def test_train_names_a_missing_dataset(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     assert perception_main(["detector", "train", "--data", str(tmp_path / "nope.yaml")]) == 2
     assert "nope.yaml not found" in capsys.readouterr().err
+
+
+COMMITTED_ONNX = (
+    Path(__file__).resolve().parents[2] / "services/recognizer/perception/weights/sponge_yolo11n.onnx"
+)
+
+
+def _run_folder(root: Path, **metrics: object) -> Path:
+    """A finished training's --out folder: just the metrics.json `install` reads."""
+    run = root / "runs" / "detector" / "stage"
+    run.mkdir(parents=True)
+    (run / "metrics.json").write_text(json.dumps(metrics))
+    return run
+
+
+def test_install_finds_a_relative_dataset_from_another_folder(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Older metrics.json files store --data as given (runs/detector/synth/data.yaml): resolved
+    against the folders above the run, wherever install is started from."""
+    assert (
+        perception_main(
+            ["detector", "synth", "--out", str(tmp_path / "runs/detector/synth"), "--count", "3"]
+            + ["--width", "160", "--height", "120", "--no-progress"]
+        )
+        == 0
+    )
+    run = _run_folder(
+        tmp_path,
+        config={"data": "runs/detector/synth/data.yaml", "imgsz": 320},
+        weights=str(tmp_path / "best.pt"),
+        onnx=str(COMMITTED_ONNX),
+    )
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    monkeypatch.chdir(elsewhere)
+    target = tmp_path / "weights"
+    assert perception_main(["detector", "install", "--run", str(run), "--target", str(target)]) == 0
+    installed = json.loads((target / "sponge_yolo11n.json").read_text())
+    assert installed["config"]["data"] == str(tmp_path / "runs/detector/synth/data.yaml")
+    assert installed["dataset"]["count"] == 3 and "onnx_test" in installed
+    assert (target / "sponge_yolo11n.onnx").stat().st_size == COMMITTED_ONNX.stat().st_size
+
+
+def test_install_checks_everything_before_copying_anything(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    run = _run_folder(
+        tmp_path,
+        config={"data": "runs/detector/synth/data.yaml", "imgsz": 320},
+        weights=str(tmp_path / "best.pt"),
+        onnx=str(COMMITTED_ONNX),
+    )
+    monkeypatch.chdir(tmp_path)
+    target = tmp_path / "weights"
+    assert perception_main(["detector", "install", "--run", str(run), "--target", str(target)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("teleop detector install: dataset file") and "nothing was installed" in err
+    assert not target.exists()  # the ONNX model used to be copied before the crash
+
+
+def test_install_refuses_a_run_without_an_onnx_export(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Run time loads sponge_yolo11n.onnx: a copied .pt never ran, yet its metrics replaced the JSON."""
+    (tmp_path / "data.yaml").write_text("path: .\ntrain: images/train\n")
+    pt = tmp_path / "best.pt"
+    pt.write_bytes(b"a checkpoint")
+    run = _run_folder(
+        tmp_path,
+        config={"data": str(tmp_path / "data.yaml"), "imgsz": 320, "export_onnx": False},
+        weights=str(pt),
+        onnx=None,
+    )
+    target = tmp_path / "weights"
+    target.mkdir()
+    (target / "sponge_yolo11n.json").write_text("{}")
+    assert perception_main(["detector", "install", "--run", str(run), "--target", str(target)]) == 2
+    assert "no ONNX export" in capsys.readouterr().err
+    assert sorted(p.name for p in target.iterdir()) == ["sponge_yolo11n.json"]
+    assert (target / "sponge_yolo11n.json").read_text() == "{}"
+
+
+def test_a_model_ultralytics_would_download_is_refused(
+    tmp_path: Path, no_network: list[str], capsys: pytest.CaptureFixture[str]
+) -> None:
+    from services.recognizer.perception.detector.train import DetectorJobError, check_model
+
+    data = tmp_path / "data.yaml"
+    data.write_text("train: images\n")
+    for model in ("yolo11n", "nothere.yaml", "yolo11n.onnx"):
+        rc = perception_main(
+            ["detector", "train", "--data", str(data), "--model", model, "--out", str(tmp_path)]
+        )
+        assert rc == 2 and "nothing is downloaded here" in capsys.readouterr().err
+    assert no_network == []
+    check_model("yolo11n.yaml")  # ultralytics' yolo11.yaml at scale n
+    check_model("yolov8s.yaml")
+    with pytest.raises(FileNotFoundError, match="not found"):
+        check_model(str(tmp_path / "missing.pt"))
+    (tmp_path / "notes.txt").write_text("x")
+    with pytest.raises(DetectorJobError, match="expected a .pt"):
+        check_model(str(tmp_path / "notes.txt"))
+
+
+@pytest.mark.parametrize(
+    ("flags", "words"),
+    [
+        (["--synth-count", "2"], "--synth-count: must be at least 3"),
+        (["--synth-count", "-5"], "--synth-count: must be at least 3"),
+        (["--conf-eval", "2"], "--conf-eval: a score floor is between 0 and 1"),
+    ],
+)
+def test_eval_flags_are_checked_by_argparse(
+    flags: list[str], words: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    with pytest.raises(SystemExit) as info:
+        perception_main(["detector", "eval", *flags])
+    assert info.value.code == 2 and words in capsys.readouterr().err
+
+
+def test_eval_names_a_missing_dataset_or_weights(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert perception_main(["detector", "eval", "--data", str(tmp_path / "missing.yaml")]) == 2
+    assert (
+        capsys.readouterr().err
+        == f"teleop detector eval: dataset file {tmp_path / 'missing.yaml'} not found\n"
+    )
+    for weights, words in ((tmp_path / "none.onnx", "does not exist"), (tmp_path / "w.txt", ".onnx or .pt")):
+        rc = perception_main(["detector", "eval", "--backend", "yolo", "--weights", str(weights)])
+        err = capsys.readouterr().err
+        assert rc == 2 and err.startswith("teleop detector: invalid PerceptionSettings") and words in err

@@ -25,9 +25,35 @@ from services.recognizer.perception.settings import (
     SynthSettings,
     TrainSettings,
 )
-from shared.settings import add_config_argument, add_settings_arguments, load_settings
+from shared.settings import SettingsError, add_config_argument, add_settings_arguments, load_settings
 
 log = logging.getLogger(__name__)
+
+
+def _int_at_least(low: int):
+    """argparse type: an integer >= `low` (a bad count was a traceback from deep in the job)."""
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+        if value < low:
+            raise argparse.ArgumentTypeError(f"must be at least {low}, got {value}")
+        return value
+
+    return parse
+
+
+def _fraction(text: str) -> float:
+    """argparse type: a score in [0, 1]."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not 0.0 <= value <= 1.0:  # NaN fails too
+        raise argparse.ArgumentTypeError(f"a score floor is between 0 and 1, got {value}")
+    return value
 
 
 def _synth(args: argparse.Namespace) -> int:
@@ -44,7 +70,7 @@ def _synth(args: argparse.Namespace) -> int:
 
 
 def _train(args: argparse.Namespace) -> int:
-    from services.recognizer.perception.detector.train import TrainConfig, install, train
+    from services.recognizer.perception.detector.train import DetectorJobError, TrainConfig, install, train
 
     s = load_settings(TrainSettings, args)
     cfg = TrainConfig(
@@ -65,7 +91,7 @@ def _train(args: argparse.Namespace) -> int:
     )
     try:
         result = train(cfg)
-    except FileNotFoundError as exc:
+    except (FileNotFoundError, DetectorJobError) as exc:
         print(f"teleop detector train: {exc}", file=sys.stderr)
         return 2
     for split in ("val", "test"):
@@ -73,27 +99,41 @@ def _train(args: argparse.Namespace) -> int:
             m = result.metrics[split]
             print(f"{split}: mAP50 {m['map50']:.3f}  mAP50-95 {m['map50_95']:.3f}")
     if s.install:
-        print(f"installed {install(result, WEIGHTS_DIR)}")
+        try:
+            print(f"installed {install(result, WEIGHTS_DIR)}")
+        except (FileNotFoundError, DetectorJobError) as exc:
+            print(f"teleop detector train: trained, but not installed: {exc}", file=sys.stderr)
+            return 2
     return 0
 
 
 def _install(args: argparse.Namespace) -> int:
-    from services.recognizer.perception.detector.train import install, load_result
+    from services.recognizer.perception.detector.train import DetectorJobError, install, load_result
 
     try:
-        result = load_result(args.run)
-    except FileNotFoundError as exc:
+        print(f"installed {install(load_result(args.run), args.target)}")
+    except (FileNotFoundError, DetectorJobError) as exc:
         print(f"teleop detector install: {exc}", file=sys.stderr)
         return 2
-    print(f"installed {install(result, args.target)}")
     return 0
 
 
 def _eval(args: argparse.Namespace) -> int:
     from services.recognizer.perception.detector.backends import make_detector
-    from services.recognizer.perception.detector.evaluate import dataset_samples, evaluate, synthetic_samples
+    from services.recognizer.perception.detector.evaluate import (
+        dataset_samples,
+        evaluate,
+        split_items,
+        synthetic_samples,
+    )
 
     s = load_settings(PerceptionSettings, args)
+    if args.data is not None:
+        try:
+            split_items(args.data, args.split)  # the yaml and the split's folder, before any work
+        except ValueError as exc:
+            print(f"teleop detector eval: {exc}", file=sys.stderr)
+            return 2
     detector = make_detector(
         s.backend,
         s.weights,
@@ -170,11 +210,19 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--split", default="test", choices=("train", "val", "test"), help="split to score (default test)"
     )
     p.add_argument(
-        "--synth-count", type=int, default=500, help="count of the synthetic dataset (default 500)"
+        "--synth-count",
+        type=_int_at_least(3),
+        default=500,
+        help="count of the synthetic dataset, at least 3 (default 500)",
     )
-    p.add_argument("--synth-seed", type=int, default=0, help="seed of the synthetic dataset (default 0)")
     p.add_argument(
-        "--conf-eval", type=float, default=0.001, help="score floor for mAP (default 0.001, as ultralytics)"
+        "--synth-seed", type=_int_at_least(0), default=0, help="seed of the synthetic dataset (default 0)"
+    )
+    p.add_argument(
+        "--conf-eval",
+        type=_fraction,
+        default=0.001,
+        help="score floor for mAP, 0-1 (default 0.001, as ultralytics)",
     )
     p.set_defaults(func=_eval)
 
@@ -205,7 +253,11 @@ def main(argv: list[str] | None = None) -> int:
     register(sub)
     args = parser.parse_args(argv)
     setup_logging(logging.INFO)
-    return int(args.func(args) or 0)
+    try:
+        return int(args.func(args) or 0)
+    except SettingsError as exc:  # as `teleop` itself reports them (services/cli.py)
+        print(f"teleop {args.command}: {exc}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

@@ -8,7 +8,9 @@ them (rate-limited) so a service can report them in its heartbeat.
 
 from __future__ import annotations
 
+import io
 import logging
+import warnings
 from collections import Counter
 
 import cv2
@@ -27,6 +29,9 @@ class FrameError(ValueError):
         super().__init__(message)
         self.reason = reason
 
+
+#: Largest image side accepted: the wire schema's limit for Frame.width / height.
+MAX_SIDE = 8192
 
 #: Smallest image side accepted: a camera frame is far larger, and the letterbox to the detector's
 #: input (and the colour backend's downscale) would round a thinner image to 0 px.
@@ -62,6 +67,27 @@ def decode_frame(frame: Frame, expect_size: tuple[int, int] | None = None) -> np
             )
         image = np.frombuffer(frame.data, np.uint8).reshape(frame.height, frame.width, 3)
     else:
+        declared = _encoded_size(frame.data)
+        if declared is None:
+            raise FrameError(
+                f"{name}: corrupt {frame.encoding} ({len(frame.data)} bytes have no readable image header)",
+                "corrupt",
+            )
+        # checked before decoding: a small payload can declare a huge image (a PNG of
+        # 30000x30000 zeros is ~3 MB) and imdecode would allocate all of it first
+        if declared == _TOO_LARGE or max(declared) > MAX_SIDE:
+            what = "more pixels than PIL reads" if declared == _TOO_LARGE else f"{declared[0]}x{declared[1]}"
+            raise FrameError(
+                f"{name}: the {frame.encoding} data declares {what}, over {MAX_SIDE} px a side "
+                f"(the header says {frame.width}x{frame.height})",
+                "size_mismatch",
+            )
+        if declared != (frame.width, frame.height):
+            raise FrameError(
+                f"{name}: the {frame.encoding} data declares {declared[0]}x{declared[1]} "
+                f"but the header says {frame.width}x{frame.height}",
+                "size_mismatch",
+            )
         try:
             image = cv2.imdecode(np.frombuffer(frame.data, np.uint8), cv2.IMREAD_COLOR)
         except cv2.error:  # e.g. a header that declares an image too large to allocate
@@ -82,6 +108,28 @@ def decode_frame(frame: Frame, expect_size: tuple[int, int] | None = None) -> np
             "wrong_size",
         )
     return image
+
+
+_TOO_LARGE = (-1, -1)  # the header declares more pixels than PIL will even describe
+
+
+def _encoded_size(data: bytes) -> tuple[int, int] | None:
+    """(width, height) an encoded image's header declares, read without decoding it; None if unreadable.
+
+    PIL's `Image.open` parses the header only. Its own decompression-bomb check raises for a
+    header over ~179 M pixels: that is `_TOO_LARGE`, for the caller to reject.
+    """
+    from PIL import Image, UnidentifiedImageError
+
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", Image.DecompressionBombWarning)
+            with Image.open(io.BytesIO(data), formats=("JPEG", "PNG")) as im:
+                return int(im.size[0]), int(im.size[1])
+    except Image.DecompressionBombError:
+        return _TOO_LARGE
+    except (UnidentifiedImageError, OSError, ValueError, SyntaxError, EOFError):
+        return None
 
 
 class RejectionCounter:

@@ -194,8 +194,14 @@ class Perceiver:
         return ms
 
     def _detect(self, image_bgr: np.ndarray) -> tuple[Box | None, float]:
+        """The best box of the target class scoring `conf` or more, and the run time, ms.
+
+        The floor is applied here, not only inside a backend: the colour backend has no score
+        floor of its own, and an injected detector may not either, yet `conf` holds for all.
+        """
         t0 = time.perf_counter()
-        boxes = [b for b in self.detector.detect(image_bgr) if b.cls == self.settings.target_class]
+        s = self.settings
+        boxes = [b for b in self.detector.detect(image_bgr) if b.cls == s.target_class and b.score >= s.conf]
         best = max(boxes, key=lambda b: b.score) if boxes else None
         return best, (time.perf_counter() - t0) * 1000
 

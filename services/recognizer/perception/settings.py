@@ -11,7 +11,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import ClassVar, Literal
 
-from pydantic import Field, field_validator
+from pydantic import Field, ValidationInfo, field_validator
 from pydantic_settings import SettingsConfigDict
 
 from services.recognizer.perception.detector.train import TrainConfig
@@ -91,6 +91,27 @@ class PerceptionSettings(TeleopSettings):
         h, sat, val = v
         if not (0 <= h <= 179 and 0 <= sat <= 255 and 0 <= val <= 255):
             raise ValueError(f"HSV bound {v} outside H 0-179, S 0-255, V 0-255")
+        return v
+
+    @field_validator("weights")
+    @classmethod
+    def _weights_file(cls, v: Path, info: ValidationInfo) -> Path:
+        # the YOLO backend picks its runtime by suffix, and a missing file used to fail only when
+        # a Perceiver was built, half way into `teleop extract`, as a traceback
+        if v.suffix.lower() not in (".onnx", ".pt"):
+            raise ValueError(f"detector weights must be a .onnx or .pt file, got {v}")
+        if info.data.get("backend") == "yolo" and not v.is_file():
+            raise ValueError(f"backend 'yolo' needs detector weights, and {v} does not exist")
+        return v
+
+    @field_validator("color_high")
+    @classmethod
+    def _high_not_below_low(cls, v: list[int], info: ValidationInfo) -> list[int]:
+        low = info.data.get("color_low")  # absent when it failed its own check
+        if low is not None and any(a > b for a, b in zip(low, v, strict=True)):
+            raise ValueError(
+                f"color_high {v} is below color_low {low}: the colour backend would find nothing"
+            )
         return v
 
 

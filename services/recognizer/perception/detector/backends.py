@@ -9,7 +9,7 @@ the centre of the first (most confident) box of the target class.
   centred) so it sees what it saw in training. About twice as fast as the torch path on CPU.
 - `TorchYolo`: the ultralytics `.pt` path (what training produces), for checking an export or
   running a model that has not been exported.
-- `ColorDetector`: HSV threshold + largest blob. Needs no weights and costs ~2 ms, but fails on
+- `ColorDetector`: HSV threshold + largest box-filling blob (its score ranks as its order). Needs no weights and costs ~2 ms, but fails on
   yellowish tables and when a hand splits the sponge (environment.md).
 """
 
@@ -192,7 +192,15 @@ class TorchYolo:
 
 
 class ColorDetector:
-    """The sponge as the largest blob inside an HSV range; score = how box-filling the blob is."""
+    """The sponge as the largest box-filling blob inside an HSV range.
+
+    score = fill (blob pixels / box pixels) x min(1, area / 0.2 % of the image) x the blob's area
+    relative to the largest blob's. The last factor is what makes the score rank the boxes as the
+    backend means them: the first two saturate at 1 for any small filled patch, and the perceiver
+    and the evaluator take the highest score, so without it a sticky note beat a large sponge a
+    hand partly covers. The largest blob keeps its own fill x size score, so a large but sparse
+    blob (a yellow stripe) still falls under `conf`.
+    """
 
     name = "color"
 
@@ -222,22 +230,17 @@ class ColorDetector:
         mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, self._kernel)
         mask = cv2.morphologyEx(mask, cv2.MORPH_CLOSE, self._kernel)
         n, _, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
+        blobs = [stats[i] for i in range(1, n) if stats[i][4] >= self.min_area * sh * sw]
+        if not blobs:
+            return []
+        largest = float(max(b[4] for b in blobs))
         boxes = []
-        for i in range(1, n):
-            x, y, bw, bh, area = stats[i]
-            if area < self.min_area * sh * sw:
-                continue
-            fill = area / float(bw * bh)
-            boxes.append(
-                Box(
-                    x / sw,
-                    y / sh,
-                    (x + bw) / sw,
-                    (y + bh) / sh,
-                    float(min(1.0, fill)) * min(1.0, area / (0.002 * sh * sw)),
-                )
-            )
-        boxes.sort(key=lambda b: -b.score * (b.x2 - b.x1) * (b.y2 - b.y1))
+        for x, y, bw, bh, area in blobs:
+            fill = min(1.0, area / float(bw * bh))
+            size = min(1.0, area / (0.002 * sh * sw))
+            score = fill * size * (area / largest)
+            boxes.append(Box(x / sw, y / sh, (x + bw) / sw, (y + bh) / sh, float(score)))
+        boxes.sort(key=lambda b: -b.score)  # best first, by the score itself
         return boxes
 
 

@@ -3,7 +3,8 @@
 Two traps (environment.md): training and validation look up `Arial.ttf` online unless one lies
 in ultralytics' settings directory (which is `$YOLO_CONFIG_DIR/Ultralytics`, not the folder itself), and several helpers check for updates or hub access unless
 `YOLO_OFFLINE=1`. We point `YOLO_CONFIG_DIR` at a project folder, copy matplotlib's DejaVuSans
-there as `Arial.ttf`, and set the offline flag. The test suite proves the result by making any
+there as `Arial.ttf` and as `Arial.Unicode.ttf` (what ultralytics' plotting asks for when a class
+name is not ASCII, e.g. "éponge"), and set the offline flag. The test suite proves the result by making any
 socket connection raise during a tiny training run.
 """
 
@@ -19,6 +20,11 @@ log = logging.getLogger(__name__)
 DEFAULT_CONFIG_DIR = Path(
     os.environ.get("TELEOP_YOLO_CONFIG_DIR", Path.home() / ".cache" / "teleop" / "ultralytics")
 )
+
+
+#: Fonts ultralytics' `check_font` would download: Arial.ttf, and Arial.Unicode.ttf for labels
+#: that are not ASCII. DejaVuSans stands in for both (it covers Latin, Greek and Cyrillic).
+FONTS = ("Arial.ttf", "Arial.Unicode.ttf")
 
 
 def _font_source() -> Path:
@@ -41,9 +47,10 @@ def prepare_offline(config_dir: Path | None = None) -> Path:
     # ultralytics reads its settings (and fonts) from YOLO_CONFIG_DIR/Ultralytics
     user_dir = cfg / "Ultralytics"
     user_dir.mkdir(parents=True, exist_ok=True)
-    arial = user_dir / "Arial.ttf"
-    if not arial.is_file():
-        shutil.copyfile(_font_source(), arial)
+    for name in FONTS:
+        font = user_dir / name
+        if not font.is_file():
+            shutil.copyfile(_font_source(), font)
     os.environ["YOLO_CONFIG_DIR"] = str(cfg)
     os.environ["YOLO_OFFLINE"] = "1"
     os.environ.setdefault("YOLO_VERBOSE", "False")

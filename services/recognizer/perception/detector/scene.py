@@ -309,7 +309,10 @@ def make_scene(
     aspect = rng.uniform(1.15, 2.0)
     # mostly inside the frame; one in seven partly cut by the frame's edge
     margin = -0.2 * length if rng.random() < 0.15 else 0.5 * length
-    center = (rng.uniform(margin, w - margin), rng.uniform(margin, h - margin))
+    # the length follows the width, so in a wide, low frame (640x100) half a sponge can exceed
+    # half the height: clamp each margin to half its side (unchanged for 4:3 frames)
+    mx, my = min(margin, w / 2), min(margin, h / 2)
+    center = (rng.uniform(mx, w - mx), rng.uniform(my, h - my))
     style = random_style(rng)
     if rng.random() < 0.4:
         _shadow(rng, img, (center[0] + 0.1 * length, center[1] + 0.15 * length), length * 0.5)

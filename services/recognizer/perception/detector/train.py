@@ -13,8 +13,10 @@ ONNX model for onnxruntime (the fast run-time path) and writes everything to OUT
 from __future__ import annotations
 
 import contextlib
+import importlib.util
 import json
 import logging
+import re
 import shutil
 import time
 from dataclasses import asdict, dataclass, field
@@ -24,6 +26,10 @@ from typing import Any
 from services.recognizer.perception.detector.offline import disable_ultralytics_sync, prepare_offline
 
 log = logging.getLogger(__name__)
+
+
+class DetectorJobError(ValueError):
+    """A training or install request that cannot be carried out; the message says what to do."""
 
 
 @dataclass
@@ -111,18 +117,50 @@ def export_shape(data: Path, imgsz: int) -> tuple[int, int]:
     return run_shape(width, height, imgsz)
 
 
+def _shipped_model_yamls() -> set[str]:
+    """Names of the model yamls inside the installed ultralytics package (found without importing it)."""
+    spec = importlib.util.find_spec("ultralytics")
+    if spec is None or not spec.submodule_search_locations:
+        return set()
+    models = Path(next(iter(spec.submodule_search_locations))) / "cfg" / "models"
+    return {p.name for p in models.rglob("*.yaml")}
+
+
+def check_model(model: str) -> None:
+    """Refuse a `--model` that ultralytics would fetch from the network.
+
+    Accepted: an existing .pt / .yaml file, or a model yaml ultralytics ships (`yolo11n.yaml`:
+    ultralytics reads the scale letter off the name and loads its `yolo11.yaml`, as here).
+    Anything else, e.g. a bare `yolo11n`, makes `YOLO()` try a download from github.
+    """
+    path = Path(model)
+    if path.is_file():
+        if path.suffix.lower() not in (".pt", ".yaml", ".yml"):
+            raise DetectorJobError(f"--model {model}: expected a .pt checkpoint or a model .yaml")
+        return
+    if path.suffix.lower() == ".pt":
+        raise FileNotFoundError(f"initial weights {model} not found (nothing is downloaded here)")
+    if path.suffix.lower() in (".yaml", ".yml") and len(path.parts) == 1:
+        unified = re.sub(r"(\d+)([nslmx])(.+)?$", r"\1\3", path.name)  # ultralytics' own rule
+        if {path.name, unified} & _shipped_model_yamls():
+            return
+    raise DetectorJobError(
+        f"--model {model}: neither a file nor a model yaml ultralytics ships (e.g. yolo11n.yaml); "
+        "nothing is downloaded here, so give a .pt on disk to fine-tune"
+    )
+
+
 def train(cfg: TrainConfig) -> TrainResult:
     data = Path(cfg.data)
     if not data.is_file():
         raise FileNotFoundError(f"dataset file {data} not found (make one with `teleop detector synth`)")
+    check_model(cfg.model)  # before YOLO(): an unknown name is fetched from github
     prepare_offline()
     from ultralytics import YOLO
 
     disable_ultralytics_sync()
     out = Path(cfg.out).resolve()
     out.mkdir(parents=True, exist_ok=True)
-    if cfg.model.endswith(".pt") and not Path(cfg.model).is_file():
-        raise FileNotFoundError(f"initial weights {cfg.model} not found (nothing is downloaded here)")
     model = YOLO(cfg.model)
     log.info(
         "training YOLO11n from %s on %s: %d epochs, lr0 %g, batch %d, %s, imgsz %d",
@@ -165,8 +203,10 @@ def train(cfg: TrainConfig) -> TrainResult:
     best = run_dir / "weights" / "best.pt"
     if not best.is_file():
         best = run_dir / "weights" / "last.pt"
+    config = {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(cfg).items()}
+    config["data"] = str(data.resolve())  # `install` may run from another folder
     metrics: dict[str, Any] = {
-        "config": {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(cfg).items()},
+        "config": config,
         "train_seconds": round(train_s, 1),
         "epochs_run": _epochs_run(run_dir),
         "weights": str(best),
@@ -180,7 +220,7 @@ def train(cfg: TrainConfig) -> TrainResult:
     onnx = None
     if cfg.export_onnx:
         shape = cfg.onnx_shape or export_shape(data, cfg.imgsz)
-        onnx = export_onnx(best, shape)
+        onnx = export_onnx(best, shape).resolve()
         metrics["onnx"] = str(onnx)
         metrics["onnx_shape"] = list(shape)
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
@@ -195,38 +235,72 @@ def _epochs_run(run_dir: Path) -> int | None:
     return max(0, len(results.read_text().strip().splitlines()) - 1)
 
 
+def _recorded_path(recorded: str, run: Path) -> Path:
+    """A path from a metrics.json: absolute as written; a relative one (older files stored the
+    `--data` as given) against the current folder, else the first folder above the run that has it."""
+    path = Path(recorded)
+    if path.is_absolute():
+        return path
+    for base in (Path.cwd(), *Path(run).resolve().parents):
+        if (base / path).exists():
+            return (base / path).resolve()
+    return path.resolve()
+
+
 def load_result(out: Path) -> TrainResult:
     """The TrainResult of a finished `teleop detector train --out OUT` (from OUT/metrics.json)."""
     path = Path(out) / "metrics.json"
     if not path.is_file():
         raise FileNotFoundError(f"{path} not found: is {out} the --out folder of a finished training?")
-    metrics = json.loads(path.read_text())
+    try:
+        metrics = json.loads(path.read_text())
+        weights, data = metrics["weights"], metrics["config"]["data"]
+    except (ValueError, KeyError, TypeError) as exc:
+        raise DetectorJobError(f"{path}: not a metrics file of `teleop detector train` ({exc!r})") from None
+    metrics["config"]["data"] = str(_recorded_path(data, out))
     onnx = metrics.get("onnx")
-    return TrainResult(Path(metrics["weights"]), Path(onnx) if onnx else None, metrics)
+    return TrainResult(_recorded_path(weights, out), _recorded_path(onnx, out) if onnx else None, metrics)
 
 
 def install(result: TrainResult, target_dir: Path, stem: str = "sponge_yolo11n") -> Path:
-    """Copy the trained detector (ONNX if exported, else .pt) and its metrics into `target_dir`.
+    """Copy the trained ONNX detector and its metrics into `target_dir`.
 
-    The metrics file gains the dataset's manifest (seed, counts) and, for an ONNX model, its mAP
-    on val and test measured through the run-time path (`evaluate.py`), next to ultralytics' own.
+    Only an ONNX export is installed: run time loads `<stem>.onnx`, so a `.pt` copied there would
+    never run while its metrics replaced the ONNX model's. Everything needed (the model, the
+    dataset yaml) is checked, and the run-time evaluation done on the source file, before anything
+    is copied, so a failure leaves `target_dir` as it was.
+
+    The metrics file gains the dataset's manifest (seed, counts) and the model's mAP on val and
+    test measured through the run-time path (`evaluate.py`), next to ultralytics' own.
     """
     from services.recognizer.perception.detector.backends import make_detector
     from services.recognizer.perception.detector.evaluate import dataset_samples, evaluate
 
-    target_dir.mkdir(parents=True, exist_ok=True)
-    src = result.onnx or result.weights
-    dst = target_dir / f"{stem}{src.suffix}"
-    shutil.copyfile(src, dst)
+    if result.onnx is None:
+        raise DetectorJobError(
+            f"the run of {result.weights} has no ONNX export, and run time loads only {stem}.onnx: "
+            "export it first (train with --export-onnx, the default, or call "
+            "detector/train.py's export_onnx on that .pt), then install"
+        )
+    src = Path(result.onnx)
     metrics = dict(result.metrics)
     data = Path(metrics["config"]["data"])
+    for what, need in (("ONNX model", src), ("dataset file", data)):
+        if not need.is_file():
+            raise FileNotFoundError(f"{what} {need} not found: nothing was installed")
     manifest = data.parent / "manifest.json"
     if manifest.is_file():
         metrics["dataset"] = json.loads(manifest.read_text())
-    detector = make_detector("yolo", dst, conf=0.001, imgsz=int(metrics["config"]["imgsz"]))
+    detector = make_detector("yolo", src, conf=0.001, imgsz=int(metrics["config"]["imgsz"]))
+    dst = target_dir / f"{stem}{src.suffix}"
     for split in ("val", "test"):
         if _split_present(data, split):
-            res = evaluate(detector, dataset_samples(data, split), node_conf=0.25)
+            try:
+                res = evaluate(detector, dataset_samples(data, split), node_conf=0.25)
+            except ValueError as exc:  # a split folder or an image missing: nothing copied yet
+                raise DetectorJobError(
+                    f"cannot evaluate on {data} [{split}]: {exc}; nothing was installed"
+                ) from None
             metrics[f"{detector.name.split('-')[-1]}_{split}"] = res.as_dict()
             log.info(
                 "%s %s: mAP50-95 %.3f (run-time path), hit rate %.2f",
@@ -235,6 +309,8 @@ def install(result: TrainResult, target_dir: Path, stem: str = "sponge_yolo11n")
                 res.map50_95,
                 res.hit_rate,
             )
+    target_dir.mkdir(parents=True, exist_ok=True)
+    shutil.copyfile(src, dst)
     (target_dir / f"{stem}.json").write_text(json.dumps(metrics, indent=2) + "\n")
     log.info("installed %s (%.1f MB)", dst, dst.stat().st_size / 1e6)
     return dst
