@@ -18,6 +18,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import contextlib
+import ctypes
 import json
 import logging
 import os
@@ -27,11 +28,39 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 log = logging.getLogger("teleop.demo")
 
 ROOT = Path(__file__).resolve().parents[1]
+
+_PR_SET_PDEATHSIG = 1  # <linux/prctl.h>
+
+
+def _die_with_parent() -> Callable[[], None] | None:
+    """A preexec_fn that makes the kernel send the child SIGTERM when the demo dies, even by
+    SIGKILL (which no `finally` survives: the services were orphaned and kept the router's port
+    and the console's). Linux only (prctl); None elsewhere, where children are stopped as before.
+
+    The signal comes when the *thread* that started the child ends: the fleet is started from
+    the event loop's thread, which lives as long as the demo."""
+    if not sys.platform.startswith("linux"):
+        return None
+    try:
+        prctl = ctypes.CDLL(None, use_errno=True).prctl
+    except (OSError, AttributeError):
+        return None
+    prctl.argtypes = [ctypes.c_int, ctypes.c_ulong, ctypes.c_ulong, ctypes.c_ulong, ctypes.c_ulong]
+    prctl.restype = ctypes.c_int
+    parent = os.getpid()
+
+    def preexec() -> None:  # runs in the child between fork and exec: nothing but the syscall
+        prctl(_PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
+        if os.getppid() != parent:  # the demo died before prctl took effect
+            os.kill(os.getpid(), signal.SIGTERM)
+
+    return preexec
 
 
 def _free_port() -> int:
@@ -48,6 +77,7 @@ class Fleet:
         self.env = env
         self.procs: dict[str, subprocess.Popen] = {}
         self._files: list = []
+        self._preexec = _die_with_parent()
 
     def start(self, name: str, args: list[str]) -> subprocess.Popen:
         out = open(self.log_dir / f"{name}.log", "w")  # noqa: SIM115 - closed in stop_all
@@ -59,6 +89,7 @@ class Fleet:
             stdout=out,
             stderr=subprocess.STDOUT,
             env=env,
+            preexec_fn=self._preexec,
         )
         self.procs[name] = proc
         log.info("started %s (pid %d): teleop %s", name, proc.pid, " ".join(args))
@@ -112,6 +143,51 @@ def _non_negative(text: str) -> int:
     return value
 
 
+def _absolute(path: str | None) -> str | None:
+    """A path flag as the user meant it: relative to the demo's working directory, since the
+    services run with the repository root as theirs."""
+    return None if path is None else str(Path(path).expanduser().resolve())
+
+
+def _check_inputs(args: argparse.Namespace) -> str | None:
+    """What is wrong with --session / --script / --impair / --checkpoint, or None: checked before
+    any process starts (a bad one used to surface as a service dying after the router was up)."""
+    from services.operator_side.settings import OperatorSettings
+    from services.operator_side.sources import open_source, parse_script
+    from shared.impairment import parse_spec
+
+    def session() -> None:
+        open_source(OperatorSettings(source="session", input=args.session), False).close()
+
+    checks: list[tuple[str, Callable[[], object]]] = [
+        ("--session", session) if args.session else ("--script", lambda: parse_script(args.script))
+    ]
+    if args.impair:
+        checks.append(("--impair", lambda: parse_spec(args.impair)))
+    for flag, check in checks:
+        try:
+            check()
+        except ValueError as exc:  # SourceError, SessionFileError, ImpairmentSpecError
+            return f"{flag}: {exc}"
+    if args.checkpoint and not Path(args.checkpoint).is_file():
+        return f"--checkpoint: {args.checkpoint} is not a file"
+    return None
+
+
+def _say(args: argparse.Namespace, text: str) -> None:
+    """A progress line: stdout, or stderr with --json (stdout then carries the summary only)."""
+    print(text, file=sys.stderr if args.json else sys.stdout, flush=True)
+
+
+def _fail(args: argparse.Namespace, message: str, rc: int = 1) -> int:
+    """Report a run that produced no score: the message on stderr and, with --json, a summary
+    with ok false and the error, so stdout is one JSON object whatever happened."""
+    print(message, file=sys.stderr, flush=True)
+    if args.json:
+        print(json.dumps({"segments": [], "false_commands": 0, "ok": False, "error": message}), flush=True)
+    return rc
+
+
 def run_json(args: list[str], timeout: float = 900.0) -> tuple[dict | None, subprocess.CompletedProcess]:
     """`teleop demo --json ARGS` in a child process: its summary (None if it printed none) and the run.
 
@@ -153,6 +229,10 @@ async def _run(args: argparse.Namespace) -> int:
     from shared.settings import NetworkSettings
     from shared.transport import open_transport
 
+    args.session, args.checkpoint = _absolute(args.session), _absolute(args.checkpoint)
+    problem = _check_inputs(args)
+    if problem is not None:
+        return _fail(args, f"demo: {problem}", 2)
     log_dir = Path(args.log_dir)
     log_dir.mkdir(parents=True, exist_ok=True)
     port = args.port or _free_port()
@@ -197,8 +277,7 @@ async def _run(args: argparse.Namespace) -> int:
                     if rc is not None
                     else f"was not reachable within {args.startup_timeout:.0f} s"
                 )
-                print(f"demo: the router {why}; see {log_dir / 'router.log'}", file=sys.stderr)
-                return 1
+                return _fail(args, f"demo: the router {why}; see {log_dir / 'router.log'}")
             connected.set()
             t.watch_peers()
             subs = {
@@ -219,19 +298,17 @@ async def _run(args: argparse.Namespace) -> int:
             while {"robot", "recognizer"} - t.peers:
                 for name in ("robot", "recognizer"):
                     if fleet.procs[name].poll() is not None:
-                        print(
+                        return _fail(
+                            args,
                             f"demo: the {name} exited with {fleet.procs[name].returncode} during start-up;"
                             f" see {log_dir / (name + '.log')}",
-                            file=sys.stderr,
                         )
-                        return 1
                 if time.monotonic() > deadline:
-                    print(
+                    return _fail(
+                        args,
                         f"demo: services not up after {args.startup_timeout:.0f} s: missing "
                         f"{sorted({'robot', 'recognizer'} - t.peers)}; logs in {log_dir}",
-                        file=sys.stderr,
                     )
-                    return 1
                 await asyncio.sleep(0.1)
             await asyncio.sleep(0.5)  # let the recognizer's subscriptions propagate
             op_args = ["operator", "--wait-for", "recognizer,robot", "--linger-s", "0"]
@@ -244,8 +321,8 @@ async def _run(args: argparse.Namespace) -> int:
                 op_args += ["--console", "--console-port", str(console_port)]
             operator = fleet.start("operator", op_args)
             if args.console:
-                print(f"operator console: http://127.0.0.1:{console_port}/", flush=True)
-            print(f"demo: router {endpoint}, session {session}, logs in {log_dir}", flush=True)
+                _say(args, f"operator console: http://127.0.0.1:{console_port}/")
+            _say(args, f"demo: router {endpoint}, session {session}, logs in {log_dir}")
             last = {"rec": None, "state": None}
             t_start = time.monotonic()
             next_line = t_start + 1.0
@@ -271,12 +348,11 @@ async def _run(args: argparse.Namespace) -> int:
                     next_line += 1.0
                 beat = subs["hb"].get_nowait()
                 if operator.poll() not in (None, 0):
-                    print(
+                    return _fail(
+                        args,
                         f"demo: the operator failed (exit {operator.returncode}); see "
                         f"{log_dir / 'operator.log'}",
-                        file=sys.stderr,
                     )
-                    return 1
                 source_done = operator.poll() is not None or (beat is not None and beat.status == "done")
                 if done_at is None and source_done and not args.keep_console:
                     done_at = now
@@ -287,17 +363,16 @@ async def _run(args: argparse.Namespace) -> int:
                     break
                 for name in ("robot", "recognizer", "router"):
                     if fleet.procs[name].poll() is not None:
-                        print(
+                        return _fail(
+                            args,
                             f"demo: the {name} died (exit {fleet.procs[name].returncode}); see "
                             f"{log_dir / (name + '.log')}",
-                            file=sys.stderr,
                         )
-                        return 1
                 await asyncio.sleep(0.05)
             for sub in subs.values():
                 sub.close()
     except KeyboardInterrupt:
-        return 130
+        return _fail(args, "demo: interrupted; stopping the services", 130)
     finally:
         connect_stop.set()
         if watcher is not None:
@@ -306,7 +381,9 @@ async def _run(args: argparse.Namespace) -> int:
 
     report = score(observations, states)
     timeline = Path(args.timeline) if args.timeline else log_dir / "timeline.png"
+    drawn = False
     try:
+        timeline.parent.mkdir(parents=True, exist_ok=True)
         plot_timeline(
             str(timeline),
             observations,
@@ -315,6 +392,7 @@ async def _run(args: argparse.Namespace) -> int:
             report,
             title=f"teleop demo ({args.session or 'synthetic ' + args.script})",
         )
+        drawn = True
     except Exception as exc:  # the figure is a by-product; never lose the verdict over it
         log.warning("could not draw the timeline: %s", exc)
     summary = report.to_json()
@@ -326,7 +404,8 @@ async def _run(args: argparse.Namespace) -> int:
         n_cmd = len(commands)
         print(
             f"messages seen: {len(observations)} observations, {len(recognitions)} recognitions, "
-            f"{len(states)} robot states, {n_cmd} commands; timeline figure {timeline}"
+            f"{len(states)} robot states, {n_cmd} commands; "
+            + (f"timeline figure {timeline}" if drawn else "no timeline figure (see the warning above)")
         )
     (log_dir / "summary.json").write_text(json.dumps(summary, indent=2))
     return 0 if report.ok else 1
@@ -344,8 +423,7 @@ def _cmd(args: argparse.Namespace) -> int:
     try:
         return asyncio.run(main())
     except (asyncio.CancelledError, KeyboardInterrupt):
-        print("demo: interrupted; services stopped", file=sys.stderr)
-        return 130
+        return _fail(args, "demo: interrupted; services stopped", 130)
 
 
 def register(sub: argparse._SubParsersAction) -> None:

@@ -16,6 +16,18 @@ from shared.schemas import ACTION_CLASSES, Observation, Recognition, RobotState
 #: synthetic operator labels the transition into an action as idle, yet its motion is already there.
 LEAD_TOLERANCE_S = 1.0
 
+#: How long after an idle segment's onset the robot may still be executing the action before it.
+#: Stopping takes the moving window's lag (idle frames must first outvote the action's in the
+#: N_w = 40 window, and the synthetic operator's motion fades out over the first frames labelled
+#: idle), then K = 5 idle recognitions in a row (0.25 s at 20 fps) before the FSM holds, then the
+#: command's trip to the robot, whose mode leaves "executing" as soon as the hold arrives (it
+#: decelerates in mode "hold"). Measured with `teleop demo --json` on the 2-core dev machine, 4
+#: idle stretches after an action per run: 0.56-0.96 s (seed 0), 0.32-0.72 s (seed 1), and
+#: 0.85-1.09 s with the system test's impairment (150 ms +- 30 ms, 5 % loss on the observation
+#: and command links). 2 s leaves about 1 s for a loaded machine and stays under the demo's
+#: shortest idle stretch (2.5 s), so a robot that executes through a whole one is caught.
+IDLE_STOP_GRACE_S = 2.0
+
 
 @dataclass
 class Segment:
@@ -24,6 +36,11 @@ class Segment:
     end_s: float
     executed: list[str] = field(default_factory=list)
     delay_s: float | None = None
+    # idle segments only: how long after the onset the robot stopped the action it was executing
+    # (None: nothing to stop, or the recording ended too soon to tell), and whether that was
+    # later than the grace (the robot kept executing into the idle stretch)
+    stop_delay_s: float | None = None
+    overrun: bool = False
 
 
 @dataclass
@@ -39,6 +56,7 @@ class Report:
     false_commands: int
     ok: bool
     t0: float
+    idle_overruns: int = 0  # idle segments the robot executed into past the grace; in false_commands
 
     def to_json(self) -> dict:
         return {
@@ -49,6 +67,8 @@ class Report:
                     "onset_s": round(s.onset_s, 3),
                     "end_s": round(s.end_s, 3),
                     "delay_s": None if s.delay_s is None else round(s.delay_s, 3),
+                    "stop_delay_s": None if s.stop_delay_s is None else round(s.stop_delay_s, 3),
+                    "overrun": s.overrun,
                 }
                 for s in self.segments
             ],
@@ -58,15 +78,21 @@ class Report:
 
     def table(self) -> str:
         lines = [
-            "segment  expected  onset_s  executed            delay_s",
-            "-------  --------  -------  ------------------  -------",
+            "segment  expected  onset_s  executed            delay_s  stopped_s",
+            "-------  --------  -------  ------------------  -------  ---------",
         ]
         for i, s in enumerate(self.segments):
             exp = s.expected or "(idle)"
             ex = ",".join(s.executed) or "-"
             delay = f"{s.delay_s:7.2f}" if s.delay_s is not None else "      -"
-            lines.append(f"{i:7d}  {exp:8s}  {s.onset_s:7.2f}  {ex:18s}  {delay}")
-        lines.append(f"false commands: {self.false_commands}   result: {'OK' if self.ok else 'FAILED'}")
+            stop = f"{s.stop_delay_s:9.2f}" if s.stop_delay_s is not None else "        -"
+            if s.overrun:
+                stop += "  kept executing into idle"
+            lines.append(f"{i:7d}  {exp:8s}  {s.onset_s:7.2f}  {ex:18s}  {delay}  {stop}".rstrip())
+        overruns = f" ({self.idle_overruns} kept executing into idle)" if self.idle_overruns else ""
+        lines.append(
+            f"false commands: {self.false_commands}{overruns}   result: {'OK' if self.ok else 'FAILED'}"
+        )
         return "\n".join(lines)
 
 
@@ -97,17 +123,54 @@ def _segments(times: list[float], labels: list[int]) -> list[Segment]:
     return segments
 
 
+def _executing(s: RobotState) -> str | None:
+    """The recognised action the robot is executing in this state (API motions are not one)."""
+    action = s.executing if s.mode == "executing" else None
+    return action if action in ACTION_CLASSES else None
+
+
 def robot_starts(states: list[RobotState], t0: float) -> list[Start]:
     """Each time the robot began a trajectory of a different action than the one before."""
     starts: list[Start] = []
     previous: str | None = None
     for s in sorted(states, key=lambda s: s.time):
-        action = s.executing if s.mode == "executing" else None
-        if action is not None and action != previous and action in ACTION_CLASSES:
+        action = _executing(s)
+        if action is not None and action != previous:
             when = s.started_time if s.started_time is not None else s.time
             starts.append(Start(action, when - t0))
         previous = action
     return starts
+
+
+def mark_idle_overruns(
+    segments: list[Segment], states: list[RobotState], t0: float, grace_s: float = IDLE_STOP_GRACE_S
+) -> int:
+    """Set each idle segment's stop delay and overrun flag; returns the number of overruns.
+
+    Starts alone miss a robot that never stops: one that executes the previous action through a
+    whole idle stretch starts nothing there. The action executing at an idle segment's onset must
+    end (hold, or the next action's start) within `grace_s`; a robot still executing it then
+    counts as a command during idle."""
+    timed = sorted(((s.time - t0, _executing(s)) for s in states), key=lambda p: p[0])
+    overruns = 0
+    for seg in segments:
+        if seg.expected is not None:
+            continue
+        before = [a for t, a in timed if t <= seg.onset_s]
+        carried = before[-1] if before else None
+        if carried is None:
+            continue  # nothing was executing when the idle stretch began
+        after = [(t, a) for t, a in timed if t > seg.onset_s]
+        stopped = next((t for t, a in after if a != carried), None)
+        if stopped is not None:
+            seg.stop_delay_s = stopped - seg.onset_s
+        elif after and after[-1][0] - seg.onset_s > grace_s:
+            seg.stop_delay_s = after[-1][0] - seg.onset_s  # never stopped while recorded: at least this
+        # (a recording that ends within the grace cannot tell: no stop delay, no overrun)
+        if seg.stop_delay_s is not None and seg.stop_delay_s > grace_s:
+            seg.overrun = True
+            overruns += 1
+    return overruns
 
 
 def segments_from_labels(labels: np.ndarray, fps: float) -> list[Segment]:
@@ -115,9 +178,18 @@ def segments_from_labels(labels: np.ndarray, fps: float) -> list[Segment]:
     return _segments([i / fps for i in range(len(labels))], np.asarray(labels).tolist())
 
 
-def score(observations: list[Observation], states: list[RobotState]) -> Report:
+def score(
+    observations: list[Observation], states: list[RobotState], grace_s: float = IDLE_STOP_GRACE_S
+) -> Report:
+    """Starts attributed to segments (`score_starts`), plus idle stretches the robot executed into
+    (`mark_idle_overruns`): each such stretch is a false command and fails the run."""
     segments, t0 = segments_from_observations(observations)
-    return score_starts(segments, robot_starts(states, t0), t0)
+    report = score_starts(segments, robot_starts(states, t0), t0)
+    report.idle_overruns = mark_idle_overruns(report.segments, states, t0, grace_s)
+    if report.idle_overruns:
+        report.false_commands += report.idle_overruns
+        report.ok = False
+    return report
 
 
 def score_starts(segments: list[Segment], starts: list[Start], t0: float = 0.0) -> Report:
@@ -238,7 +310,9 @@ __all__ = [
     "Report",
     "Segment",
     "Start",
+    "IDLE_STOP_GRACE_S",
     "asdict",
+    "mark_idle_overruns",
     "plot_timeline",
     "robot_starts",
     "score",

@@ -62,3 +62,73 @@ def test_counts_and_strides_must_be_positive() -> None:
             p.parse_args(argv)
     assert p.parse_args(["ablate", "--data", "d", "--windows", "1, 5,40"]).windows == [1, 5, 40]
     assert p.parse_args(["ablate", "--data", "d"]).windows == [1, 2, 5, 10, 20, 40, 60, 80, 150]
+
+
+def _teleop(args: list[str], cwd: Path = REPO, timeout: float = 60.0) -> subprocess.CompletedProcess:
+    """`teleop ARGS` against a router port nobody listens on: what must fail, fails before it."""
+    import os
+
+    from tests.conftest import free_port
+
+    env = {**os.environ, "TELEOP_NET_CONNECT": f"tcp/127.0.0.1:{free_port()}", "PYTHONPATH": str(REPO)}
+    return subprocess.run(
+        [sys.executable, "-m", "services.cli", *args],
+        cwd=cwd,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        env=env,
+    )
+
+
+def test_operator_refuses_a_bad_source_before_joining_the_network() -> None:
+    """The source was opened inside the service body: with no router reachable, a missing file
+    was never reported (the operator retried the router for ever)."""
+    out = _teleop(["operator", "--source", "session", "--input", "missing.npz"], timeout=30)
+    assert out.returncode == 2 and "missing.npz" in out.stderr, out.stderr
+    out = _teleop(["operator", "--source", "synthetic", "--script", "idle:2,dance:3"], timeout=30)
+    assert out.returncode == 2 and "dance:3" in out.stderr, out.stderr
+
+
+def test_operator_wait_for_names_known_services() -> None:
+    out = _teleop(["operator", "--wait-for", "recogniser,robot"], timeout=30)
+    assert out.returncode == 2, out.stderr
+    assert "recogniser" in out.stderr and "recognizer" in out.stderr and "robot" in out.stderr
+
+
+def test_demo_checks_its_inputs_before_starting_anything(tmp_path: Path) -> None:
+    """A bad --session / --script / --impair failed only once the router and services were up
+    (or as a service's exit code in its log); with --json stdout is still one JSON object."""
+    import json
+
+    cases = [
+        (["--session", "missing.npz"], "missing.npz"),
+        (["--script", "idle:2,dance:3"], "dance:3"),
+        (["--impair", "robot/command=latency:abc"], "abc"),
+        (["--checkpoint", "nope.pt"], "nope.pt"),
+    ]
+    for i, (flags, needle) in enumerate(cases):
+        log_dir = tmp_path / f"logs{i}"
+        out = _teleop(["demo", "--json", "--no-console", "--log-dir", str(log_dir), *flags], cwd=tmp_path)
+        assert out.returncode == 2, (flags, out.stderr)
+        summary = json.loads(out.stdout)  # the whole of stdout: one object
+        assert summary["ok"] is False and needle in summary["error"] and needle in out.stderr, (
+            flags,
+            summary,
+        )
+        assert not log_dir.exists(), f"{flags}: something was started ({sorted(log_dir.iterdir())})"
+
+
+def test_demo_resolves_path_flags_against_the_callers_directory(tmp_path: Path, monkeypatch) -> None:
+    """The services run with the repository root as their cwd: a relative --session or
+    --checkpoint passed on as it was named another file, or none."""
+    from services.demo import _absolute
+
+    monkeypatch.chdir(tmp_path)
+    assert _absolute("rec/s.npz") == str(tmp_path / "rec" / "s.npz")
+    assert _absolute(None) is None
+    # and the demo checks the file it will pass on: one that exists only under the repo root is refused
+    out = _teleop(
+        ["demo", "--json", "--no-console", "--session", "pyproject.toml", "--log-dir", "l"], cwd=tmp_path
+    )
+    assert out.returncode == 2 and str(tmp_path / "pyproject.toml") in out.stderr, out.stderr

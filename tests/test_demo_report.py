@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from services.demo_report import Start, plot_timeline, score, score_starts
+from services.demo_report import IDLE_STOP_GRACE_S, Start, plot_timeline, score, score_starts
 from shared.schemas import Observation, RobotState
 
 FPS = 20.0
@@ -69,24 +69,30 @@ def test_correct_run_is_ok_with_delays() -> None:
         "onset_s": 3.0,
         "end_s": 8.0,
         "delay_s": 1.2,
+        "stop_delay_s": None,
+        "overrun": False,
     }
+    assert rep.segments[2].stop_delay_s == pytest.approx(1.0, abs=0.03) and not rep.segments[2].overrun
+    assert rep.segments[0].stop_delay_s is None  # nothing was executing when the run began
 
 
 def test_command_during_idle_is_false() -> None:
-    states = _states([(1.0, "push"), (2.0, None), (4.2, "stab"), (12.5, "cut")], 19.0)
+    states = _states(
+        [(1.0, "push"), (2.0, None), (4.2, "stab"), (9.0, None), (12.5, "cut"), (17.0, None)], 19.0
+    )
     rep = score(_obs(LABELS), states)
     assert rep.false_commands == 1 and not rep.ok
 
 
 def test_wrong_action_and_missed_segment_fail() -> None:
-    rep = score(_obs(LABELS), _states([(4.2, "flip"), (12.5, "cut")], 19.0))
+    rep = score(_obs(LABELS), _states([(4.2, "flip"), (9.0, None), (12.5, "cut"), (17.0, None)], 19.0))
     assert rep.segments[1].executed == ["flip"] and rep.segments[1].delay_s is None and not rep.ok
-    rep = score(_obs(LABELS), _states([(12.5, "cut")], 19.0))
+    rep = score(_obs(LABELS), _states([(12.5, "cut"), (17.0, None)], 19.0))
     assert rep.segments[1].executed == [] and not rep.ok and rep.false_commands == 0
 
 
 def test_start_just_before_onset_counts_for_the_coming_action() -> None:
-    rep = score(_obs(LABELS), _states([(2.6, "stab"), (12.5, "cut")], 19.0))
+    rep = score(_obs(LABELS), _states([(2.6, "stab"), (9.0, None), (12.5, "cut"), (17.0, None)], 19.0))
     assert rep.segments[1].executed == ["stab"] and rep.segments[1].delay_s < 0 and rep.ok
 
 
@@ -118,3 +124,35 @@ def test_segments_cover_the_whole_session() -> None:
         (None, 3.2, 4.0),
     ]
     assert sum(s.end_s - s.onset_s for s in segs) == pytest.approx(4.0)
+
+
+def test_executing_through_an_idle_stretch_is_a_false_command() -> None:
+    """Counting starts alone passed a robot that never stopped: stab from 3.8 s on through the
+    8-11 s idle stretch, cut from 11.6 s on through the final one, started nothing during idle."""
+    rep = score(_obs(LABELS), _states([(3.8, "stab"), (11.6, "cut")], 19.0))
+    assert [s.overrun for s in rep.segments] == [False, False, True, False, True]
+    assert rep.segments[2].stop_delay_s == pytest.approx(3.6, abs=0.03)  # stab ran until cut began
+    assert rep.segments[4].stop_delay_s == pytest.approx(3.0, abs=0.03)  # still executing at the end
+    assert rep.idle_overruns == 2 and rep.false_commands == 2 and not rep.ok
+    js = rep.to_json()
+    assert set(js) == {"segments", "false_commands", "ok"} and js["false_commands"] == 2 and not js["ok"]
+    assert js["segments"][2]["overrun"] and js["segments"][2]["stop_delay_s"] == pytest.approx(3.6, abs=0.03)
+    assert "kept executing into idle" in rep.table()
+
+
+def test_stopping_within_the_grace_is_fine_and_later_is_not() -> None:
+    just_in = 8.0 + IDLE_STOP_GRACE_S - 0.1
+    rep = score(_obs(LABELS), _states([(3.8, "stab"), (just_in, None), (11.6, "cut"), (17.0, None)], 19.0))
+    assert rep.ok and rep.false_commands == 0
+    assert rep.segments[2].stop_delay_s == pytest.approx(IDLE_STOP_GRACE_S - 0.1, abs=0.03)
+    too_late = 8.0 + IDLE_STOP_GRACE_S + 0.2
+    rep = score(_obs(LABELS), _states([(3.8, "stab"), (too_late, None), (11.6, "cut"), (17.0, None)], 19.0))
+    assert rep.segments[2].overrun and rep.false_commands == 1 and not rep.ok
+
+
+def test_a_recording_that_ends_within_the_grace_cannot_tell() -> None:
+    """States that stop before the grace is over (the demo records a short tail) prove nothing."""
+    rep = score(
+        _obs(LABELS), _states([(3.8, "stab"), (9.0, None), (11.6, "cut")], 16.0 + IDLE_STOP_GRACE_S / 2)
+    )
+    assert rep.segments[4].stop_delay_s is None and not rep.segments[4].overrun and rep.ok

@@ -32,6 +32,8 @@ def recognition_text(rec: Recognition | None) -> str:
     """What the recognizer says now, for one-line status output (operator and demo)."""
     if rec is None:
         return "recognizer -"
+    if rec.label is None and rec.window_fill >= 1.0:  # full, yet not classifiable: not filling
+        return "not recognising (window not classifiable: operator out of view?)"
     if rec.label is None:
         return f"window {rec.window_fill * 100:3.0f}% ({rec.fsm_reason or 'filling'})"
     return f"recognised {rec.label:5s} {rec.confidence:.2f}"
@@ -147,9 +149,14 @@ async def stream(ctx: ServiceContext, source: Source, s: OperatorSettings, feedb
     return sent
 
 
-async def run_operator(ctx: ServiceContext, s: OperatorSettings, fps_explicit: bool) -> None:
+async def run_operator(
+    ctx: ServiceContext, s: OperatorSettings, fps_explicit: bool, source: Source | None = None
+) -> None:
+    """The service body; `source` is the one the CLI opened before joining the network (opened
+    here when None). It is closed when the body ends."""
     t = ctx.transport
-    source = open_source(s, fps_explicit)
+    if source is None:
+        source = open_source(s, fps_explicit)
     feedback = Feedback()
     sent_box = [0]
 

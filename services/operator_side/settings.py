@@ -4,10 +4,13 @@ from __future__ import annotations
 
 from typing import ClassVar, Literal
 
-from pydantic import Field
+from pydantic import Field, field_validator
 from pydantic_settings import SettingsConfigDict
 
 from shared.settings import TeleopSettings
+
+#: The services --wait-for can wait for: those that declare a liveliness token (the router has none).
+WAITABLE_SERVICES: tuple[str, ...] = ("operator", "recognizer", "robot")
 
 
 class OperatorSettings(TeleopSettings):
@@ -43,3 +46,14 @@ class OperatorSettings(TeleopSettings):
     console: bool = Field(False, description="serve the operator console web page")
     console_host: str = Field("127.0.0.1", description="console bind address")
     console_port: int = Field(8080, ge=0, le=65535, description="console port (0 = any free port)")
+
+    @field_validator("wait_for")
+    @classmethod
+    def _known_services(cls, names: list[str]) -> list[str]:
+        """A misspelt name would be waited for until the timeout, then streamed anyway."""
+        unknown = [n for n in names if n not in WAITABLE_SERVICES]
+        if unknown:
+            raise ValueError(
+                f"unknown service {', '.join(unknown)}: known are {', '.join(WAITABLE_SERVICES)}"
+            )
+        return names

@@ -34,6 +34,12 @@ from shared.service import ServiceContext
 
 log = logging.getLogger("teleop.recognizer")
 
+#: The source rate assumed until frame times tell it (the operator side's default).
+DEFAULT_FPS = 20.0
+#: Frame-time gaps the source-rate estimate looks at: the median of the last ones, so dropped
+#: frames, network jitter and a pause of the source do not move it.
+FPS_GAPS = 40
+
 
 class RecognitionPipeline:
     """Window + classifier + FSM, fed one Observation at a time; no network inside (testable)."""
@@ -57,7 +63,9 @@ class RecognitionPipeline:
         )
         self.decision: Decision = self.fsm.decision()
         self.classes = list(self.recognizer.classes)
-        self.fps = 20.0
+        self.fps = DEFAULT_FPS
+        self._gaps: collections.deque[float] = collections.deque(maxlen=FPS_GAPS)
+        self._last_frame_time: float | None = None
         self._recent: collections.deque[np.ndarray] = collections.deque(maxlen=max(1, settings.smooth_frames))
         self._last_push: float | None = None
         log.info(
@@ -73,6 +81,20 @@ class RecognitionPipeline:
         FSM keeps its state (its own timeout holds the robot across the gap)."""
         self.recognizer.reset()
         self._recent.clear()
+        self._last_frame_time = None  # the new stream's first gap is not one of the old stream's
+
+    def _update_fps(self, frame_time: float) -> None:
+        """Estimate the source's frame rate from capture-time gaps, for the console's countdown
+        ((1 - fill) * N_w / fps): a 7.5 fps recording fills the window in 5.3 s, not 2 s. The
+        gaps are those of the observations that reach the window, so frames perception dropped
+        slow it down as they slow the window's filling."""
+        last, self._last_frame_time = self._last_frame_time, frame_time
+        if last is None:
+            return
+        gap = frame_time - last
+        if 0.0 < gap <= self.settings.lost_timeout_s:  # a pause of the stream is no frame period
+            self._gaps.append(gap)
+            self.fps = float(np.clip(1.0 / float(np.median(self._gaps)), 0.1, 1000.0))
 
     def push(self, obs: Observation, now: float | None = None) -> Recognition:
         """`now` (tests) stands for both clocks; by default the FSM runs on the monotonic one."""
@@ -81,6 +103,7 @@ class RecognitionPipeline:
         if self._last_push is not None and fsm_now - self._last_push > self.settings.lost_timeout_s:
             self._recent.clear()  # probabilities from before a gap must not vote after it
         self._last_push = fsm_now
+        self._update_fps(obs.frame_time)
         t0 = time.perf_counter()
         out = self.recognizer.push(np.asarray(obs.nodes, dtype=np.float32))
         gcn_ms = (time.perf_counter() - t0) * 1e3

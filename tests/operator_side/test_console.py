@@ -129,6 +129,52 @@ def test_cue_phases_and_seconds_left() -> None:
     assert cue_of(None, True, None)["phase"] == "offline"
 
 
+def test_a_full_window_that_cannot_be_classified_is_not_a_countdown() -> None:
+    """No label at fill 1.0 (the operator left the view): "get ready: recognition starts in 0.0 s"
+    promised a start that never came; nothing the operator does counts then."""
+    from services.operator_side.service import recognition_text
+
+    lost = rec(label=None, window_fill=1.0, fsm_state="idle", fsm_reason="start")
+    cue = cue_of(lost, recognizer_online=True, age_s=0.1)
+    assert cue["phase"] == "offline" and cue["seconds_left"] is None
+    assert "cannot be classified" in str(cue["text"]) and "start" not in str(cue["text"])
+    held = rec(
+        label=None,
+        window_fill=1.0,
+        fsm_state="hold",
+        fsm_reason="no classifiable observation for 1.2 s (operator out of view?)",
+    )
+    assert "no classifiable observation for 1.2 s" in str(cue_of(held, True, 0.1)["text"])
+    assert recognition_text(lost).startswith("not recognising")
+    # still filling: the countdown as before
+    assert cue_of(rec(label=None, window_fill=0.999), True, 0.1)["phase"] == "get_ready"
+
+
+def test_recognitions_carry_the_source_rate_measured_from_frame_times() -> None:
+    """The countdown divides by Recognition.fps, which was 20 whatever the source: a 7.5 fps
+    recording showed 1.0 s left when 2.7 s were."""
+    from services.recognizer.service import DEFAULT_FPS, RecognitionPipeline
+    from services.recognizer.settings import RecognizerSettings
+
+    pipe = RecognitionPipeline(RecognizerSettings(), "s")
+
+    def push(i: int, frame_time: float) -> Recognition:
+        nodes = np.full((8, 2), 0.5, np.float32)
+        return pipe.push(
+            Observation(session="s", seq=i, frame_time=frame_time, nodes=nodes, source="replay"),
+            now=frame_time,
+        )
+
+    assert push(0, 1000.0).fps == DEFAULT_FPS  # one frame: no gap yet
+    r = None
+    for i in range(1, 20):
+        # one dropped frame and a little jitter do not move the median
+        r = push(i, 1000.0 + (i + (i >= 10)) / 7.5 + (0.001 if i % 2 else -0.001))
+    assert r is not None and r.fps == pytest.approx(7.5, rel=0.05)
+    cue = cue_of(r, True, 0.0)
+    assert cue["seconds_left"] == pytest.approx((40 - 20) / 7.5, abs=0.1)
+
+
 def test_fsm_text() -> None:
     assert fsm_text(rec(fsm_state="idle")) == "idle"
     assert fsm_text(rec(fsm_state="confirming", fsm_action="stab", fsm_count=2, fsm_needed=5)) == (

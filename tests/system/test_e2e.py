@@ -17,7 +17,7 @@ from shared import keys
 from shared.schemas import Recognition, RobotState
 from shared.settings import NetworkSettings
 from shared.transport import open_transport
-from tests.conftest import RouterProc, spawn, stop_proc
+from tests.conftest import RouterProc, output_of, spawn, stop_proc
 
 pytestmark = pytest.mark.slow
 
@@ -232,3 +232,94 @@ def test_a_demo_run_that_times_out_stops_its_services(tmp_path: Path) -> None:
     while fleet() and time.monotonic() < deadline:
         time.sleep(0.2)
     assert fleet() == []
+
+
+def _fleet_of(session_id: str) -> list[int]:
+    """Live processes started with TELEOP_NET_SESSION_ID=session_id (the demo's services)."""
+    import os
+
+    tag = f"TELEOP_NET_SESSION_ID={session_id}".encode()
+    pids = []
+    for pid in filter(str.isdigit, os.listdir("/proc")):
+        try:
+            with open(f"/proc/{pid}/environ", "rb") as f:  # empty for a zombie: not counted
+                if tag in f.read().split(b"\0"):
+                    pids.append(int(pid))
+        except OSError:
+            continue
+    return pids
+
+
+def test_a_demo_killed_by_sigkill_takes_its_services_with_it(tmp_path: Path) -> None:
+    """No `finally` runs on SIGKILL: the router and services were orphaned (holding their ports)
+    until PR_SET_PDEATHSIG made the kernel send each of them SIGTERM when the demo dies."""
+    import os
+    import signal
+
+    demo = spawn(
+        [
+            "-m",
+            "services.cli",
+            "demo",
+            "--session-id",
+            "killprobe",
+            "--no-console",
+            "--script",
+            "idle:2,stab:60",
+        ]
+        + ["--log-dir", str(tmp_path)]
+    )
+    try:
+        deadline = time.monotonic() + 120
+        while (
+            len(_fleet_of("killprobe")) < 4 and time.monotonic() < deadline
+        ):  # router, robot, recognizer, operator
+            assert demo.poll() is None, output_of(demo)
+            time.sleep(0.2)
+        assert len(_fleet_of("killprobe")) == 4, output_of(demo)
+        demo.send_signal(signal.SIGKILL)
+        demo.wait()
+        deadline = time.monotonic() + 8.0
+        while _fleet_of("killprobe") and time.monotonic() < deadline:
+            time.sleep(0.2)
+        assert _fleet_of("killprobe") == []
+    finally:
+        if demo.poll() is None:
+            demo.kill()
+        for pid in _fleet_of("killprobe"):  # only what this test started
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(pid, signal.SIGKILL)
+
+
+def test_demo_paths_are_the_callers_and_json_stdout_is_one_object(tmp_path: Path) -> None:
+    """From another directory: a relative --session reached the operator relative to the repo
+    root (file not found), a --timeline into a missing folder was silently not written, and with
+    --json the console URL and the router line came before the summary on stdout."""
+    import json
+    import os
+    import sys
+
+    from services.operator_side.synthetic import Segment, synthesize
+    from shared.sessions import save_session
+    from tests.conftest import ROOT
+
+    save_session(
+        str(tmp_path / "take.npz"),
+        synthesize([Segment(None, 2.5), Segment("stab", 5.5), Segment(None, 2.5)], seed=1),
+    )
+    args = ["--json", "--session", "take.npz", "--timeline", "figs/new/timeline.png", "--log-dir", "logs"]
+    out = subprocess.run(
+        [sys.executable, "-m", "services.cli", "-q", "demo", *args],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=300,
+        env={**os.environ, "PYTHONPATH": str(ROOT)},
+    )
+    summary = json.loads(out.stdout)  # all of stdout
+    assert "error" not in summary, out.stderr[-3000:]
+    assert [s["expected"] for s in summary["segments"]] == [None, "stab", None]  # the file's labels
+    assert (out.returncode == 0) == summary["ok"]
+    assert "operator console: http://" in out.stderr and "demo: router" in out.stderr
+    assert (tmp_path / "figs" / "new" / "timeline.png").stat().st_size > 10_000
+    assert (tmp_path / "logs" / "summary.json").is_file()

@@ -11,9 +11,11 @@ hand-built messages and keeps the page's JavaScript a plain renderer.
     model.snapshot()["cue"]   # {"phase": "get_ready", "seconds_left": 1.2, "text": "get ready ...", ...}
 
 The recognition cue answers the paper's open problem ("the operator is unaware of when action
-recognition begins"): `offline` (nothing counts: no recognizer or no fresh output), `get_ready`
-(the moving window is filling; seconds left = (1 - fill) * window_size / fps), `recognising`
-(the window is full: what the operator does now is classified).
+recognition begins"): `offline` (nothing counts: no recognizer, no fresh output, or a full
+window that cannot be classified, e.g. the operator left the view), `get_ready` (the moving
+window is filling; seconds left = (1 - fill) * window_size / fps, fps = the source rate the
+recognizer measures), `recognising` (the window is full and classified: what the operator does
+now counts).
 
 Latencies, each labelled with what it measures:
 - capture -> recognition: Recognition.time - Recognition.frame_time (same clock on loopback).
@@ -73,6 +75,18 @@ def cue_of(rec: Recognition | None, recognizer_online: bool, age_s: float | None
         if rec is not None and recognizer_online:
             why = f"no recognition for {age_s:.0f} s"
         return {"phase": "offline", "fill": 0.0, "seconds_left": None, "text": f"{why}: nothing counts yet"}
+    if rec.label is None and rec.window_fill >= 1.0:
+        # A full window without a label cannot be classified (the operator left the view, the
+        # shoulder or the wrist is lost): no countdown, nothing will start by itself. The
+        # recognition carries the window's own reason only while filling; once the FSM held for
+        # it, its reason says so ("no classifiable observation for 1.2 s (operator out of view?)").
+        why = rec.fsm_reason if rec.fsm_state == "hold" and rec.fsm_reason else "operator out of view?"
+        return {
+            "phase": "offline",
+            "fill": 1.0,
+            "seconds_left": None,
+            "text": f"not recognising: the window cannot be classified ({why})",
+        }
     if rec.label is None:
         left = max(0.0, (1.0 - rec.window_fill) * rec.window_size / rec.fps)
         reason = f" ({rec.fsm_reason})" if rec.fsm_reason else ""
@@ -241,6 +255,7 @@ class ConsoleModel:
             "seq": rec.seq,
             "label": rec.label,
             "confidence": round(rec.confidence, 4),
+            "window_fill": round(rec.window_fill, 3),  # no label and 1.0: not classifiable, not filling
             "classes": list(rec.classes),
             "probabilities": probs,
             "age_s": self.age("recognition"),

@@ -122,7 +122,7 @@ function setCue(cue) {
 function renderRecognition(rec, fsm) {
   const probs = $("probs");
   if (!rec) { setText("label", "–"); setText("confidence", ""); probs.replaceChildren(); setText("fsm", "–"); return; }
-  setText("label", rec.label === null ? "(window filling)" : rec.label);
+  setText("label", rec.label !== null ? rec.label : rec.window_fill >= 1 ? "(not classifiable)" : "(window filling)");
   setText("confidence", rec.label === null ? "" : `${(rec.confidence * 100).toFixed(0)} %`);
   $("label").parentElement.classList.toggle("stale", rec.age_s !== null && rec.age_s > layout.staleS);
   if (rec.probabilities) {
