@@ -33,7 +33,7 @@ def recognition_text(rec: Recognition | None) -> str:
     if rec is None:
         return "recognizer -"
     if rec.label is None and rec.window_fill >= 1.0:  # full, yet not classifiable: not filling
-        return "not recognising (window not classifiable: operator out of view?)"
+        return f"not recognising (window not classifiable: {rec.fsm_reason or 'operator out of view?'})"
     if rec.label is None:
         return f"window {rec.window_fill * 100:3.0f}% ({rec.fsm_reason or 'filling'})"
     return f"recognised {rec.label:5s} {rec.confidence:.2f}"

@@ -17,7 +17,9 @@ from __future__ import annotations
 
 import asyncio
 import collections
+import contextlib
 import logging
+import threading
 import time
 from typing import Literal
 
@@ -68,6 +70,8 @@ class RecognitionPipeline:
         self._last_frame_time: float | None = None
         self._recent: collections.deque[np.ndarray] = collections.deque(maxlen=max(1, settings.smooth_frames))
         self._last_push: float | None = None
+        self.model_fps = float(getattr(self.recognizer, "fps", DEFAULT_FPS))
+        self._rate_warn = RateLimitedLog(log, 60.0)
         log.info(
             "S-ST-GCN window %d frames, outputs %s; FSM K=%d, floor %.2f",
             self.recognizer.window_size,
@@ -95,6 +99,20 @@ class RecognitionPipeline:
         if 0.0 < gap <= self.settings.lost_timeout_s:  # a pause of the stream is no frame period
             self._gaps.append(gap)
             self.fps = float(np.clip(1.0 / float(np.median(self._gaps)), 0.1, 1000.0))
+            if len(self._gaps) >= FPS_GAPS // 2 and abs(self.fps / self.model_fps - 1.0) > 0.25:
+                # The window is a frame count: at another rate it spans another time than the
+                # model learned (40 frames at 30 fps are 1.3 s, not 2 s), and accuracy drops.
+                n = self.recognizer.window_size
+                self._rate_warn.warning(
+                    "the source runs at %.1f fps but the model was trained at %.1f fps: its %d-frame "
+                    "window spans %.2f s instead of %.2f s (record or resample at %.0f fps)",
+                    self.fps,
+                    self.model_fps,
+                    n,
+                    n / self.fps,
+                    n / self.model_fps,
+                    self.model_fps,
+                )
 
     def push(self, obs: Observation, now: float | None = None) -> Recognition:
         """`now` (tests) stands for both clocks; by default the FSM runs on the monotonic one."""
@@ -141,10 +159,31 @@ class RecognitionPipeline:
             else (d.desired if d.desired != "hold" else None),
             fsm_count=d.count,
             fsm_needed=d.needed,
-            fsm_reason=d.reason if out.ready else out.reason,
+            # the window's own reason first (left shoulder missing, ...): an unclassifiable full
+            # window is ready, and the FSM's stale reason told the operator nothing
+            fsm_reason=out.reason or d.reason,
             timings_ms=timings,
             truth=obs.truth,
         )
+
+
+def _load_pipeline(fut: asyncio.Future, settings: RecognizerSettings, session: str) -> None:
+    loop = fut.get_loop()
+
+    def settle(result: RecognitionPipeline | None, exc: BaseException | None) -> None:
+        if fut.done():
+            return
+        if exc is not None:
+            fut.set_exception(exc)
+        else:
+            fut.set_result(result)
+
+    try:
+        pipeline, error = RecognitionPipeline(settings, session), None
+    except BaseException as exc:  # noqa: BLE001 - handed to the loop, which raises it
+        pipeline, error = None, exc
+    with contextlib.suppress(RuntimeError):  # the loop is gone: the service already stopped
+        loop.call_soon_threadsafe(settle, pipeline, error)
 
 
 class ObservationOrder:
@@ -157,8 +196,9 @@ class ObservationOrder:
     to that seq as "late"). Another source continues the stream, as it always did.
     """
 
-    def __init__(self, restart_jump: int = 100) -> None:
+    def __init__(self, restart_jump: int = 100, clock_step_gap: int = 8) -> None:
         self.restart_jump = restart_jump
+        self.clock_step_gap = clock_step_gap
         self.seq = -1
         self.source = ""
         self.frame_time = float("-inf")
@@ -167,10 +207,21 @@ class ObservationOrder:
         verdict: Literal["next", "late", "restart"] = "next"
         if self.seq >= 0 and obs.source == self.source:
             jumped_back = obs.seq <= self.seq and self.seq - obs.seq >= self.restart_jump
-            if obs.frame_time <= self.frame_time and not jumped_back:
+            # the very next seq (a few may be lost) with an older frame time: the sender's wall
+            # clock stepped back (NTP), which used to drop every frame until it passed the old
+            # time again; a straggler from before a restart is further ahead and stays late
+            clock_step = self.seq < obs.seq <= self.seq + self.clock_step_gap
+            if obs.frame_time <= self.frame_time and not jumped_back and not clock_step:
                 return "late"  # an older frame, whatever its seq (a straggler from before a restart too)
             if obs.seq <= self.seq:
                 verdict = "restart"
+            elif obs.frame_time <= self.frame_time:
+                log.warning(
+                    "observation source %s: frame time stepped back %.3f s at seq %d (clock step?)",
+                    obs.source,
+                    self.frame_time - obs.frame_time,
+                    obs.seq,
+                )
         self.seq, self.source, self.frame_time = obs.seq, obs.source, obs.frame_time
         return verdict
 
@@ -214,10 +265,19 @@ async def run_recognizer(
     ctx: ServiceContext, s: RecognizerSettings, perception: PerceptionSettings | None = None
 ) -> None:
     t = ctx.transport
-    # Loading torch and the model takes seconds: off the loop, so a signal meanwhile is handled.
-    pipeline = await asyncio.to_thread(RecognitionPipeline, s, t.session_id)
+    # Loading torch and the model takes seconds: in a daemon thread, so a signal meanwhile ends
+    # the service at once (asyncio.to_thread's worker cannot be cancelled and the loop waited
+    # for it at exit: 3.4 s for a SIGTERM during start-up).
+    loaded = asyncio.get_running_loop().create_future()
+    threading.Thread(target=_load_pipeline, args=(loaded, s, t.session_id), daemon=True).start()
+    stop_wait = asyncio.ensure_future(ctx.stop.wait())
+    try:
+        await asyncio.wait({loaded, stop_wait}, return_when=asyncio.FIRST_COMPLETED)
+    finally:
+        stop_wait.cancel()
     if ctx.stop.is_set():
         return
+    pipeline = loaded.result()
     rec_pub = t.publisher(keys.RECOGNITION)
     obs_pub = t.publisher(keys.OBSERVATION) if s.perception else None
     issuer = CommandIssuer(ctx, s)
@@ -234,6 +294,8 @@ async def run_recognizer(
 
     order = ObservationOrder()
 
+    obs_warn = RateLimitedLog(log, 5.0)
+
     def handle(obs: Observation) -> None:
         verdict = order.check(obs)
         if verdict == "late":
@@ -243,7 +305,17 @@ async def run_recognizer(
             log.info("observation source %s restarted (seq %d): new window", obs.source, obs.seq)
             pipeline.restart()
         last_obs_time[0] = time.monotonic()
-        rec = pipeline.push(obs)
+        try:
+            rec = pipeline.push(obs)
+        except Exception as exc:  # a schema-valid observation the pipeline cannot take: counted, dropped
+            ctx.counters["observations_failed"] = ctx.counters.get("observations_failed", 0) + 1
+            obs_warn.warning(
+                "observation %d failed in the recognizer (%d so far): %r",
+                obs.seq,
+                ctx.counters["observations_failed"],
+                exc,
+            )
+            return
         rec_pub.put(rec)
         d = pipeline.decision
         if issuer.set(d.desired, d.reason, obs.seq):

@@ -126,7 +126,9 @@ class StreamingRecognizer:
     @classmethod
     def from_checkpoint(cls, path: str | Path | None = None, continual: bool = True) -> StreamingRecognizer:
         ck = load_checkpoint(path)
-        return cls(ck.model, ck.window_size, ck.classes, ck.preprocess, continual=continual)
+        rec = cls(ck.model, ck.window_size, ck.classes, ck.preprocess, continual=continual)
+        rec.fps = ck.fps  # the rate the model was trained at (the service warns on another)
+        return rec
 
     # ------------------------------------------------------------------ set-up
 

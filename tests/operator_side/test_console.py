@@ -134,10 +134,12 @@ def test_a_full_window_that_cannot_be_classified_is_not_a_countdown() -> None:
     promised a start that never came; nothing the operator does counts then."""
     from services.operator_side.service import recognition_text
 
-    lost = rec(label=None, window_fill=1.0, fsm_state="idle", fsm_reason="start")
+    lost = rec(label=None, window_fill=1.0, fsm_state="idle", fsm_reason="left shoulder missing")
     cue = cue_of(lost, recognizer_online=True, age_s=0.1)
     assert cue["phase"] == "offline" and cue["seconds_left"] is None
-    assert "cannot be classified" in str(cue["text"]) and "start" not in str(cue["text"])
+    assert "cannot be classified (left shoulder missing)" in str(cue["text"]) and "starts" not in str(
+        cue["text"]
+    )
     held = rec(
         label=None,
         window_fill=1.0,

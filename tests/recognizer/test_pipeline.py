@@ -184,3 +184,32 @@ def test_a_straggler_from_before_a_restart_is_late() -> None:
     assert order.check(_stream_obs(6000, 106.0)) == "next"
     assert order.check(_stream_obs(0, 50.0)) == "restart"
     assert order.check(_stream_obs(1, 50.05)) == "next"
+
+
+def test_a_clock_step_back_on_the_sender_does_not_drop_the_stream() -> None:
+    """An NTP step back of 2 s on the operator: every frame counted as late (older frame time)
+    until its clock passed the old time again, and the robot held for that long."""
+    from services.recognizer.service import ObservationOrder
+
+    order = ObservationOrder()
+    for i in range(50):
+        order.check(_stream_obs(i, 100 + i / FPS))
+    after = [order.check(_stream_obs(50 + i, 100 + 49 / FPS - 2.0 + i / FPS)) for i in range(40)]
+    assert after == ["next"] * 40
+    assert order.check(_stream_obs(60, 98.0)) == "late"  # an overtaken frame is still late
+
+
+def test_the_window_says_why_it_cannot_be_classified() -> None:
+    """A full window without the left shoulder carried the FSM's old reason ('stab recognised
+    5 times in a row'), so the operator was told nothing."""
+    data = synthesize(DEMO_SCRIPT[:3], seed=1)
+    pipe = RecognitionPipeline(RecognizerSettings(), "s")
+    for i in range(140):
+        nodes = data.nodes[i].copy()
+        if i >= 80:
+            nodes[0] = np.nan
+        rec = pipe.push(
+            Observation(session="o", seq=i, frame_time=1000 + i / FPS, nodes=nodes, source="synthetic"),
+            now=i / FPS,
+        )
+    assert rec.label is None and rec.window_fill == 1.0 and rec.fsm_reason == "left shoulder missing"

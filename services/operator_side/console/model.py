@@ -78,9 +78,8 @@ def cue_of(rec: Recognition | None, recognizer_online: bool, age_s: float | None
     if rec.label is None and rec.window_fill >= 1.0:
         # A full window without a label cannot be classified (the operator left the view, the
         # shoulder or the wrist is lost): no countdown, nothing will start by itself. The
-        # recognition carries the window's own reason only while filling; once the FSM held for
-        # it, its reason says so ("no classifiable observation for 1.2 s (operator out of view?)").
-        why = rec.fsm_reason if rec.fsm_state == "hold" and rec.fsm_reason else "operator out of view?"
+        # recognition's reason is the window's own ("left shoulder missing").
+        why = rec.fsm_reason or "operator out of view?"
         return {
             "phase": "offline",
             "fill": 1.0,
