@@ -29,7 +29,11 @@ def run_router(settings: RouterSettings, stop: threading.Event | None = None) ->
     stop = stop or threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
-    cfg = zenoh_config("router", listen=settings.listen, multicast=settings.multicast_scouting)
+    try:  # an endpoint zenoh refuses (the settings check only its form) is an error, not a traceback
+        cfg = zenoh_config("router", listen=settings.listen, multicast=settings.multicast_scouting)
+    except zenoh.ZError as exc:
+        log.error("router cannot use listen endpoints %s: %s", ",".join(settings.listen), exc)
+        return 2
     try:
         session = zenoh.open(cfg)
     except zenoh.ZError as exc:

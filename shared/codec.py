@@ -128,5 +128,5 @@ def decode(
         return cls.__pydantic_validator__.validate_python(body)  # model_validate minus its Python wrapper
     except ValidationError as exc:
         raise CodecError("invalid", f"{schema}: {_describe(exc)}") from None
-    except (ArithmeticError, TypeError, ValueError) as exc:  # a validator pydantic did not wrap
+    except Exception as exc:  # a validator pydantic did not wrap (numpy, say): still the typed error
         raise CodecError("invalid", f"{schema}: {type(exc).__name__}: {exc}") from None

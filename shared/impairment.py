@@ -5,13 +5,17 @@ Spec syntax (CLI `--impair`, env `TELEOP_NET_IMPAIR`), rules separated by `;`:
     STREAM_GLOB=param:value[,param:value...]
     robot/command=latency:150ms,jitter:30ms,loss:0.05;operator/*=latency:20ms
 
-Parameters: `latency` (mean one-way delay), `jitter` (standard deviation of a normal
-distribution around it, clipped at zero), `loss` (probability a message is dropped), `dup`
-(probability it is sent twice, the copy with its own delay), `reorder` (probability it is held
-back by an extra `latency + 2*jitter` (at least 20 ms) so later messages overtake it).
-Durations take `ms` or `s`. The glob matches the stream (the key after `teleop/<session>/`);
-`*` matches one chunk, `**` any number. The first matching rule wins. Draws come from one seeded
-generator per publisher, so a run is reproducible.
+Parameters: `latency` (mean one-way delay), `jitter` (its standard deviation), `loss`
+(probability a message is dropped), `dup` (probability it is sent twice, the copy with its own
+delay), `reorder` (probability it is held back by an extra `latency + 2*jitter` (at least 20 ms)
+so later messages overtake it). The delay is gamma-distributed with exactly that mean and
+standard deviation: never negative, and unlike a normal clipped at zero its mean stays `latency`
+when `jitter` is comparable to it (150±30 ms is nearly normal; 20±30 ms is skewed, mean 20 ms).
+`jitter` needs a `latency` above zero. Durations take `ms` or `s`; each parameter is given at
+most once per rule. The glob matches the stream (the key after `teleop/<session>/`); `*` matches
+one chunk, `**` any number; a glob that matches none of the project's streams (`KNOWN_STREAMS`)
+is refused as a typo. The first matching rule wins. Draws come from one seeded generator per
+publisher, so a run is reproducible.
 
 Delayed messages are put by one scheduler thread at their due time (monotonic clock).
 """
@@ -26,14 +30,20 @@ import re
 import threading
 import time
 import zlib
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
+
+from shared import keys
 
 log = logging.getLogger(__name__)
 
 
 class ImpairmentSpecError(ValueError):
     """An --impair spec that does not parse."""
+
+
+#: What a rule's glob may name: the project's streams and every service's heartbeat.
+KNOWN_STREAMS: tuple[str, ...] = (*keys.STREAMS, keys.HEARTBEAT.format(service="*"))
 
 
 @dataclass(frozen=True)
@@ -95,27 +105,65 @@ def stream_seed(seed: int, stream: str) -> int:
     return zlib.crc32(f"{seed}:{stream}".encode())
 
 
-def parse_spec(spec: str) -> list[Rule]:
-    """Parse an impairment spec into rules; raises ImpairmentSpecError naming the bad part."""
+def _names_a_known_stream(pattern: str, known: Iterable[str]) -> bool:
+    """True when the glob matches one of `known`. An entry ending in `/*` (`status/*`) stands for
+    any one chunk there: `status/*`, `**` and `status/my-tool` all name a heartbeat."""
+    rx = _glob_regex(pattern)
+    for stream in known:
+        if not stream.endswith("/*"):
+            if rx.fullmatch(stream):
+                return True
+            continue
+        prefix = stream[:-1]  # "status/"
+        rest = pattern[len(prefix) :] if pattern.startswith(prefix) else None
+        # "~" is no literal chunk (those are [a-z0-9_-]), so only a wildcard there matches it
+        if rx.fullmatch(prefix + "~") or (rest and "/" not in rest and "*" not in rest):
+            return True
+    return False
+
+
+def parse_spec(spec: str, known_streams: Iterable[str] | None = KNOWN_STREAMS) -> list[Rule]:
+    """Parse an impairment spec into rules; raises ImpairmentSpecError naming the bad part.
+
+    A repeated parameter or rule (the last would silently win, or never apply) is refused, and so
+    is a glob matching none of `known_streams` (`robot/comand` would impair nothing); pass None
+    to skip that check, e.g. for streams a test makes up.
+    """
     rules: list[Rule] = []
+    known = tuple(known_streams) if known_streams is not None else None
     for raw in filter(None, (r.strip() for r in spec.split(";"))):
         if "=" not in raw:
             raise ImpairmentSpecError(f"rule {raw!r}: expected STREAM=param:value,...")
         pattern, params = (s.strip() for s in raw.split("=", 1))
         if not re.fullmatch(r"(\*\*|\*|[a-z0-9_-]+)(/(\*\*|\*|[a-z0-9_-]+))*", pattern):
             raise ImpairmentSpecError(f"rule {raw!r}: bad stream pattern {pattern!r}")
+        if known is not None and not _names_a_known_stream(pattern, known):
+            raise ImpairmentSpecError(
+                f"rule {raw!r}: {pattern!r} matches no stream (a typo?); streams are {', '.join(known)}"
+            )
+        if any(r.pattern == pattern for r in rules):
+            raise ImpairmentSpecError(
+                f"rule {raw!r}: a rule for {pattern!r} is already given (the first wins)"
+            )
         values: dict[str, float] = {}
+        seen: set[str] = set()
         for item in filter(None, (p.strip() for p in params.split(","))):
             if ":" not in item:
                 raise ImpairmentSpecError(f"rule {raw!r}: parameter {item!r} needs name:value")
             name, value = (s.strip() for s in item.split(":", 1))
             where = f"rule {pattern!r} {name}"
+            if name in seen:
+                raise ImpairmentSpecError(f"{where}: given twice")
+            seen.add(name)
             if name in ("latency", "jitter"):
                 values[f"{name}_s"] = _duration(value, where)
             elif name in ("loss", "dup", "reorder"):
                 values[name] = _probability(value, where)
             else:
                 raise ImpairmentSpecError(f"{where}: unknown parameter (latency, jitter, loss, dup, reorder)")
+        if values.get("jitter_s", 0.0) > 0.0 and values.get("latency_s", 0.0) <= 0.0:
+            # a delay that is never negative has a mean of 0 only if it is always 0
+            raise ImpairmentSpecError(f"rule {pattern!r} jitter: needs a latency above 0 (its mean)")
         rules.append(Rule(pattern, Impairment(**values)))
     return rules
 
@@ -182,7 +230,10 @@ class ImpairedSender:
 
     def _delay(self) -> float:
         imp = self.impairment
-        d = imp.latency_s + (self._rng.gauss(0.0, imp.jitter_s) if imp.jitter_s else 0.0)
+        d = imp.latency_s
+        if imp.jitter_s and imp.latency_s > 0.0:
+            # gamma with mean latency and sd jitter: shape (mean/sd)^2, scale sd^2/mean
+            d = self._rng.gammavariate((imp.latency_s / imp.jitter_s) ** 2, imp.jitter_s**2 / imp.latency_s)
         if imp.reorder and self._rng.random() < imp.reorder:
             self.reordered += 1
             d += max(0.02, imp.latency_s + 2 * imp.jitter_s)

@@ -33,6 +33,8 @@ STREAMS: tuple[str, ...] = (
 )
 SERVICES: tuple[str, ...] = ("router", "operator", "recognizer", "robot")
 
+#: A session id: one key chunk, so it can never add a level or a wildcard to a key expression.
+SESSION_PATTERN = r"^[a-z0-9_-]+$"
 _CHUNK = re.compile(r"[a-z0-9_-]+")
 
 

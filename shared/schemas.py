@@ -10,10 +10,14 @@ means "not detected" (actions.md).
 
 from __future__ import annotations
 
+import math
+import re
 from typing import Annotated, Any, ClassVar, Literal
 
 import numpy as np
 from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, PlainSerializer
+
+from shared.keys import SESSION_PATTERN
 
 NODE_NAMES: tuple[str, ...] = (
     "left_shoulder",
@@ -41,35 +45,64 @@ def encode_array(a: np.ndarray) -> dict[str, Any]:
     return {"dtype": le.dtype.str, "shape": list(le.shape), "data": le.tobytes()}
 
 
+#: The dtype strings an array map may name: a byte order, a kind (float, signed, unsigned, bool)
+#: and an item size ("<f4", "|u1"). Anything richer ("f4,f4", "(2,)f4") makes numpy parse the
+#: string as a Python expression, which raises SyntaxError on garbage: refuse it before numpy.
+_DTYPE_RE = re.compile(r"[<>|=]?[fiub][0-9]{1,2}")
+_ARRAY_KEYS = frozenset(("dtype", "shape", "data"))
+MAX_ARRAY_DIMS = 8
+
+
+def _array_from_map(value: dict[Any, Any]) -> np.ndarray:
+    """The wire form `{dtype, shape, data}`, checked key by key: no coercion of a mistyped part."""
+    if value.keys() != _ARRAY_KEYS:
+        raise ValueError(
+            f"array map needs exactly dtype, shape and data, got keys {sorted(map(repr, value))}"
+        )
+    dtype, dims, buf = value["dtype"], value["shape"], value["data"]
+    if not isinstance(dtype, str) or not _DTYPE_RE.fullmatch(dtype):
+        raise ValueError(f"array dtype {dtype!r:.40} is not a plain numeric dtype like '<f4'")
+    try:
+        src = np.dtype(dtype)
+    except TypeError:  # "u16", "f3": the right form but no such type
+        raise ValueError(f"array dtype {dtype!r} is not a numpy dtype") from None
+    if (
+        not isinstance(dims, list | tuple)
+        or len(dims) > MAX_ARRAY_DIMS
+        or not all(type(d) is int and d >= 0 for d in dims)  # type(): bool is an int
+    ):
+        raise ValueError(
+            f"array shape must be a list of at most {MAX_ARRAY_DIMS} non-negative ints, got {dims!r:.60}"
+        )
+    if not isinstance(buf, bytes | bytearray | memoryview):
+        raise ValueError("array data must be bytes")
+    need = math.prod(dims) * src.itemsize  # exact: np.prod would wrap around on a huge shape
+    if need != len(buf):
+        raise ValueError(f"array data is {len(buf)} bytes, shape {tuple(dims)} of {src} needs {need}")
+    try:
+        return np.frombuffer(buf, dtype=src).reshape(dims)
+    except (ValueError, OverflowError) as exc:  # a zero-size array with an absurd other dimension
+        raise ValueError(f"array shape {tuple(dims)!r:.60}: {exc}") from None
+
+
 def _array_validator(dtype: str, shape: tuple[int | None, ...] | None, allow_nan: bool):
     want = np.dtype(dtype)
 
     def validate(value: Any) -> np.ndarray:
         if isinstance(value, dict):
-            try:
-                src = np.dtype(value["dtype"])
-                dims = tuple(int(d) for d in value["shape"])
-                buf = value["data"]
-            except (KeyError, TypeError, ValueError, OverflowError) as exc:  # e.g. a shape entry inf
-                raise ValueError(f"array needs dtype, shape and data ({exc})") from None
-            if not isinstance(buf, bytes | bytearray | memoryview):
-                raise ValueError("array data must be bytes")
-            if src.kind not in "fiub":
-                raise ValueError(f"array dtype {src} not allowed")
-            if int(np.prod(dims)) * src.itemsize != len(buf):
-                raise ValueError(
-                    f"array data is {len(buf)} bytes, shape {dims} of {src} needs {int(np.prod(dims)) * src.itemsize}"
-                )
-            arr = np.frombuffer(buf, dtype=src).reshape(dims)
+            arr = _array_from_map(value)
         elif isinstance(value, np.ndarray):
             arr = value
         elif isinstance(value, list | tuple):
-            arr = np.asarray(value, dtype=want)
+            arr = np.asarray(value)  # no dtype: None or "x" inside must not turn into NaN
+            if arr.dtype.kind not in "fiu":
+                raise ValueError(f"array list must hold numbers only, got {arr.dtype}")
         else:
             raise ValueError(f"expected an array, got {type(value).__name__}")
         if arr.dtype.kind not in "fiub":
             raise ValueError(f"array dtype {arr.dtype} not allowed")
-        arr = arr.astype(want, copy=False)
+        with np.errstate(over="ignore", invalid="ignore"):  # 1e300 as <f4 becomes inf, refused below
+            arr = arr.astype(want, copy=False)
         if shape is not None:
             if arr.ndim != len(shape) or any(
                 s is not None and s != d for s, d in zip(shape, arr.shape, strict=True)
@@ -94,13 +127,19 @@ def Array(dtype: str, shape: tuple[int | None, ...] | None = None, allow_nan: bo
 
 
 class Message(BaseModel):
-    """Base of every wire message."""
+    """Base of every wire message.
+
+    Strict: a mistyped field ("7" for an int, 1 for a bool, a str for bytes) is an error, never
+    coerced; an int is still accepted for a float (msgpack senders may write 1.0 as 1). Container
+    fields are `Field(strict=False)` so Python callers may pass a tuple for a list (msgpack always
+    gives lists), while their items stay strict.
+    """
 
     model_config = ConfigDict(
-        extra="forbid", arbitrary_types_allowed=True, allow_inf_nan=False, frozen=False, strict=False
+        extra="forbid", arbitrary_types_allowed=True, allow_inf_nan=False, frozen=False, strict=True
     )
     SCHEMA: ClassVar[str] = ""
-    session: str = Field(description="sender's session id")
+    session: str = Field(pattern=SESSION_PATTERN, description="sender's session id")
 
 
 class Frame(Message):
@@ -127,7 +166,7 @@ class Observation(Message):
     nodes: Array("<f4", (N_NODES, 2), allow_nan=True)  # type: ignore[valid-type]
     confidence: Array("<f4", (N_NODES,), allow_nan=True) | None = None  # type: ignore[valid-type]
     object_box: tuple[float, float, float, float] | None = Field(
-        None, description="detector box x1,y1,x2,y2 normalised"
+        None, strict=False, description="detector box x1,y1,x2,y2 normalised"
     )
     source: Literal["perception", "replay", "synthetic"]
     timings_ms: dict[str, float] = Field(default_factory=dict, description="time spent per stage, ms")
@@ -142,7 +181,7 @@ class Recognition(Message):
     seq: int = Field(ge=0)
     frame_time: float
     time: float = Field(description="unix time the recognition was made")
-    classes: list[str]
+    classes: list[str] = Field(strict=False)
     probabilities: Array("<f4", (None,)) | None = None  # type: ignore[valid-type]
     label: str | None = Field(None, description="argmax class, 'idle', or None while the window fills")
     confidence: float = Field(0.0, ge=0.0, le=1.0)
@@ -178,7 +217,7 @@ class RobotState(Message):
     SCHEMA: ClassVar[str] = "teleop.RobotState/1"
     time: float
     sim_time: float = 0.0
-    joint_names: list[str]
+    joint_names: list[str] = Field(strict=False)
     positions: Array("<f8", (None,))  # type: ignore[valid-type]
     velocities: Array("<f8", (None,))  # type: ignore[valid-type]
     efforts: Array("<f8", (None,)) | None = None  # type: ignore[valid-type]
@@ -224,7 +263,9 @@ class Request(Message):
 
     SCHEMA: ClassVar[str] = "teleop.Request/1"
     method: str
-    args: dict[str, Any] = Field(default_factory=dict)
+    args: dict[str, Any] = Field(
+        default_factory=dict, description="free-form: any msgpack data; the method checks its own arguments"
+    )
 
 
 class Reply(Message):
@@ -232,7 +273,7 @@ class Reply(Message):
 
     SCHEMA: ClassVar[str] = "teleop.Reply/1"
     ok: bool
-    result: Any = None
+    result: Any = Field(None, description="free-form: any msgpack data")
     error: str = ""
 
 

@@ -13,6 +13,7 @@ malformed file fails in one place, with an error naming the file and the offendi
 from __future__ import annotations
 
 import json
+import math
 import zipfile
 import zlib
 from dataclasses import dataclass, field
@@ -94,6 +95,36 @@ def _check_arrays(
         raise SessionFileError(path, "confidence", "holds infinity")
 
 
+def _check_declared_size(path: Path, zf: zipfile.ZipFile, key: str) -> None:
+    """Read a member's .npy header and refuse a shape that needs more bytes than the member holds.
+
+    numpy allocates the whole declared array before reading a zip member's data, so a 1 KB file
+    whose header says (1e11, 8, 2) would raise MemoryError (or take all the memory) before its
+    truncated data could be noticed. Versions other than 1.0/2.0 are left to numpy.
+    """
+    names = set(zf.namelist())
+    name = key + ".npy" if key + ".npy" in names else key
+    info = zf.getinfo(name)
+    with zf.open(info) as fh:
+        version = np.lib.format.read_magic(fh)
+        if version == (1, 0):
+            shape, _, dtype = np.lib.format.read_array_header_1_0(fh)
+        elif version == (2, 0):
+            shape, _, dtype = np.lib.format.read_array_header_2_0(fh)
+        else:
+            return
+        available = info.file_size - fh.tell()
+    if dtype.hasobject:  # pickled, not raw: np.load refuses it with its own message
+        return
+    need = math.prod(shape) * dtype.itemsize
+    if need > available:
+        raise SessionFileError(
+            path,
+            key,
+            f"header declares shape {shape} of {dtype} ({need} bytes) but the member holds {available}",
+        )
+
+
 def load_session(path: str | Path) -> SessionData:
     """Read and validate one `.npz` session; raises SessionFileError naming the file and key."""
     path = Path(path)
@@ -112,10 +143,15 @@ def load_session(path: str | Path) -> SessionData:
         raw: dict[str, np.ndarray] = {}
         for k in npz.files:
             try:
+                _check_declared_size(path, npz.zip, k)
                 value = npz[k]
+            except SessionFileError:
+                raise
             except (ValueError, OSError, EOFError, zipfile.BadZipFile, zlib.error) as exc:
                 # an object array that would need pickle, a corrupt member, a truncated file
                 raise SessionFileError(path, k, f"unreadable array ({exc})") from None
+            except MemoryError:  # a header the size check could not see through (a lying zip entry)
+                raise SessionFileError(path, k, "array too large to load") from None
             if not isinstance(value, np.ndarray):  # a member that is not in .npy format
                 raise SessionFileError(path, k, "not a .npy array")
             raw[k] = value
@@ -147,6 +183,8 @@ def load_session(path: str | Path) -> SessionData:
             meta = json.loads(str(raw["meta"].reshape(())))
         except (json.JSONDecodeError, ValueError) as exc:
             raise SessionFileError(path, "meta", f"not a JSON string ({exc})") from None
+        except RecursionError:  # "[[[[..." nested deeper than the interpreter's stack
+            raise SessionFileError(path, "meta", "JSON nested too deeply") from None
         if not isinstance(meta, dict):
             raise SessionFileError(path, "meta", "JSON must be an object")
     nodes = nodes.astype(np.float32, copy=False)

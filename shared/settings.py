@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 import tomllib
 import types
 import typing
@@ -29,9 +30,30 @@ from pydantic_settings import (
     SettingsConfigDict,
 )
 
+from shared.keys import SESSION_PATTERN
+
 S = TypeVar("S", bound="TeleopSettings")
 
 DEFAULT_ROUTER_ENDPOINT = "tcp/127.0.0.1:7447"
+
+#: A zenoh endpoint `<proto>/<host>:<port>` (host a name, IPv4 or [IPv6]), optionally followed by
+#: zenoh's `?metadata` / `#config`; or a unix socket `unixsock-stream/<path>`.
+_ENDPOINT_RE = re.compile(
+    r"(?:[a-z][a-z0-9]*/(?:\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9_.-]+):(?P<port>[0-9]{1,5})|unixsock-stream/.+)"
+    r"(?:[?#].*)?"
+)
+
+
+def check_endpoints(endpoints: list[str]) -> list[str]:
+    """Refuse a malformed endpoint here, at start-up: zenoh only rejects it when the session opens,
+    which a client would report as "router not reachable" and retry forever."""
+    for ep in endpoints:
+        m = _ENDPOINT_RE.fullmatch(ep)
+        if m is None or (m.group("port") is not None and int(m.group("port")) > 65535):
+            raise ValueError(
+                f"endpoint {ep!r} is not of the form <proto>/<host>:<port>, e.g. {DEFAULT_ROUTER_ENDPOINT}"
+            )
+    return endpoints
 
 
 class SettingsError(ValueError):
@@ -87,7 +109,7 @@ class NetworkSettings(TeleopSettings):
 
     session_id: str = Field(
         "default",
-        pattern=r"^[a-z0-9_-]+$",
+        pattern=SESSION_PATTERN,
         description="namespace of this operator-robot pair: keys are teleop/<session_id>/...",
     )
     mode: Literal["client", "peer"] = Field("client", description="zenoh mode of a service")
@@ -97,14 +119,33 @@ class NetworkSettings(TeleopSettings):
     )
     listen: list[str] = Field(default_factory=list, description="zenoh endpoints to listen on")
     multicast_scouting: bool = Field(False, description="enable UDP multicast scouting (leaves loopback)")
-    connect_retry_s: float = Field(0.5, gt=0, description="pause between attempts to reach the router")
-    heartbeat_hz: float = Field(2.0, gt=0, description="rate of the service's Heartbeat message")
+    # Bounded: an infinite pause overflows the retry loop's wait, a tiny one floods the log with
+    # retries, an infinite rate spins the heartbeat loop.
+    connect_retry_s: float = Field(
+        0.5,
+        ge=0.01,
+        le=60,
+        allow_inf_nan=False,
+        description="pause between attempts to reach the router, s (0.01 to 60)",
+    )
+    heartbeat_hz: float = Field(
+        2.0,
+        gt=0,
+        le=100,
+        allow_inf_nan=False,
+        description="rate of the service's Heartbeat message (at most 100)",
+    )
     impair: str = Field(
         "",
         description="synthetic network impairment, e.g. 'robot/command=latency:150ms,jitter:30ms,loss:0.05'"
         " (see docs/protocol.md)",
     )
     impair_seed: int = Field(0, description="seed of the impairment's random draws")
+
+    @field_validator("connect", "listen")
+    @classmethod
+    def _endpoints_are_well_formed(cls, endpoints: list[str]) -> list[str]:
+        return check_endpoints(endpoints)
 
     @field_validator("impair")
     @classmethod
@@ -127,6 +168,11 @@ class RouterSettings(TeleopSettings):
         default_factory=lambda: [DEFAULT_ROUTER_ENDPOINT], description="endpoints the router listens on"
     )
     multicast_scouting: bool = Field(False, description="enable UDP multicast scouting")
+
+    @field_validator("listen")
+    @classmethod
+    def _endpoints_are_well_formed(cls, endpoints: list[str]) -> list[str]:
+        return check_endpoints(endpoints)
 
 
 # --------------------------------------------------------------------------- CLI derivation

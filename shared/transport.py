@@ -42,7 +42,7 @@ from shared.codec import CodecError, decode, encode
 from shared.impairment import ImpairedSender, parse_spec, rule_for, stream_seed
 from shared.logs import RateLimitedLog
 from shared.schemas import Message, Reply, Request
-from shared.settings import NetworkSettings
+from shared.settings import NetworkSettings, SettingsError
 
 log = logging.getLogger(__name__)
 
@@ -74,17 +74,26 @@ def zenoh_config(
 
 
 def open_session(settings: NetworkSettings, stop: threading.Event | None = None) -> zenoh.Session | None:
-    """Open a session, retrying while the router is unreachable; None if `stop` is set first."""
-    cfg_args = dict(
-        mode=settings.mode,
-        connect=settings.connect,
-        listen=settings.listen,
-        multicast=settings.multicast_scouting,
-    )
+    """Open a session, retrying while the router is unreachable; None if `stop` is set first.
+
+    The config is built once, before the loop: zenoh refuses a malformed endpoint with the same
+    ZError as an unreachable router, which the loop would retry forever. Raises SettingsError then.
+    """
+    try:
+        cfg = zenoh_config(
+            settings.mode,
+            connect=settings.connect,
+            listen=settings.listen,
+            multicast=settings.multicast_scouting,
+        )
+    except zenoh.ZError as exc:
+        raise SettingsError(
+            f"zenoh refused the network settings (connect {settings.connect}, listen {settings.listen}): {exc}"
+        ) from None
     attempt = 0
     while True:
         try:
-            session = zenoh.open(zenoh_config(**cfg_args))
+            session = zenoh.open(cfg)  # a failed open leaves the config usable for the next try
             if attempt:
                 log.info("reached zenoh router at %s after %d retries", ",".join(settings.connect), attempt)
             return session

@@ -114,3 +114,37 @@ def test_a_corrupt_or_foreign_member_is_named(tmp_path: Path) -> None:
     with pytest.raises(SessionFileError) as exc:
         load_session(damaged)
     assert "damaged.npz" in str(exc.value) and exc.value.key == "nodes"
+
+
+def test_deeply_nested_meta_is_a_session_file_error(tmp_path: Path) -> None:
+    path = _write(tmp_path / "deep.npz", meta=np.asarray("[" * 100_000 + "]" * 100_000))
+    with pytest.raises(SessionFileError, match=r"deep\.npz, key 'meta'"):  # was RecursionError
+        load_session(path)
+
+
+@pytest.mark.parametrize("compress", [False, True])
+def test_a_header_declaring_an_absurd_shape_is_refused_before_allocating(
+    tmp_path: Path, compress: bool
+) -> None:
+    import io
+    import zipfile
+
+    # a ~1 KB file whose nodes.npy header claims 6.4 TB: np.load raised MemoryError
+    hdr = "{'descr': '<f4', 'fortran_order': False, 'shape': (100000000000, 8, 2), }"
+    hdr = hdr + " " * (118 - len(hdr)) + "\n"
+    path = tmp_path / "huge.npz"
+    mode = zipfile.ZIP_DEFLATED if compress else zipfile.ZIP_STORED
+    with zipfile.ZipFile(path, "w", mode) as z:
+        z.writestr(
+            "nodes.npy", b"\x93NUMPY\x01\x00" + len(hdr).to_bytes(2, "little") + hdr.encode() + b"\0" * 64
+        )
+        for k, v in (
+            ("labels", np.zeros(5, np.int16)),
+            ("classes", np.asarray(ACTION_CLASSES)),
+            ("fps", np.float64(20)),
+        ):
+            b = io.BytesIO()
+            np.save(b, v)
+            z.writestr(k + ".npy", b.getvalue())
+    with pytest.raises(SessionFileError, match=r"huge\.npz, key 'nodes'.*header declares shape"):
+        load_session(path)

@@ -273,3 +273,96 @@ def test_unencodable_values_raise_codec_error() -> None:
     with pytest.raises(CodecError) as info:
         encode(Request(session="s", method="m", args={"x": 2**70}))
     assert info.value.kind == "unencodable"
+
+
+@pytest.mark.parametrize(
+    "dtype", ["<,4", "f4,", "f4,(", ",", "i4,)", "(2,)f4", "f4,f4", "U", "O", "V4", "u16", 5]
+)
+def test_dtype_must_be_a_plain_numeric_dtype(dtype) -> None:
+    # numpy parses "<,4" and friends as a Python expression and raised SyntaxError, not CodecError
+    with pytest.raises(CodecError) as info:
+        decode(_obs_body(nodes={"dtype": dtype, "shape": [8, 2], "data": b"\x00" * 64}))
+    assert info.value.kind == "invalid" and "nodes" in str(info.value)
+
+
+def test_an_unexpected_validator_exception_is_still_a_codec_error(monkeypatch) -> None:
+    import shared.schemas
+
+    def boom(value):
+        raise SyntaxError("a library raising something nobody expected")
+
+    monkeypatch.setattr(shared.schemas, "_array_from_map", boom)
+    with pytest.raises(CodecError) as info:
+        decode(_obs_body())
+    assert info.value.kind == "invalid" and "SyntaxError" in str(info.value)
+
+
+def _arr(**changes):
+    base = {"dtype": "<f4", "shape": [8, 2], "data": b"\x00" * 64}
+    base.update(changes)
+    return base
+
+
+@pytest.mark.parametrize(
+    "payload, field",
+    [
+        (_cmd_body(command_id="7"), "command_id"),
+        (_cmd_body(command_id=True), "command_id"),
+        (_cmd_body(epoch=3.0), "epoch"),
+        (_cmd_body(ttl_s="0.4"), "ttl_s"),
+        (_cmd_body(reason=b"abc"), "reason"),
+        (_cmd_body(session=""), "session"),
+        (_cmd_body(session="a/b*"), "session"),
+        (_cmd_body(session="abc\n"), "session"),
+        (msgpack.packb({"schema": "teleop.Reply/1", "session": "s", "ok": "false"}), "ok"),
+        (msgpack.packb({"schema": "teleop.Reply/1", "session": "s", "ok": 0}), "ok"),
+        (
+            msgpack.packb(
+                {
+                    "schema": "teleop.Frame/1",
+                    "session": "s",
+                    "seq": 0,
+                    "capture_time": 0.0,
+                    "width": 1,
+                    "height": 1,
+                    "data": "not bytes",
+                }
+            ),
+            "data",
+        ),
+        (_obs_body(nodes=_arr(shape="82")), "nodes"),
+        (_obs_body(nodes=_arr(shape=[8.0, 2.0])), "nodes"),
+        (_obs_body(nodes=_arr(shape=[8, True, 2])), "nodes"),
+        (_obs_body(nodes=_arr(shape=[-8, -2])), "nodes"),
+        (_obs_body(nodes=_arr(junk=1)), "nodes"),
+        (_obs_body(nodes={"dtype": "<f4", "shape": [8, 2]}), "nodes"),
+        (_obs_body(nodes=[[None, 0.5]] * 8), "nodes"),
+        (_obs_body(nodes=[["x", 0.5]] * 8), "nodes"),
+        (_obs_body(seq=1.0), "seq"),
+        (_obs_body(object_box=["0", 0.0, 1.0, 1.0]), "object_box"),
+        (_obs_body(timings_ms={"pose": "1.5"}), "timings_ms"),
+    ],
+)
+def test_mistyped_fields_are_refused_not_coerced(payload: bytes, field: str) -> None:
+    with pytest.raises(CodecError) as info:
+        decode(payload)
+    assert info.value.kind == "invalid" and field in str(info.value), str(info.value)
+
+
+def test_an_int_is_still_a_float_and_containers_come_as_lists() -> None:
+    # a msgpack writer may send 1.0 as 1; msgpack gives a list for a tuple field
+    cmd = decode(_cmd_body(issued_time=1, ttl_s=2))
+    assert type(cmd.issued_time) is float and cmd.issued_time == 1.0 and cmd.ttl_s == 2.0
+    obs = decode(_obs_body(object_box=[0, 0.25, 1, 1.0]))
+    assert obs.object_box == (0.0, 0.25, 1.0, 1.0)
+    # Python callers may still pass a tuple for a list field
+    rec = Recognition(
+        session="s", seq=0, frame_time=0.0, time=0.0, classes=("cut", "stab"), window_fill=1.0, window_size=8
+    )
+    assert decode(encode(rec)).classes == ["cut", "stab"]
+
+
+def test_free_form_request_args_may_hold_nan() -> None:
+    # documented exemption (docs/protocol.md): the method checks its own arguments
+    back = decode(encode(Request(session="s", method="m", args={"p": [float("nan")]})))
+    assert math.isnan(back.args["p"][0])

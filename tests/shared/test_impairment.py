@@ -8,10 +8,12 @@ import time
 
 import pytest
 
-from shared.impairment import ImpairmentSpecError, parse_spec, rule_for
+from shared.impairment import ImpairedSender, ImpairmentSpecError, parse_spec, rule_for
 from shared.schemas import Heartbeat
 from shared.settings import NetworkSettings
 from shared.transport import open_transport
+
+STREAM = "robot/state"
 
 
 def test_parse_and_match() -> None:
@@ -39,7 +41,8 @@ def test_parse_and_match() -> None:
     ],
 )
 def test_glob_levels(pattern: str, stream: str, hit: bool) -> None:
-    assert (rule_for(parse_spec(f"{pattern}=loss:0.5"), stream) is not None) is hit
+    rules = parse_spec(f"{pattern}=loss:0.5", known_streams=None)  # made-up streams
+    assert (rule_for(rules, stream) is not None) is hit
 
 
 @pytest.mark.parametrize(
@@ -51,6 +54,11 @@ def test_glob_levels(pattern: str, stream: str, hit: bool) -> None:
         ("robot/command=warp:1", "unknown parameter"),
         ("Robot Command=loss:0.1", "bad stream pattern"),
         ("robot/command=loss", "name:value"),
+        ("robot/command=latency:150ms,latency:10ms", "latency: given twice"),
+        ("robot/command=loss:0.5;robot/command=loss:0.0", "already given"),
+        ("robot/comand=loss:0.5", r"matches no stream.*robot/command.*status/\*"),
+        ("status/a/b=loss:0.5", "matches no stream"),
+        ("robot/command=jitter:30ms", "needs a latency"),
     ],
 )
 def test_bad_specs_say_what_is_wrong(spec: str, needle: str) -> None:
@@ -62,8 +70,9 @@ async def _measure(router_endpoint: str, spec: str, n: int, seed: int = 1):
     net_tx = NetworkSettings(connect=[router_endpoint], session_id="imp", impair=spec, impair_seed=seed)
     net_rx = NetworkSettings(connect=[router_endpoint], session_id="imp")
     async with open_transport(net_rx, "rx") as rx, open_transport(net_tx, "tx") as tx:
-        sub = rx.subscribe("test/data", Heartbeat, policy="fifo", maxsize=10 * n)
-        pub = tx.publisher("test/data", reliable=True)
+        # a real stream name (a spec naming no known stream is refused), in a session of its own
+        sub = rx.subscribe(STREAM, Heartbeat, policy="fifo", maxsize=10 * n)
+        pub = tx.publisher(STREAM, reliable=True)
         await asyncio.sleep(0.3)
         arrivals: list[tuple[int, float, float]] = []
 
@@ -83,7 +92,7 @@ async def _measure(router_endpoint: str, spec: str, n: int, seed: int = 1):
 
 async def test_latency_and_loss_statistics(router) -> None:
     n, p = 500, 0.1
-    arrivals, impaired = await _measure(router.endpoint, "test/data=latency:80ms,jitter:15ms,loss:0.1", n)
+    arrivals, impaired = await _measure(router.endpoint, f"{STREAM}=latency:80ms,jitter:15ms,loss:0.1", n)
     delays = [(rx - tx) for _, tx, rx in arrivals]
     mean = sum(delays) / len(delays)
     # the added delay is never early; a loaded machine only makes it later, so the upper bound is looser
@@ -100,7 +109,7 @@ async def test_latency_and_loss_statistics(router) -> None:
 
 async def test_duplication_statistics(router) -> None:
     n, p = 400, 0.2
-    arrivals, impaired = await _measure(router.endpoint, "test/*=dup:0.2", n)
+    arrivals, impaired = await _measure(router.endpoint, "robot/*=dup:0.2", n)
     dups = len(arrivals) - len({s for s, _, _ in arrivals})
     assert abs(dups - n * p) <= 4 * math.sqrt(n * p * (1 - p))
     assert impaired.duplicated == dups
@@ -131,3 +140,31 @@ def test_the_stream_seed_is_the_same_in_every_process() -> None:
         for _ in range(3)
     }
     assert len(runs) == 1
+
+
+@pytest.mark.parametrize(
+    "spec", ["status/*=loss:0.1", "status/my-tool=loss:0.1", "**=dup:0.1", "*/api=loss:0.1"]
+)
+def test_heartbeats_and_wildcards_name_known_streams(spec: str) -> None:
+    assert parse_spec(spec)
+
+
+@pytest.mark.parametrize("latency_ms, jitter_ms", [(150, 30), (20, 30), (10, 10)])
+def test_delay_has_the_configured_mean_and_standard_deviation(latency_ms: float, jitter_ms: float) -> None:
+    # a normal clipped at 0 drew a mean of 24.6 ms for 20+-30 ms; the delay must stay non-negative
+    imp = rule_for(parse_spec(f"robot/command=latency:{latency_ms}ms,jitter:{jitter_ms}ms"), "robot/command")
+    sender = ImpairedSender(lambda p: None, imp, seed=3)
+    n = 40_000
+    d = [sender._delay() for _ in range(n)]
+    mean = sum(d) / n
+    std = (sum((x - mean) ** 2 for x in d) / n) ** 0.5
+    assert min(d) >= 0.0
+    assert mean == pytest.approx(latency_ms / 1e3, rel=0.03), mean
+    assert std == pytest.approx(jitter_ms / 1e3, rel=0.06), std
+
+
+def test_no_jitter_is_a_constant_delay() -> None:
+    sender = ImpairedSender(
+        lambda p: None, rule_for(parse_spec("robot/command=latency:20ms"), "robot/command"), 0
+    )
+    assert {sender._delay() for _ in range(100)} == {0.02}

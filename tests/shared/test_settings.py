@@ -105,3 +105,39 @@ def test_list_fields_from_env_accept_commas_and_json(monkeypatch) -> None:
     assert NetworkSettings().connect == ["tcp/127.0.0.1:3"]
     monkeypatch.setenv("TELEOP_NET_CONNECT", "tcp/127.0.0.1:4")
     assert NetworkSettings().connect == ["tcp/127.0.0.1:4"]
+
+
+@pytest.mark.parametrize(
+    "flag, value",
+    [
+        ("--connect-retry-s", "inf"),
+        ("--connect-retry-s", "nan"),
+        ("--connect-retry-s", "1e12"),  # overflowed the retry loop's wait
+        ("--connect-retry-s", "1e-9"),  # a retry storm
+        ("--heartbeat-hz", "inf"),  # a heartbeat loop that never sleeps
+        ("--heartbeat-hz", "nan"),
+        ("--heartbeat-hz", "1000"),
+    ],
+)
+def test_retry_pause_and_heartbeat_rate_are_finite_and_bounded(flag: str, value: str) -> None:
+    with pytest.raises(SettingsError, match=flag[2:].replace("-", "_")):
+        load_settings(NetworkSettings, _parser().parse_args([flag, value]))
+
+
+@pytest.mark.parametrize(
+    "value", ["foo", "tcp/127.0.0.1", "127.0.0.1:7447", "tcp/:7447", "tcp/127.0.0.1:99999", "tcp/a b:1"]
+)
+@pytest.mark.parametrize("flag", ["--connect", "--listen"])
+def test_malformed_endpoints_are_refused_naming_the_field(flag: str, value: str) -> None:
+    with pytest.raises(SettingsError, match=rf"{flag[2:]}.*<proto>/<host>:<port>"):
+        load_settings(NetworkSettings, _parser().parse_args([flag, value]))
+
+
+def test_well_formed_endpoints_are_accepted() -> None:
+    from shared.settings import RouterSettings
+
+    eps = ["tcp/127.0.0.1:7447", "tcp/zenoh-router:7447", "udp/[::1]:7447", "tcp/0.0.0.0:0?iface=lo"]
+    assert NetworkSettings(connect=eps, listen=eps).connect == eps
+    assert RouterSettings(listen=eps).listen == eps
+    with pytest.raises(ValueError, match="listen"):
+        RouterSettings(listen=["tcp/127.0.0.1"])

@@ -214,3 +214,35 @@ def test_a_session_id_with_a_trailing_newline_is_refused() -> None:
     for bad in ("abc\n", "ABC", "a/b", "", "a b"):
         with pytest.raises(ValueError, match="session id"):
             keys.check_session(bad)
+
+
+def test_open_session_refuses_a_config_zenoh_rejects_instead_of_retrying() -> None:
+    # model_construct skips the settings check, as a caller building settings by hand might
+    from shared.settings import SettingsError
+    from shared.transport import open_session
+
+    net = NetworkSettings.model_construct(connect=["foo"], connect_retry_s=0.05)
+    stop = threading.Event()
+    timer = threading.Timer(3.0, stop.set)  # the old loop retried "not reachable" until stopped
+    timer.start()
+    try:
+        with pytest.raises(SettingsError, match="foo"):
+            open_session(net, stop)
+    finally:
+        timer.cancel()
+
+
+def test_router_reports_a_listen_endpoint_zenoh_rejects_without_a_traceback(caplog) -> None:
+    import signal
+
+    from services.router import run_router
+    from shared.settings import RouterSettings
+
+    saved = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        rc = run_router(RouterSettings.model_construct(listen=["foo"]), threading.Event())
+    finally:
+        for sig, handler in saved.items():
+            signal.signal(sig, handler)
+    assert rc == 2
+    assert "foo" in caplog.text
