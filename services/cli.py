@@ -68,7 +68,33 @@ def _all_parsers(sub: argparse._SubParsersAction) -> list[argparse.ArgumentParse
     return out
 
 
+#: Set by a parent (`teleop demo`) to its pid: the child then dies with it (die_with_parent).
+DIE_WITH_PARENT_ENV = "TELEOP_DIE_WITH_PARENT"
+_PR_SET_PDEATHSIG = 1  # <linux/prctl.h>
+
+
+def die_with_parent() -> None:
+    """Ask the kernel for SIGTERM when the parent named in DIE_WITH_PARENT_ENV dies, even by
+    SIGKILL, which no `finally` in the parent survives (the demo's services were orphaned and
+    kept the router's port). Done here in the child rather than as a subprocess preexec_fn,
+    which Python documents as unsafe in a parent with threads (the demo runs zenoh's). Linux
+    only; elsewhere the parent stops its children as before."""
+    want = os.environ.pop(DIE_WITH_PARENT_ENV, "")  # not inherited by our own children
+    if not want.isdigit() or not sys.platform.startswith("linux"):
+        return
+    import ctypes
+    import signal
+
+    try:
+        ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, int(signal.SIGTERM), 0, 0, 0)
+    except (OSError, AttributeError):
+        return
+    if os.getppid() != int(want):  # the parent died before the request took effect
+        os.kill(os.getpid(), signal.SIGTERM)
+
+
 def main(argv: list[str] | None = None) -> int:
+    die_with_parent()
     parser = build_parser()
     args = parser.parse_args(argv)
     level = logging.WARNING if args.quiet else (logging.DEBUG if args.verbose > 1 else logging.INFO)

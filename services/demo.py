@@ -18,7 +18,6 @@ from __future__ import annotations
 import argparse
 import asyncio
 import contextlib
-import ctypes
 import json
 import logging
 import os
@@ -31,36 +30,11 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
+from services.cli import DIE_WITH_PARENT_ENV
+
 log = logging.getLogger("teleop.demo")
 
 ROOT = Path(__file__).resolve().parents[1]
-
-_PR_SET_PDEATHSIG = 1  # <linux/prctl.h>
-
-
-def _die_with_parent() -> Callable[[], None] | None:
-    """A preexec_fn that makes the kernel send the child SIGTERM when the demo dies, even by
-    SIGKILL (which no `finally` survives: the services were orphaned and kept the router's port
-    and the console's). Linux only (prctl); None elsewhere, where children are stopped as before.
-
-    The signal comes when the *thread* that started the child ends: the fleet is started from
-    the event loop's thread, which lives as long as the demo."""
-    if not sys.platform.startswith("linux"):
-        return None
-    try:
-        prctl = ctypes.CDLL(None, use_errno=True).prctl
-    except (OSError, AttributeError):
-        return None
-    prctl.argtypes = [ctypes.c_int, ctypes.c_ulong, ctypes.c_ulong, ctypes.c_ulong, ctypes.c_ulong]
-    prctl.restype = ctypes.c_int
-    parent = os.getpid()
-
-    def preexec() -> None:  # runs in the child between fork and exec: nothing but the syscall
-        prctl(_PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
-        if os.getppid() != parent:  # the demo died before prctl took effect
-            os.kill(os.getpid(), signal.SIGTERM)
-
-    return preexec
 
 
 def _free_port() -> int:
@@ -77,19 +51,25 @@ class Fleet:
         self.env = env
         self.procs: dict[str, subprocess.Popen] = {}
         self._files: list = []
-        self._preexec = _die_with_parent()
 
     def start(self, name: str, args: list[str]) -> subprocess.Popen:
         out = open(self.log_dir / f"{name}.log", "w")  # noqa: SIM115 - closed in stop_all
         self._files.append(out)
-        env = {**os.environ, **self.env, "TELEOP_LOG_NAME": name, "PYTHONUNBUFFERED": "1"}
+        env = {
+            **os.environ,
+            **self.env,
+            "TELEOP_LOG_NAME": name,
+            "PYTHONUNBUFFERED": "1",
+            # the child asks the kernel for SIGTERM when the demo dies, even by SIGKILL (which no
+            # `finally` survives: the services were orphaned): services/cli.py, die_with_parent
+            DIE_WITH_PARENT_ENV: str(os.getpid()),
+        }
         proc = subprocess.Popen(
             [sys.executable, "-m", "services.cli", *args],
             cwd=ROOT,
             stdout=out,
             stderr=subprocess.STDOUT,
             env=env,
-            preexec_fn=self._preexec,
         )
         self.procs[name] = proc
         log.info("started %s (pid %d): teleop %s", name, proc.pid, " ".join(args))

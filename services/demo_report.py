@@ -154,7 +154,9 @@ def mark_idle_overruns(
     timed = sorted(((s.time - t0, _executing(s)) for s in states), key=lambda p: p[0])
     overruns = 0
     for seg in segments:
-        if seg.expected is not None:
+        if seg.expected is not None or seg.end_s - seg.onset_s <= grace_s:
+            # an idle stretch no longer than the grace (the synthetic operator's ~0.7 s between
+            # two actions) cannot tell a robot that never holds from one that switches in time
             continue
         before = [a for t, a in timed if t <= seg.onset_s]
         carried = before[-1] if before else None

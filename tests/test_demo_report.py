@@ -156,3 +156,13 @@ def test_a_recording_that_ends_within_the_grace_cannot_tell() -> None:
         _obs(LABELS), _states([(3.8, "stab"), (9.0, None), (11.6, "cut")], 16.0 + IDLE_STOP_GRACE_S / 2)
     )
     assert rep.segments[4].stop_delay_s is None and not rep.segments[4].overrun and rep.ok
+
+
+def test_a_short_idle_between_two_actions_is_no_overrun() -> None:
+    """The synthetic operator labels ~0.7 s between two actions idle: the robot rightly kept
+    cutting until stab was recognised, 2.2 s after that short stretch's onset, and the run failed."""
+    labels = [-1] * 60 + [0] * 100 + [-1] * 14 + [1] * 100 + [-1] * 60  # idle, cut, 0.7 s, stab, idle
+    rep = score(_obs(labels), _states([(4.2, "cut"), (10.2, "stab"), (15.0, None)], 17.0))
+    short = rep.segments[2]
+    assert short.expected is None and short.end_s - short.onset_s < IDLE_STOP_GRACE_S
+    assert not short.overrun and rep.false_commands == 0 and rep.ok

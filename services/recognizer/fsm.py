@@ -152,7 +152,9 @@ class ActionFSM:
                 elif target is None and self.idle_streak >= k and self.idle_streak < self.count:
                     # K idle in a row hold whatever uncertainty came before them in the run
                     transition = self._switch(
-                        now, None, f"idle recognised {k} times in a row (after {self.count - k} uncertain)"
+                        now,
+                        None,
+                        f"idle recognised {k} times in a row (after {self.count - self.idle_votes} uncertain)",
                     )
                     self.candidate, self.count = None, 0
                 elif target is None and self.count >= k and 2 * self.idle_votes >= self.count:

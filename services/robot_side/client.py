@@ -142,15 +142,30 @@ class RobotClient:
         return self.call("move_to_neutral", wait_s=timeout + 5.0, timeout=timeout, speed=speed)
 
     def ik_request(
-        self, pose: Any, end_point: str = "right_hand", joint_seed: dict[str, float] | None = None
+        self,
+        pose: Any,
+        end_point: str = "right_hand",
+        joint_seed: dict[str, float] | None = None,
+        allow_collision: bool = False,
     ) -> dict[str, float] | bool:
-        return self.call("ik_request", pose=_pose_arg(pose), end_point=end_point, joint_seed=joint_seed)
+        return self.call(
+            "ik_request",
+            pose=_pose_arg(pose),
+            end_point=end_point,
+            joint_seed=joint_seed,
+            allow_collision=allow_collision,
+        )
 
     def fk_request(
         self, joint_angles: dict[str, float] | list[float], end_point: str = "right_hand"
     ) -> dict[str, Any]:
+        """{'position', 'orientation', 'inCollision'} of `end_point` for these angles."""
         p = self.call("fk_request", joint_angles=joint_angles, end_point=end_point)
-        return {"position": Point(*p["position"]), "orientation": Quaternion(*p["orientation"])}
+        return {
+            "position": Point(*p["position"]),
+            "orientation": Quaternion(*p["orientation"]),
+            "inCollision": bool(p.get("inCollision", False)),
+        }
 
     def send_trajectory(
         self,

@@ -291,7 +291,8 @@ class Executor:
             q0, v0 = self.sim.setpoint()
             height = preset.frame.origin[2] + SAFE_HEIGHT
             stop = None
-            if np.any(np.abs(v0) > 1e-6) and self._lift_waypoint(q0, height) is not None:
+            low = kin.fk_matrix(q0, FORK_TOOL)[2, 3] < height - 0.01  # (a failed lift IK is low too)
+            if np.any(np.abs(v0) > 1e-6) and low:
                 # The fork is low and moving (a preemption, e.g. a flip on its way down): a quintic
                 # to the lift point from here would carry that motion on first, below where the
                 # interrupted action itself goes and into the board. Stop, then lift from rest.

@@ -242,15 +242,30 @@ class RobotApi:
 
     # -- kinematics
     def m_ik_request(
-        self, pose: dict[str, Any], end_point: str = "right_hand", joint_seed=None, nullspace_goal=None
+        self,
+        pose: dict[str, Any],
+        end_point: str = "right_hand",
+        joint_seed=None,
+        nullspace_goal=None,
+        allow_collision: bool = False,
     ) -> Any:
         if end_point not in ENDPOINTS:  # ik_request would only say False
             raise UnknownEndpointError(f"unknown end point {end_point!r}; known: {list(ENDPOINTS)}")
-        return self.limb.ik_request(pose, end_point, joint_seed=joint_seed, nullspace_goal=nullspace_goal)
+        return self.limb.ik_request(
+            pose,
+            end_point,
+            joint_seed=joint_seed,
+            nullspace_goal=nullspace_goal,
+            allow_collision=bool(allow_collision),
+        )
 
     def m_fk_request(self, joint_angles, end_point: str = "right_hand") -> Any:
-        pose, _ = self.limb.forward_kinematics(joint_angles, end_point)
-        return {"position": list(pose.position), "orientation": list(pose.orientation)}
+        pose, collision = self.limb.forward_kinematics(joint_angles, end_point)
+        return {
+            "position": list(pose.position),
+            "orientation": list(pose.orientation),
+            "inCollision": bool(collision),
+        }
 
     # -- motions
     def m_set_joint_position_speed(self, speed: float = 0.3) -> float:
@@ -295,12 +310,19 @@ class RobotApi:
                 raise CommandRefused("the simulation did not answer")
             motion = self.rt.sim.motion
             rested = self.rt.sim.wait_until(lambda: motion.done or bool(motion.interrupted), 5.0)
+            latched = "latched like the operator's stop: resume from the operator console"
+            if rested and not motion.interrupted:
+                error_id, message = "", f"stopped the commanded action; {latched}"
+            elif motion.interrupted:
+                error_id = "PREEMPTED"
+                message = f"the stop was {motion.interrupted} before the arm came to rest; {latched}"
+            else:
+                error_id, message = "TIMEOUT", f"the arm was not at rest after 5 s; {latched}"
             return {
-                "result": bool(rested and not motion.interrupted),
-                "errorId": "" if rested else "TIMEOUT",
+                "result": not error_id,
+                "errorId": error_id,
                 "last_successful_waypoint": 0,
-                "message": "stopped the commanded action; latched like the operator's stop: "
-                "resume from the operator console",
+                "message": message,
                 "trajectory_duration": motion.trajectory.duration,
             }
         traj = MotionTrajectory(limb=self.limb)

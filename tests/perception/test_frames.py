@@ -177,3 +177,21 @@ def test_no_person_and_empty_frames_give_all_nan_pose(color_perceiver: Perceiver
         obs = to_observation(result, "default", dropped=3)
         assert obs.seq == 5 and obs.frame_time == 12.5 and obs.dropped_frames == 3
         assert np.isnan(obs.nodes[:7]).all()
+
+
+def test_a_jpeg_with_an_exif_rotation_decodes_at_its_stored_size() -> None:
+    """imdecode applied the EXIF rotation while the header check read the stored size: a
+    rotated phone JPEG was refused whatever size its Frame declared."""
+    import io
+
+    from PIL import Image
+
+    img = Image.fromarray(np.random.default_rng(0).integers(0, 255, (120, 200, 3), dtype=np.uint8))
+    exif = Image.Exif()
+    exif[0x0112] = 6  # "rotate 90 degrees on display"
+    buf = io.BytesIO()
+    img.save(buf, "JPEG", exif=exif.tobytes())
+    frame = Frame(
+        session="s", seq=0, capture_time=0.0, width=200, height=120, encoding="jpeg", data=buf.getvalue()
+    )
+    assert decode_frame(frame).shape == (120, 200, 3)

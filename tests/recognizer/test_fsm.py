@@ -190,3 +190,10 @@ def test_a_nan_confidence_is_no_recognition() -> None:
 def test_lost_timeout_must_be_positive_and_bounded(bad: float) -> None:
     with pytest.raises(ValueError, match="lost_timeout_s"):
         FSMConfig(lost_timeout_s=bad)
+
+
+def test_the_idle_streak_reason_counts_only_the_uncertain_frames() -> None:
+    labels = ["cut"] * 5 + ["idle"] + [("push", 0.5)] * 9 + ["idle"] * 5
+    fsm, out = run(labels, floor=0.8)
+    assert out[-1] == "hold"
+    assert fsm.transitions[-1].reason == "idle recognised 5 times in a row (after 9 uncertain)"

@@ -403,3 +403,47 @@ def test_api_errors_say_what_was_wrong(sim) -> None:
     assert "unknown end point 'tool0'" in call("ik_request", pose=pose, end_point="tool0")
     assert "waypoints[0] must be a map" in call("send_trajectory", trajectory={"waypoints": [[0] * 7]})
     assert api.refused == 4
+
+
+def test_a_fork_resting_on_the_board_can_be_lifted_away(limb, sim) -> None:
+    """move_to_joint_positions counted the fork already touching the board as a collision on its
+    first check and returned False while the arm went on to arrive."""
+    from services.robot_side import interp
+
+    sim.reset_sponge([0.95, -0.35, -0.145])  # out of the way
+    down = {"position": [0.6, 0.0, sim.scene.board_top_z - 0.005], "orientation": [0.7071, 0.7071, 0, 0]}
+    sol = limb.ik_request(down, end_point="utensil_tip", allow_collision=True)
+    k = sim.kin
+    q = np.array([sol[n] for n in limb.joint_names()])
+    m = sim.execute(
+        interp.plan(sim.setpoint()[0], [q], k.velocity * 0.3, k.accel, lower=k.lower, upper=k.upper)
+    )
+    sim.wait_until(lambda: m.done, 20)
+    sim.run_for(1.0)
+    assert sim.fork_on_fixed_scene()
+    assert limb.move_to_neutral(timeout=15) is True
+
+
+def test_allow_collision_and_in_collision_reach_the_api(sim) -> None:
+    import asyncio
+
+    from services.robot_side.service import RobotApi, RobotRuntime
+    from services.robot_side.settings import RobotSettings
+    from shared.schemas import Request
+
+    api = RobotApi(RobotRuntime(RobotSettings(realtime=False, camera_hz=0), "t", sim=sim))
+
+    def call(method: str, **args):
+        reply = asyncio.run(api.handle(Request(session="t", method=method, args=args)))
+        assert reply.ok, reply.error
+        return reply.result
+
+    below = {"position": [0.60, 0.30, sim.scene.table_top_z - 0.05], "orientation": [0.7071, 0.7071, 0, 0]}
+    assert call("ik_request", pose=below, end_point="utensil_tip") is False
+    sol = call("ik_request", pose=below, end_point="utensil_tip", allow_collision=True)
+    assert isinstance(sol, dict)
+    assert call("fk_request", joint_angles=sol)["inCollision"] is True
+    assert (
+        call("fk_request", joint_angles=dict(zip(sim.joint_names, NEUTRAL, strict=True)))["inCollision"]
+        is False
+    )

@@ -23,7 +23,7 @@ Latencies, each labelled with what it measures:
   to RobotState.started_time of the trajectory X that follows it.
 - round trip: console -> robot API query -> reply, timed by the console (`on_round_trip`).
 - stop/resume applied: publish -> first RobotState received whose mode shows it ("stopped" after
-  stop, anything else after resume; only the operator's stop latches "stopped"). RobotState does
+  stop, anything else after resume; only a stop latches "stopped": the console's, or stop_trajectory over the robot's API during a commanded action). RobotState does
   not carry the operator's command id (last_command_id is the recognizer's), so the mode is the
   acknowledgement.
 """
@@ -285,7 +285,8 @@ class ConsoleModel:
             "time": st.time,
             "last_command_id": st.last_command_id,
             "last_command_origin": st.last_command_origin,
-            "stopped_by_operator": st.mode == "stopped",  # only the operator's stop latches "stopped"
+            "stopped_by_operator": st.mode
+            == "stopped",  # the console's stop (or an API stop_trajectory) latches it
             "camera_frames": self.camera_frames,
             "camera_seq": self.camera_seq,
             "age_s": self.age("state"),

@@ -89,7 +89,9 @@ def decode_frame(frame: Frame, expect_size: tuple[int, int] | None = None) -> np
                 "size_mismatch",
             )
         try:
-            image = cv2.imdecode(np.frombuffer(frame.data, np.uint8), cv2.IMREAD_COLOR)
+            image = cv2.imdecode(
+                np.frombuffer(frame.data, np.uint8), cv2.IMREAD_COLOR | cv2.IMREAD_IGNORE_ORIENTATION
+            )
         except cv2.error:  # e.g. a header that declares an image too large to allocate
             image = None
         if image is None:

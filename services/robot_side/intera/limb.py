@@ -279,6 +279,7 @@ class Limb:
         target = self.target_vector(positions)
         names = list(positions) if isinstance(positions, Mapping) else self._joint_names
         idx = [self._index(n) for n in names]
+        fork_resting = self.sim.fork_on_fixed_scene()  # a fork already on the board is no new collision
         motion = self.execute_path([target], [self._speed_ratio], tag=(API_TAG, "move_to_joint_positions"))
         outcome = {"why": "timeout"}
 
@@ -294,7 +295,7 @@ class Limb:
             if test is not None and test():
                 outcome["why"] = "test"
                 return True
-            if self.has_collided():
+            if self.sim.arm_in_contact() or (not fork_resting and self.sim.fork_on_fixed_scene()):
                 outcome["why"] = "collision"
                 return True
             return False

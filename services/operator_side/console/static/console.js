@@ -154,7 +154,7 @@ function renderRobot(r, control, online, now) {
   if (!r) { setText("robot-mode", "–"); return; }
   const m = $("robot-mode");
   m.dataset.mode = r.mode;
-  setText("robot-mode", r.stopped_by_operator ? "stopped (operator stop)" : r.mode);
+  setText("robot-mode", r.stopped_by_operator ? "stopped (latched: resume to release)" : r.mode);
   m.parentElement.classList.toggle("stale", !online || (r.age_s !== null && r.age_s > layout.staleS));
   const idleText = r.stopped_by_operator ? "nothing: recognised actions are ignored until resume" : "nothing";
   setText("robot-action", r.executing ? `${r.executing} ${(r.progress * 100).toFixed(0)} %` : idleText);
