@@ -46,6 +46,11 @@ class OperatorSettings(TeleopSettings):
     console: bool = Field(False, description="serve the operator console web page")
     console_host: str = Field("127.0.0.1", description="console bind address")
     console_port: int = Field(8080, ge=0, le=65535, description="console port (0 = any free port)")
+    console_allowed_hosts: list[str] = Field(
+        default_factory=list,
+        description="host names the console answers to besides loopback and console_host (e.g. this "
+        "machine's LAN name when bound to 0.0.0.0); any other Host or cross-site Origin is refused",
+    )
 
     @field_validator("wait_for")
     @classmethod

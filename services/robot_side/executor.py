@@ -109,6 +109,17 @@ class Executor:
     def _judge(self, cmd: ActionCommand, now: float) -> str:
         """Dedup / ordering / TTL verdict for one command, per origin (recognizer, operator)."""
         track = self._tracks.setdefault(cmd.origin, [-1, -1])  # [epoch, last id]
+        if cmd.origin == "operator" and cmd.action == "stop":
+            # An operator stop is obeyed whatever its epoch, id or age: a second console (or one
+            # restarted after a clock step back) made the first one's STOP an "old_epoch" no-op.
+            # Stops are idempotent, so a duplicate is harmless.
+            if cmd.epoch >= track[0]:
+                track[0], track[1] = (
+                    cmd.epoch,
+                    max(track[1], cmd.command_id) if cmd.epoch == track[0] else cmd.command_id,
+                )
+            self.last_origin = cmd.origin
+            return "applied"
         if cmd.epoch > track[0]:
             if track[0] >= 0:
                 log.info("new %s epoch %d (was %d): ids restart", cmd.origin, cmd.epoch, track[0])

@@ -589,3 +589,39 @@ def test_the_same_action_after_a_hold_the_page_never_saw_is_a_new_decision() -> 
     m.on_recognition(rec(time=1004.2, label="cut", fsm_state="executing", fsm_action="cut"))
     m.on_state(state(executing="cut", started_time=1004.45, mode="executing"))
     assert m.snapshot()["latency"]["recognition_to_robot_start_ms"] == pytest.approx(250.0, abs=0.2)
+
+
+async def test_the_console_refuses_other_sites_and_unknown_hosts() -> None:
+    """Any page in the operator's browser could POST a text/plain RESUME to /api/control or open
+    /ws (no same-origin rule for websockets), and a rebinding domain passed as same-origin."""
+    from aiohttp import web
+    from aiohttp.test_utils import TestClient, TestServer
+
+    from services.operator_side.console.server import LOOPBACK_NAMES, _no_cache, request_guard
+
+    async def ok(request: web.Request) -> web.Response:
+        return web.json_response({"ok": True})
+
+    app = web.Application(middlewares=[request_guard(LOOPBACK_NAMES)])
+    app.on_response_prepare.append(_no_cache)
+    app.router.add_get("/api/state", ok)
+    app.router.add_post("/api/control", ok)
+    async with TestClient(TestServer(app, host="127.0.0.1")) as client:
+        good = await client.post("/api/control", json={"action": "stop"})
+        assert good.status == 200 and good.headers["X-Frame-Options"] == "DENY"
+        same = await client.post(
+            "/api/control", json={"action": "stop"}, headers={"Origin": f"http://127.0.0.1:{client.port}"}
+        )
+        assert same.status == 200
+        plain = await client.post(
+            "/api/control", data='{"action": "resume"}', headers={"Content-Type": "text/plain"}
+        )
+        assert plain.status == 415
+        evil = await client.post(
+            "/api/control", json={"action": "resume"}, headers={"Origin": "http://evil.example"}
+        )
+        assert evil.status == 403
+        rebound = await client.get("/api/state", headers={"Host": f"attacker.example:{client.port}"})
+        assert rebound.status == 403
+        assert (await client.get("/api/state", headers={"Host": f"[::1]:{client.port}"})).status == 200
+        assert (await client.get("/api/state", headers={"Host": "localhost"})).status == 200

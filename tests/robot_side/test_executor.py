@@ -362,3 +362,17 @@ def test_the_sim_loop_survives_a_failing_publish_but_not_a_failing_tick(sim) -> 
     rt.executor.tick = broken_tick  # type: ignore[method-assign]
     with pytest.raises(RuntimeError, match="controller fault"):
         rt.run(duration_s=0.5)
+
+
+def test_an_operator_stop_is_obeyed_whatever_its_epoch(script) -> None:
+    """Two consoles (or one restarted after a clock step back): the robot kept the newest epoch
+    and dropped the older console's STOP as 'old_epoch'."""
+    ex = script.ex
+    assert script.send("resume", origin="operator", epoch=2000, cid=0) == "control"
+    assert script.send("stop", origin="operator", epoch=1000, cid=0) == "control"
+    assert ex.operator_stopped
+    assert script.send("resume", origin="operator", epoch=2000, cid=1) == "control"
+    assert not ex.operator_stopped
+    # an old-epoch resume is still ignored: only a stop gets through
+    script.send("stop", origin="operator", epoch=2000, cid=2)
+    assert script.send("resume", origin="operator", epoch=1000, cid=5) == "old_epoch" and ex.operator_stopped

@@ -72,8 +72,50 @@ PING_METHOD = "joint_names"  # the cheapest Intera Limb call: the reply's conten
 
 
 async def _no_cache(request: web.Request, response: web.StreamResponse) -> None:
-    """Revalidate the page's files every load, so an updated console is never half old."""
+    """Revalidate the page's files every load, so an updated console is never half old; and no
+    other site may frame the page (a framed RESUME button can be clicked through a decoy)."""
     response.headers["Cache-Control"] = "no-cache"
+    response.headers["X-Frame-Options"] = "DENY"
+    response.headers["Content-Security-Policy"] = "frame-ancestors 'none'"
+
+
+LOOPBACK_NAMES = frozenset(("127.0.0.1", "localhost", "::1"))
+
+
+def _hostname(value: str) -> str:
+    """The host name of a Host header or an Origin ("http://[::1]:8080" -> "::1")."""
+    netloc = value.split("://", 1)[-1].split("/", 1)[0]
+    if netloc.startswith("["):
+        return netloc[1 : netloc.find("]")].lower()
+    return netloc.rsplit(":", 1)[0].lower() if netloc.count(":") == 1 else netloc.lower()
+
+
+def request_guard(allowed_hosts: frozenset[str]) -> Callable:
+    """Middleware that keeps other web sites out of a console that moves a robot.
+
+    The console binds to loopback, but the browser on that machine visits other sites too: any
+    page could POST a "text/plain" RESUME to /api/control (no CORS pre-check for that) or open
+    the /ws websocket (browsers apply no same-origin rule to websockets), and a domain that
+    re-resolves to 127.0.0.1 (DNS rebinding) is same-origin to the browser. So the Host must name
+    this machine or the configured host, an Origin (what browsers send cross-site) must be one
+    of those too, and a control must be `application/json`, which a cross-site page can only
+    send after a CORS pre-check this server never grants."""
+
+    @web.middleware
+    async def guard(request: web.Request, handler: Callable) -> web.StreamResponse:
+        host = _hostname(request.headers.get("Host", ""))
+        if host not in allowed_hosts:
+            return web.json_response({"error": f"host {host!r} not allowed"}, status=403)
+        origin = request.headers.get("Origin")
+        if origin is not None and (
+            not origin.startswith(("http://", "https://")) or _hostname(origin) not in allowed_hosts
+        ):
+            return web.json_response({"error": f"cross-site request from {origin!r} refused"}, status=403)
+        if request.method == "POST" and request.content_type != "application/json":
+            return web.json_response({"error": "a control must be sent as application/json"}, status=415)
+        return await handler(request)
+
+    return guard
 
 
 def _parse_json(raw: bytes | str) -> dict:
@@ -105,7 +147,7 @@ class Console:
         self._ids = itertools.count(1)
         self._epoch = int(time.time() * 1000)
         self._control_pub = ctx.transport.publisher(keys.OPERATOR_CONTROL, reliable=True)
-        self._control_lock = asyncio.Lock()
+        self._repeats: asyncio.Task | None = None
 
     # lifecycle --------------------------------------------------------------------------------
     async def start(self) -> None:
@@ -123,7 +165,12 @@ class Console:
             asyncio.create_task(self._ping_robot(), name="console-ping"),
             asyncio.create_task(self._watch_router(), name="console-router"),
         ]
-        app = web.Application()
+        allowed = (
+            LOOPBACK_NAMES
+            | {self.settings.console_host.lower()}
+            | {h.lower() for h in self.settings.console_allowed_hosts}
+        )
+        app = web.Application(middlewares=[request_guard(frozenset(allowed))])
         app.on_response_prepare.append(_no_cache)
         app.router.add_get("/", self._index)
         app.router.add_get("/ws", self._websocket)
@@ -145,9 +192,10 @@ class Console:
         log.info("operator console: %s", self.url)
 
     async def stop(self) -> None:
-        for task in self._tasks:
+        tasks = [*self._tasks, *([self._repeats] if self._repeats is not None else [])]
+        for task in tasks:
             task.cancel()
-        await asyncio.gather(*self._tasks, return_exceptions=True)
+        await asyncio.gather(*tasks, return_exceptions=True)
         closing = [ws.close(code=1001, message=b"operator stopping") for ws in list(self._pages)]
         if closing:  # do not wait long for pages to answer the close: the service is stopping
             with contextlib.suppress(Exception):
@@ -212,26 +260,33 @@ class Console:
         """Publish stop/resume to the robot now (three copies, one id); returns the command id."""
         if action not in ("stop", "resume"):
             raise ValueError(f"control action must be stop or resume, got {action!r}")
-        async with self._control_lock:
-            command_id = next(self._ids)
-            now = time.time()
-            cmd = ActionCommand(
-                session=self.ctx.transport.session_id,
-                command_id=command_id,
-                action=action,  # type: ignore[arg-type]
-                issued_time=now,
-                ttl_s=CONTROL_TTL_S,
-                origin="operator",
-                reason=f"console {action} button",
-                epoch=self._epoch,
-            )
-            self.model.on_control_sent(action, command_id, now)
-            log.info("console %s: command %d on %s", action, command_id, keys.OPERATOR_CONTROL)
-            for i in range(CONTROL_REPEATS):
-                if i:
-                    await asyncio.sleep(CONTROL_GAP_S)
-                self._control_pub.put(cmd)
-            return command_id
+        command_id = next(self._ids)
+        now = time.time()
+        cmd = ActionCommand(
+            session=self.ctx.transport.session_id,
+            command_id=command_id,
+            action=action,  # type: ignore[arg-type]
+            issued_time=now,
+            ttl_s=CONTROL_TTL_S,
+            origin="operator",
+            reason=f"console {action} button",
+            epoch=self._epoch,
+        )
+        self.model.on_control_sent(action, command_id, now)
+        log.info("console %s: command %d on %s", action, command_id, keys.OPERATOR_CONTROL)
+        # The first copy goes out at once, the repeats in the background: a STOP used to wait
+        # 100 ms behind each control queued before it. A newer control supersedes the repeats
+        # of an older one (a resume's repeats must not follow a stop).
+        self._control_pub.put(cmd)
+        if self._repeats is not None:
+            self._repeats.cancel()
+        self._repeats = asyncio.create_task(self._repeat(cmd), name="console-control-repeats")
+        return command_id
+
+    async def _repeat(self, cmd: ActionCommand) -> None:
+        for _ in range(CONTROL_REPEATS - 1):
+            await asyncio.sleep(CONTROL_GAP_S)
+            self._control_pub.put(cmd)
 
     # http -------------------------------------------------------------------------------------
     async def _index(self, request: web.Request) -> web.StreamResponse:
