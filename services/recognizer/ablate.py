@@ -9,13 +9,13 @@ session split; by default the paper's four classes on single-action clips. Write
 
 from __future__ import annotations
 
-import json
 import logging
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from services.recognizer import json_out
 from services.recognizer.dataset import load_sessions
 from services.recognizer.train import TrainConfig, train_on_sessions
 from shared.schemas import ACTION_CLASSES, IDLE
@@ -79,7 +79,7 @@ def run_ablation(
         log.info("N_w=%d: test %.3f", w, m["test"]["accuracy"])
     result = {"rows": rows, "epochs": epochs, "idle": idle, "sessions": len(sessions), "seed": seed}
     out.mkdir(parents=True, exist_ok=True)
-    (out / "ablation.json").write_text(json.dumps(result, indent=2, default=float))
+    (out / "ablation.json").write_text(json_out.dumps(result, indent=2))
     md = to_markdown(result)
     (out / "ablation.md").write_text(md)
     plot(result, out / "ablation.png")

@@ -11,6 +11,7 @@ A checkpoint is a plain dict saved with `torch.save` and read back with `weights
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -71,6 +72,32 @@ def save_checkpoint(path: str | Path, ckpt: Checkpoint) -> Path:
     }
     torch.save(blob, path)
     return path
+
+
+def _is_int(v: Any) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+def _is_number(v: Any) -> bool:
+    return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def _train_table_problem(train: dict[str, Any]) -> str:
+    """What is wrong with the training settings a checkpoint records ("" when nothing)."""
+    for key in ("seed", "onset_frames", "eval_stride"):
+        if key in train and not (_is_int(train[key]) and train[key] >= 0):
+            return f"{key} must be a whole number >= 0, got {train[key]!r}"
+    tempo = train.get("tempo_augment")
+    if tempo is not None and not (
+        isinstance(tempo, list | tuple) and len(tempo) == 2 and all(_is_number(v) and v > 0 for v in tempo)
+    ):
+        return f"tempo_augment must be [low, high] (two numbers > 0), got {tempo!r}"
+    split = train.get("split")
+    if split is not None and not (
+        isinstance(split, list | tuple) and len(split) == 3 and all(_is_number(v) and v >= 0 for v in split)
+    ):
+        return f"split must be three fractions, got {split!r}"
+    return ""
 
 
 def load_checkpoint(path: str | Path | None = None) -> Checkpoint:
@@ -148,6 +175,9 @@ def load_checkpoint(path: str | Path | None = None) -> Checkpoint:
         if not isinstance(value, dict):
             raise bad(key, f"must be a table, got {type(value).__name__}")
         extras[key] = dict(value)
+    why = _train_table_problem(extras["train"])
+    if why:  # read later by eval / calibrate, which crashed on them without naming the file
+        raise bad("train", why)
     return Checkpoint(
         model=model,
         layout=layout,

@@ -13,12 +13,13 @@ Heavy imports (torch, PyG) happen inside the handlers so `teleop --help` stays f
 from __future__ import annotations
 
 import argparse
-import json
 import logging
+import math
 import sys
 from collections.abc import Callable
 from pathlib import Path
 
+from services.recognizer import json_out
 from services.recognizer.train_config import DEFAULT_POOL, POOLS, TrainConfig
 
 log = logging.getLogger(__name__)
@@ -69,9 +70,20 @@ def _tempo_range(text: str) -> tuple[float, float]:
         low, high = (float(v) for v in text.split(","))
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected LOW,HIGH (two numbers), got {text!r}") from None
-    if not 0 < low <= high:
-        raise argparse.ArgumentTypeError(f"need 0 < LOW <= HIGH, got {text!r}")
+    if not 0 < low <= high < math.inf:  # inf passed and crashed in rng.uniform (OverflowError)
+        raise argparse.ArgumentTypeError(f"need 0 < LOW <= HIGH, both finite, got {text!r}")
     return low, high
+
+
+def _positive_float(text: str) -> float:
+    """argparse type: a finite number > 0 (--fps 0 divided by zero, a negative one crashed)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not 0 < value < math.inf:
+        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text!r}")
+    return value
 
 
 def _train(args: argparse.Namespace) -> int:
@@ -120,8 +132,7 @@ def _eval(args: argparse.Namespace) -> int:
 
     result = evaluate_checkpoint(args.checkpoint, args.data, threads=args.threads, stride=args.stride)
     if args.json:
-        json.dump(result, sys.stdout, default=float)
-        sys.stdout.write("\n")
+        sys.stdout.write(json_out.dumps(result) + "\n")
     else:
         print_eval(result)
     return 0
@@ -231,8 +242,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--sessions", type=int, default=280, help="single-action clips, classes balanced (default 280)"
     )
-    p.add_argument("--frames", type=int, default=150, help="frames per clip (default 150 = 7.5 s at 20 fps)")
-    p.add_argument("--fps", type=float, default=20.0, help="frame rate (default 20)")
+    p.add_argument(
+        "--frames", type=_positive_int, default=150, help="frames per clip (default 150 = 7.5 s at 20 fps)"
+    )
+    p.add_argument("--fps", type=_positive_float, default=20.0, help="frame rate (default 20)")
     p.add_argument(
         "--idle-sessions", type=int, default=0, help="idle-only clips of the same length (default 0)"
     )
@@ -244,7 +257,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--seed", type=int, default=0, help="seed (default 0)")
     p.add_argument("--plot", type=Path, default=None, help="also write a PNG of a few generated sessions")
-    p.set_defaults(func=_synth)
+    p.set_defaults(func=_guarded(_synth))
 
     p = sub.add_parser(
         "train",

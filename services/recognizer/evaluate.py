@@ -149,11 +149,15 @@ def scripted_metrics(
         p_seq = np.where(have, pred, idle_idx)
         for th in f1:
             f1[th].append(segmental_f1(truth[n_w - 1 :], p_seq[n_w - 1 :], th / 100, ignore=idle_idx))
-        for lab, a, b in _segments(truth):
+        segs = list(_segments(truth))
+        for i, (lab, a, b) in enumerate(segs):
             if lab == idle_idx or b < n_w:
                 continue
+            # the window lags, so the search may run past the segment's end, but never into the
+            # next action's segment: a missed cut took the next cut's detection as its own
+            nxt = next((sa for sl, sa, _ in segs[i + 1 :] if sl != idle_idx), len(truth))
             run, hit = 0, None
-            for t in range(max(a, n_w - 1), min(len(truth), b + 2 * n_w)):
+            for t in range(max(a, n_w - 1), min(len(truth), b + 2 * n_w, nxt)):
                 run = run + 1 if pred[t] == lab else 0
                 if run >= stable:
                     hit = t - stable + 1

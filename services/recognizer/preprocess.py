@@ -145,6 +145,18 @@ def features_from_centred(x: np.ndarray, present: np.ndarray, cfg: PreprocessCon
     return x.astype(np.float32, copy=False)
 
 
+#: |normalised coordinate| beyond which a node counts as not detected: a finite 1e36 made every
+#: probability NaN. Applied here and by the streaming recognizer, so training, evaluation and
+#: live inference see the same frames.
+MAX_COORDINATE = 10.0
+
+
+def sanitize_nodes(nodes: np.ndarray) -> np.ndarray:
+    """Nodes far outside the image as NaN (not detected); NaN stays NaN (the test is False)."""
+    far = ~(np.abs(nodes) <= MAX_COORDINATE) & ~np.isnan(nodes)
+    return np.where(far, np.float32(np.nan), nodes) if far.any() else nodes
+
+
 def preprocess_windows(nodes: np.ndarray, cfg: PreprocessConfig | None = None) -> Windows:
     """Run the chain on raw windows [B, N_w, 8, 2] (or one window [N_w, 8, 2])."""
     cfg = cfg or PreprocessConfig()
@@ -154,6 +166,7 @@ def preprocess_windows(nodes: np.ndarray, cfg: PreprocessConfig | None = None) -
         nodes = nodes[None]
     if nodes.ndim != 4 or nodes.shape[2:] != (FRAME_LAYOUT.n_nodes, 2):
         raise ValueError(f"windows must be [B, N_w, {FRAME_LAYOUT.n_nodes}, 2], got {nodes.shape}")
+    nodes = sanitize_nodes(nodes)
     c = cfg.center_node
     present = ~np.isnan(nodes).any(-1)
     scale_missing = None

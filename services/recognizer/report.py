@@ -69,7 +69,10 @@ def print_train_summary(metrics: dict[str, Any], out: Path) -> None:
     con.print(window_table("test windows", metrics["test"]))
     if "scripted" in metrics:
         con.print(scripted_table(metrics["scripted"]))
-    con.print(f"wrote {out}/checkpoint.pt, metrics.json, confusion.png, curves.png")
+    written = [
+        n for n in ("checkpoint.pt", "metrics.json", "confusion.png", "curves.png") if (out / n).is_file()
+    ]
+    con.print(f"wrote {out}/{', '.join(written)}")  # what is there (no curves without a history)
 
 
 def print_eval(result: dict[str, Any]) -> None:

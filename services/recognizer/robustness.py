@@ -16,7 +16,6 @@ window:
 
 from __future__ import annotations
 
-import json
 import logging
 from collections.abc import Callable
 from pathlib import Path
@@ -24,6 +23,7 @@ from typing import Any
 
 import numpy as np
 
+from services.recognizer import json_out
 from services.recognizer.augment import resample_tempo
 from services.recognizer.checkpoint import load_checkpoint
 from services.recognizer.dataset import Session, WindowSet, load_sessions
@@ -145,7 +145,7 @@ def run_robustness(checkpoint: Any, data: Path, out: Path, seed: int = 0, stride
     torch.set_num_threads(1)
     result = robustness_table(checkpoint, load_sessions(data), seed=seed, stride=stride)
     out.mkdir(parents=True, exist_ok=True)
-    (out / "robustness.json").write_text(json.dumps(result, indent=2, default=float))
+    (out / "robustness.json").write_text(json_out.dumps(result, indent=2))
     md = to_markdown(result)
     (out / "robustness.md").write_text(md)
     print(md)

@@ -44,13 +44,13 @@ from services.recognizer.preprocess import (
     features_from_centred,
     fill_missing,
     preprocess_windows,
+    sanitize_nodes,
 )
 from services.recognizer.window_graph import window_norm
 from shared.schemas import N_NODES
 
 REASON_FILLING = "window filling"
 REASON_NONFINITE = "non-finite class scores"
-MAX_COORDINATE = 10.0  # |normalised coordinate| beyond which a node counts as not detected
 
 
 @dataclass
@@ -193,9 +193,7 @@ class StreamingRecognizer:
         nodes = np.asarray(nodes, dtype=np.float32)
         if nodes.shape != (N_NODES, 2):
             raise ValueError(f"nodes must be [{N_NODES}, 2], got {nodes.shape}")
-        # Normalised coordinates far outside the image are no detection: a finite 1e36 made every
-        # probability NaN (argmax then said "cut"). NaN stays NaN (the comparison is False).
-        nodes = np.where(np.abs(nodes) <= MAX_COORDINATE, nodes, np.float32(np.nan))
+        nodes = sanitize_nodes(nodes)  # far outside the image = not detected, as in training
         n = self.window_size
         leaving = self._present[0].copy()
         self._raw[:-1] = self._raw[1:]

@@ -25,6 +25,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from services.recognizer import json_out
 from services.recognizer.augment import tempo_copies
 from services.recognizer.calibrate import recalibrate_batchnorm
 from services.recognizer.checkpoint import Checkpoint, load_checkpoint, save_checkpoint
@@ -260,7 +261,7 @@ def train_on_sessions(
     )
     kept = {k: v for k, v in metrics.items() if k != "history"}
     save_checkpoint(cfg.out / cfg.checkpoint_name, _checkpoint(model, cfg, classes, pre, tr_s, kept))
-    (cfg.out / "metrics.json").write_text(json.dumps(metrics, indent=2, default=float))
+    (cfg.out / "metrics.json").write_text(json_out.dumps(metrics, indent=2))
     if cfg.plots:
         plot_confusion(
             metrics["test"]["confusion"],
@@ -349,6 +350,16 @@ def plot_curves(history: list[dict[str, float]], path: Path, window: int) -> Non
     plt.close(fig)
 
 
+def _recorded_history(path: Path) -> list:
+    """The epoch history a run wrote next to its checkpoint (the checkpoint itself leaves it out):
+    calibrating a finished run in place overwrote its metrics.json with an empty history."""
+    try:
+        history = json.loads(path.read_text()).get("history", [])
+    except (OSError, ValueError, AttributeError):
+        return []
+    return history if isinstance(history, list) else []
+
+
 def finish_checkpoint(checkpoint: Path, data: Path, out: Path) -> dict[str, Any]:
     """Recalibrate an already trained checkpoint and write the same outputs as `train` (teleop calibrate).
 
@@ -381,7 +392,7 @@ def finish_checkpoint(checkpoint: Path, data: Path, out: Path) -> dict[str, Any]
     calibration = calibrate_best(ck.model, tr, va, val_rows, cfg.seed)
     metrics = _final_metrics(ck.model, cfg, ck.classes, ck.preprocess, tr, va, te, te_s)
     old = ck.metrics or {}
-    history = old.get("history", [])
+    history = old.get("history") or _recorded_history(Path(checkpoint).parent / "metrics.json")
     metrics.update(
         {
             "history": history,
@@ -412,7 +423,7 @@ def finish_checkpoint(checkpoint: Path, data: Path, out: Path) -> dict[str, Any]
             train=train_info,
         ),
     )
-    (out / "metrics.json").write_text(json.dumps(metrics, indent=2, default=float))
+    (out / "metrics.json").write_text(json_out.dumps(metrics, indent=2))
     plot_confusion(
         metrics["test"]["confusion"],
         ck.classes,

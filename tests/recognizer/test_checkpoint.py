@@ -46,6 +46,10 @@ def _shipped_blob() -> dict[str, Any]:
         ("preprocess", {"scale_node": -20}),
         ("preprocess", {"max_center_missing": 2.0}),
         ("model", {"hidden": -4}),
+        # read later by eval / calibrate, which ended in IndexError / TypeError tracebacks
+        ("train", {"tempo_augment": [0.6]}),
+        ("train", {"seed": None}),
+        ("train", {"onset_frames": "six"}),
     ],
 )
 def test_a_bad_key_is_named_with_the_file(tmp_path: Path, key: str, value: Any) -> None:

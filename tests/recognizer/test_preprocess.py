@@ -95,3 +95,17 @@ def test_a_window_that_never_sees_the_right_shoulder_is_not_classifiable() -> No
     # without scaling the width does not matter: the paper's features classify it
     paper = PreprocessConfig(scale=False, velocity=False, present_feature=False)
     assert preprocess_windows(w, paper).ok.tolist() == [True, True]
+
+
+def test_a_coordinate_far_outside_the_image_is_missing_in_training_too() -> None:
+    """The streaming recognizer took |x| > 10 as not detected, training and eval used the value:
+    probabilities on the same windows differed by up to 0.9."""
+    from services.recognizer.preprocess import preprocess_windows
+
+    rng = np.random.default_rng(0)
+    win = rng.uniform(0.2, 0.8, (20, 8, 2)).astype(np.float32)
+    huge, nan = win.copy(), win.copy()
+    huge[5, 3] = 1e36
+    nan[5, 3] = np.nan
+    a, b = preprocess_windows(huge), preprocess_windows(nan)
+    assert np.array_equal(a.x, b.x) and np.isfinite(a.x).all()

@@ -146,3 +146,42 @@ def test_calibrate_splits_as_training_did_and_training_is_seeded(tmp_path: Path)
     calibrated = finish_checkpoint(tmp_path / "run0" / "checkpoint.pt", data, tmp_path / "calib")
     assert calibrated["n_sessions"] == trained["n_sessions"]  # (0.5, 0.25, 0.25) + tempo copies
     assert calibrated["test"]["n_windows"] == trained["test"]["n_windows"]
+    # the epoch history is kept (the checkpoint leaves it out; it was read from there only, so
+    # calibrating a finished run in place wrote an empty one over its metrics.json)
+    assert calibrated["history"] == trained["history"] and len(trained["history"]) == 1
+
+
+def test_a_missed_action_does_not_take_the_next_ones_detection(monkeypatch) -> None:
+    """The onset search ran 2 N_w frames past a segment's end, into the next cut: a cut never
+    recognised got the next cut's detection (3.0 s) instead of counting as missed."""
+    import services.recognizer.evaluate as ev
+    from shared.sessions import SessionData
+
+    lab = np.full(160, -1, np.int16)
+    lab[40:60] = 0
+    lab[100:160] = 0
+    pred = np.full(160, 4)
+    pred[:39] = -2
+    pred[100:] = 0
+    monkeypatch.setattr(ev, "frame_predictions", lambda model, nodes, n_w, cfg: (pred.copy(), pred >= 0))
+    s = Session("x", SessionData(nodes=np.zeros((160, 8, 2), np.float32), labels=lab), "script")
+    m = ev.scripted_metrics(None, [s], 40, ["cut", "stab", "flip", "push", "idle"], None)
+    assert m["onset_delay_s"]["n"] == 1 and m["onset_delay_s"]["missed"] == 1
+
+
+def test_results_are_strict_json() -> None:
+    """A class without windows made `teleop eval --json` print a bare NaN, which is not JSON."""
+    from services.recognizer import json_out
+
+    text = json_out.dumps({"per_class": {"stab": float("nan"), "cut": np.float32(0.5)}, "n": np.int64(3)})
+    assert json.loads(text, parse_constant=lambda c: pytest.fail(f"non-JSON constant {c}")) == {
+        "per_class": {"stab": None, "cut": 0.5},
+        "n": 3,
+    }
+
+
+@pytest.mark.parametrize("flags", [["--fps", "0"], ["--frames", "0"], ["--fps", "-5"]])
+def test_synth_refuses_a_rate_or_length_that_cannot_be(flags, tmp_path: Path, capsys) -> None:
+    with pytest.raises(SystemExit) as info:
+        main(["synth", "--out", str(tmp_path / "d"), "--sessions", "4", *flags])
+    assert info.value.code == 2 and flags[0] in capsys.readouterr().err
