@@ -8,7 +8,8 @@ RUN apt-get update && apt-get install -y --no-install-recommends libgl1 libglib2
     && rm -rf /var/lib/apt/lists/*
 WORKDIR /app
 COPY requirements.lock pyproject.toml README.md ./
-RUN pip install -r requirements.lock \
+# the same pip as the Makefile's (the lock was resolved with it)
+RUN pip install "pip==26.3" && pip install -r requirements.lock \
     && pip install --no-deps mediapipe==0.10.21 ultralytics==8.4.190
 COPY shared ./shared
 COPY services ./services
