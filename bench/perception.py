@@ -68,7 +68,14 @@ def stream(n: int) -> list[np.ndarray]:
 
 def stats(ms: list[float]) -> dict[str, float]:
     a = np.asarray(ms)
-    return {"p50": float(np.percentile(a, 50)), "p99": float(np.percentile(a, 99)), "mean": float(a.mean())}
+    # n and max beside p99: with ~150 frames a case, p99 is close to the largest value
+    return {
+        "p50": float(np.percentile(a, 50)),
+        "p99": float(np.percentile(a, 99)),
+        "max": float(a.max()),
+        "mean": float(a.mean()),
+        "n": int(a.size),
+    }
 
 
 def summarise(n: int, wall: float, stages: dict[str, list[float]], ran: list[bool]) -> dict:
@@ -299,7 +306,7 @@ def main() -> int:
     )
     print(
         f"{'case':44s} {'fps':>7s} {'x base':>7s} {'p50 ms':>7s} {'p99 ms':>7s} {'det p99':>7s}  "
-        "stages (mean ms)"
+        "stages (mean ms)   (p99 over n frames: the `n` and `max` of each case are in the JSON)"
     )
     for name, r in results.items():
         st = ", ".join(f"{k} {v:.1f}" for k, v in r["stages_ms"].items())
@@ -312,7 +319,8 @@ def main() -> int:
         print(
             f"live {name}, camera at {live['camera_fps']:.0f} fps, latest-frame-wins: sustained "
             f"{live['fps']:.1f} fps, capture-to-result p50 {live['latency_ms']['p50']:.1f} ms, "
-            f"p99 {live['latency_ms']['p99']:.1f} ms, dropped {live['dropped']} of {live['frames_sent']} "
+            f"p99 {live['latency_ms']['p99']:.1f} ms (max {live['latency_ms']['max']:.1f}, "
+            f"n={live['latency_ms']['n']}), dropped {live['dropped']} of {live['frames_sent']} "
             f"({live['dropped'] / live['frames_sent']:.0%}); stages pose {live['stages_ms']['pose']:.1f} ms, "
             f"detect {live['stages_ms']['detect']:.1f} ms"
         )
