@@ -32,6 +32,18 @@ class RemoteError(RuntimeError):
     """The robot answered with an error (a refusal, a busy robot, a bad argument)."""
 
 
+class RobotLostError(RuntimeError):
+    """The robot went away while it held a motion request: it may have moved; not re-sent."""
+
+
+#: Requests that move the arm: sent once. A getter is asked again when no robot answered (a new
+#: session may not have learned the robot's queryable yet); a motion re-sent that way ran again on
+#: a robot restarted meanwhile and reported that robot's result as the original call's.
+ONE_SHOT = frozenset(
+    ("set_joint_positions", "move_to_joint_positions", "move_to_neutral", "send_trajectory", "reset_sponge")
+)
+
+
 class RobotClient:
     """A blocking client of the robot's `robot/api` queryable."""
 
@@ -61,6 +73,15 @@ class RobotClient:
         req = Request(session=self.session_id, method=method, args=args)
         wait = self.timeout_s if wait_s is None else wait_s
         deadline = time.monotonic() + wait
+        if method in ONE_SHOT:
+            self._wait_for_robot(deadline)
+            left = max(0.05, deadline - time.monotonic())
+            replies = list(self._session.get(self.key, payload=encode(req), encoding=MSGPACK, timeout=left))
+            if not replies:
+                raise RobotLostError(
+                    f"{method}: the robot went away during the call (it may have moved); not re-sent"
+                )
+            return self._result(method, replies[0])
         while True:
             # An empty answer means no queryable matched (yet): a freshly opened session may not
             # have learned the robot's declaration from the router. Ask again until the deadline.
@@ -71,7 +92,20 @@ class RobotClient:
             time.sleep(0.05)
         if not replies:
             raise TimeoutError(f"no robot answers on {self.key}")
-        r = replies[0]
+        return self._result(method, replies[0])
+
+    def _wait_for_robot(self, deadline: float) -> None:
+        """Until the robot's liveliness token is seen (TimeoutError at the deadline)."""
+        token = keys.alive_key(self.session_id, "robot")
+        while True:
+            left = max(0.05, min(1.0, deadline - time.monotonic()))
+            if list(self._session.liveliness().get(token, timeout=left)):
+                return
+            if time.monotonic() >= deadline:
+                raise TimeoutError(f"no robot is alive on {token}")
+            time.sleep(0.05)
+
+    def _result(self, method: str, r: Any) -> Any:
         if r.ok is None:
             raise TimeoutError(
                 f"{method}: {r.err.payload.to_bytes().decode(errors='replace') if r.err else 'no reply'}"

@@ -125,7 +125,17 @@ class Executor:
                 log.info("new %s epoch %d (was %d): ids restart", cmd.origin, cmd.epoch, track[0])
             track[0], track[1] = cmd.epoch, -1
         elif cmd.epoch < track[0]:
-            return self._count("old_epoch")
+            if not (cmd.origin == "recognizer" and (self.tripped or self.peer_alive is False)):
+                return self._count("old_epoch")
+            # The recognizer run we followed is lost and a new one counts from a lower epoch (its
+            # clock is behind, or stepped back): follow it, or the robot held until the wall
+            # clock passed the old epoch.
+            log.info(
+                "new recognizer run with a lower epoch %d (was %d) after the old was lost",
+                cmd.epoch,
+                track[0],
+            )
+            track[0], track[1] = cmd.epoch, -1
         if cmd.command_id == track[1]:
             return self._count("duplicate")
         if cmd.command_id < track[1]:
@@ -181,7 +191,8 @@ class Executor:
                 log.info("operator resume")
             self.operator_stopped = False
             if self.mode == "stopped":
-                self.mode = "hold"  # the next recognizer command decides what comes next
+                # the next recognizer command decides what comes next; a tripped watchdog still holds
+                self.mode = "watchdog" if self.tripped else "hold"
         return self._count("control")
 
     def latch_stop(self, why: str) -> None:
@@ -366,9 +377,12 @@ class Executor:
 
     def progress(self) -> float:
         p = self.plan
-        if p is None or p.kind != PRESET_TAG or self.sim.motion is not p.motion:
-            return 0.0
-        m = p.motion
+        m = self.sim.motion
+        api = isinstance(m.tag, tuple) and m.tag[0] == API_TAG and not m.done
+        if not api:  # an API motion's own progress (it was 0.0 while state said "executing")
+            if p is None or p.kind != PRESET_TAG or m is not p.motion:
+                return 0.0
+            m = p.motion
         if m.done:
             return 1.0
         d = m.trajectory.duration

@@ -153,6 +153,7 @@ class SawyerSim:
         self.lock = threading.RLock()
         self._tick = threading.Condition(self.lock)
         self._driver: int | None = None
+        self._released = False  # a driver thread stepped this sim and has left driving()
         self._steps = 0
         self._wall_origin: float | None = None
         self._step_hooks: list[Callable[[], None]] = []
@@ -261,6 +262,7 @@ class SawyerSim:
         finally:
             with self.lock:
                 self._driver = None
+                self._released = True  # no waiter steps it after this (the service is stopping)
                 self._tick.notify_all()
 
     def add_step_hook(self, fn: Callable[[], None]) -> None:
@@ -315,6 +317,10 @@ class SawyerSim:
                 if driven:
                     self._tick.wait(timeout=0.5)
                     continue
+                if self._released:
+                    # The service's loop drove this sim and has let go: a waiting API call must
+                    # not step the arm on by itself after the robot service stopped.
+                    return False
             self.step()
 
     # ---------------------------------------------------------------- joint control

@@ -376,3 +376,39 @@ def test_an_operator_stop_is_obeyed_whatever_its_epoch(script) -> None:
     # an old-epoch resume is still ignored: only a stop gets through
     script.send("stop", origin="operator", epoch=2000, cid=2)
     assert script.send("resume", origin="operator", epoch=1000, cid=5) == "old_epoch" and ex.operator_stopped
+
+
+def test_a_recognizer_restarted_with_a_lower_epoch_is_followed_once_the_old_is_lost(script) -> None:
+    """A new recognizer run whose clock is behind counted as 'old_epoch' for ever: the watchdog
+    never released. A lower epoch is still refused while the run we follow is alive."""
+    ex = script.ex
+    script.run(0.3, None)
+    assert script.send("cut", epoch=5000, cid=0) == "applied"
+    assert script.send("stab", epoch=4000, cid=0) == "old_epoch"  # the old run is alive: refused
+    script.run(2.0, None)  # silence: the watchdog trips
+    assert ex.tripped and ex.mode == "watchdog"
+    assert script.send("stab", epoch=4000, cid=0) == "applied"
+    assert not ex.tripped and ex.desired == "stab"
+
+
+def test_resume_while_the_watchdog_holds_says_watchdog(script) -> None:
+    ex = script.ex
+    script.send("cut")
+    script.run(2.0, None)
+    assert ex.tripped
+    script.send("stop", origin="operator", cid=0)
+    script.run(0.2, None)
+    script.send("resume", origin="operator", cid=1)
+    assert ex.state().mode == "watchdog"  # it said "hold" while the watchdog still held
+
+
+def test_an_api_motion_reports_its_progress(sim) -> None:
+    from services.robot_side.intera import Limb
+
+    ex = Script(sim).ex
+    limb = Limb(sim)
+    limb.set_joint_position_speed(0.3)
+    limb.set_joint_positions({"right_j0": 0.8})
+    sim.step(240)
+    st = ex.state()
+    assert st.executing.startswith("api:") and 0.0 < st.progress < 1.0

@@ -447,3 +447,20 @@ def test_allow_collision_and_in_collision_reach_the_api(sim) -> None:
         call("fk_request", joint_angles=dict(zip(sim.joint_names, NEUTRAL, strict=True)))["inCollision"]
         is False
     )
+
+
+def test_a_waiting_call_does_not_step_the_sim_after_its_driver_left(sim) -> None:
+    """Once the service's loop stopped driving the sim, a blocked API call stepped the arm on by
+    itself until close()."""
+    import threading
+
+    def drive() -> None:
+        with sim.driving():
+            sim.step(10)
+
+    t = threading.Thread(target=drive)
+    t.start()
+    t.join()
+    before = sim.sim_time
+    assert sim.wait_until(lambda: False, timeout=2.0) is False
+    assert sim.sim_time == before

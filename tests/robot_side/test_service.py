@@ -99,3 +99,42 @@ async def test_commands_state_camera_and_watchdog(router: RouterProc, robot) -> 
         await asyncio.sleep(1.6)  # silence > watchdog_s
         last = states.drain()[-1]
         assert last.mode == "watchdog" and last.counters["watchdog"] == 1
+
+
+def test_a_motion_is_not_resent_to_a_restarted_robot(router: RouterProc) -> None:
+    """The robot died during move_to_joint_positions: the client took the empty reply for "not
+    discovered yet", asked again, and a robot started meanwhile moved and answered True."""
+    import threading
+
+    from services.robot_side.client import RobotLostError
+
+    args = ["-m", "services.robot_side", "--connect", router.endpoint, "--session-id", "lost"]
+    env = {"TELEOP_ROBOT_CAMERA_HZ": "0"}
+    first = spawn(args, env=env)
+    second = None
+    try:
+        wait_for_line(first, "robot ready", timeout=60)
+        with RobotClient("lost", router.endpoint) as c:
+            assert c.joint_names()  # discovered
+            out: dict[str, object] = {}
+
+            def move() -> None:
+                try:
+                    out["result"] = c.move_to_joint_positions({"right_j0": 1.0}, timeout=12, threshold=0.02)
+                except Exception as exc:  # noqa: BLE001 - the outcome under test
+                    out["error"] = exc
+
+            mover = threading.Thread(target=move)
+            mover.start()
+            time.sleep(1.5)
+            first.kill()
+            first.wait(5)
+            second = spawn(args, env=env)
+            wait_for_line(second, "robot ready", timeout=60)
+            mover.join(30)
+            assert isinstance(out.get("error"), RobotLostError), out
+            assert abs(c.joint_angle("right_j0")) < 0.05  # the new robot never moved
+    finally:
+        stop_proc(first)
+        if second is not None:
+            stop_proc(second)
