@@ -20,6 +20,7 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(1, str(ROOT / "bench"))
 
 from services.demo import run_json  # noqa: E402
 
@@ -31,12 +32,11 @@ def in_process_delays(script: str, seed: int, k: int) -> list[float | None]:
     no network: each action segment's onset -> FSM start, the baseline of the process overhead."""
     import logging
 
+    from recognition import run_script  # the in-process bench's loop (bench/ is on sys.path)
+
     from services.demo_report import score_starts, segments_from_labels
     from services.operator_side.sources import SyntheticSource
     from services.recognizer.settings import RecognizerSettings
-
-    sys.path.insert(0, str(ROOT / "bench"))
-    from recognition import run_script  # the in-process bench's loop
 
     logging.disable(logging.INFO)
     items = list(SyntheticSource(script, FPS, seed, loop=False).items())

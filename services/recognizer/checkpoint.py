@@ -134,7 +134,7 @@ def load_checkpoint(path: str | Path | None = None) -> Checkpoint:
     if unknown or len(set(classes)) != len(classes):
         raise bad("classes", f"must be distinct names among {[*ACTION_CLASSES, IDLE]}, got {list(classes)}")
     window_size = blob["window_size"]
-    if not isinstance(window_size, int) or isinstance(window_size, bool):  # 40.9 was cut to 40
+    if not _is_int(window_size):  # 40.9 was cut to 40
         raise bad("window_size", f"must be an integer, got {window_size!r}")
     if window_size < 1:
         raise bad("window_size", f"must be >= 1, got {window_size}")
@@ -167,7 +167,7 @@ def load_checkpoint(path: str | Path | None = None) -> Checkpoint:
         raise bad("state_dict", f"does not fit the model ({exc})") from None
     model.eval()
     fps = blob.get("fps", 20.0)
-    if not isinstance(fps, int | float) or isinstance(fps, bool) or not 0 < fps <= 1000:
+    if not _is_number(fps) or not 0 < fps <= 1000:
         raise bad("fps", f"must be a frame rate in (0, 1000], got {fps!r}")
     extras = {}
     for key in ("metrics", "train"):

@@ -113,11 +113,11 @@ class Executor:
             # An operator stop is obeyed whatever its epoch, id or age: a second console (or one
             # restarted after a clock step back) made the first one's STOP an "old_epoch" no-op.
             # Stops are idempotent, so a duplicate is harmless.
-            if cmd.epoch >= track[0]:
-                track[0], track[1] = (
-                    cmd.epoch,
-                    max(track[1], cmd.command_id) if cmd.epoch == track[0] else cmd.command_id,
-                )
+            # (still tracked, so a resume sent before this stop cannot release it)
+            if cmd.epoch > track[0]:
+                track[0], track[1] = cmd.epoch, cmd.command_id
+            elif cmd.epoch == track[0]:
+                track[1] = max(track[1], cmd.command_id)
             self.last_origin = cmd.origin
             return "applied"
         if cmd.epoch > track[0]:
@@ -140,8 +140,7 @@ class Executor:
             return self._count("duplicate")
         if cmd.command_id < track[1]:
             return self._count("out_of_order")
-        # An operator stop is never too old to obey: a late or clock-skewed stop still stops.
-        if now - cmd.issued_time > cmd.ttl_s and not (cmd.origin == "operator" and cmd.action == "stop"):
+        if now - cmd.issued_time > cmd.ttl_s:  # (an operator stop returned above: never too old)
             self._warn.warning(
                 "stale command %d (%s): %.3f s old, ttl %.3f s",
                 cmd.command_id,
@@ -281,11 +280,16 @@ class Executor:
     def _velocity(self, factor: float) -> np.ndarray:
         return self.sim.kin.velocity * min(1.0, max(0.01, self.config.speed_ratio * factor))
 
+    @staticmethod
+    def _fork_below(tip: np.ndarray, height: float) -> bool:
+        """Whether the fork tip (its 4x4 pose) is more than 1 cm below `height`: it needs a lift."""
+        return bool(tip[2, 3] < height - 0.01)
+
     def _lift_waypoint(self, q: np.ndarray, height: float) -> np.ndarray | None:
         """Joint angles with the fork tip straight above where `q` puts it, at `height` (base z)."""
         kin = self.sim.kin
         tip = kin.fk_matrix(q, FORK_TOOL)
-        if tip[2, 3] >= height - 0.01:
+        if not self._fork_below(tip, height):
             return None
         try:
             return kin.ik([tip[0, 3], tip[1, 3], height], matrix_to_quat(tip[:3, :3]), seed=q, tool=FORK_TOOL)
@@ -313,7 +317,7 @@ class Executor:
             q0, v0 = self.sim.setpoint()
             height = preset.frame.origin[2] + SAFE_HEIGHT
             stop = None
-            low = kin.fk_matrix(q0, FORK_TOOL)[2, 3] < height - 0.01  # (a failed lift IK is low too)
+            low = self._fork_below(kin.fk_matrix(q0, FORK_TOOL), height)  # (a failed lift IK is low too)
             if np.any(np.abs(v0) > 1e-6) and low:
                 # The fork is low and moving (a preemption, e.g. a flip on its way down): a quintic
                 # to the lift point from here would carry that motion on first, below where the

@@ -33,9 +33,10 @@ from shared.schemas import ActionCommand, CameraFrame, Heartbeat, Reply, Request
 from shared.service import ServiceContext
 
 from .executor import Executor, ExecutorConfig
-from .intera import CommandRefused, Limb, MotionTrajectory
+from .intera import CommandRefused, Limb, MotionCommandResult, MotionTrajectory
 from .intera.errors import UnknownEndpointError
 from .intera.limb import ENDPOINTS
+from .intera.msgs import PREEMPTED, TIMEOUT
 from .settings import RobotSettings
 from .sim import CameraConfig, SawyerSim, check_sponge_position
 
@@ -314,17 +315,13 @@ class RobotApi:
             if rested and not motion.interrupted:
                 error_id, message = "", f"stopped the commanded action; {latched}"
             elif motion.interrupted:
-                error_id = "PREEMPTED"
+                error_id = PREEMPTED
                 message = f"the stop was {motion.interrupted} before the arm came to rest; {latched}"
             else:
-                error_id, message = "TIMEOUT", f"the arm was not at rest after 5 s; {latched}"
-            return {
-                "result": not error_id,
-                "errorId": error_id,
-                "last_successful_waypoint": 0,
-                "message": message,
-                "trajectory_duration": motion.trajectory.duration,
-            }
+                error_id, message = TIMEOUT, f"the arm was not at rest after 5 s; {latched}"
+            return MotionCommandResult(
+                not error_id, error_id, 0, message, motion.trajectory.duration
+            ).to_dict()
         traj = MotionTrajectory(limb=self.limb)
         return traj.stop_trajectory(wait_for_result=True, timeout=5.0).to_dict()
 
