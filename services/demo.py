@@ -240,6 +240,7 @@ async def _run(args: argparse.Namespace) -> int:
 
     connected = asyncio.Event()
     watcher = None
+    cut_short = False  # --max-duration ended the run before the operator's source did
     try:
         fleet.start("router", ["router", "--listen", endpoint])
         watcher = asyncio.create_task(watch_router_start())
@@ -340,6 +341,7 @@ async def _run(args: argparse.Namespace) -> int:
                     break
                 if now - t_start > args.max_duration:
                     log.warning("demo stopped after --max-duration %.0f s", args.max_duration)
+                    cut_short = not source_done
                     break
                 for name in ("robot", "recognizer", "router"):
                     if fleet.procs[name].poll() is not None:
@@ -360,6 +362,8 @@ async def _run(args: argparse.Namespace) -> int:
         fleet.stop_all()
 
     report = score(observations, states)
+    if cut_short:  # the segments not yet played cannot have been executed: never a pass
+        report.ok = False
     timeline = Path(args.timeline) if args.timeline else log_dir / "timeline.png"
     drawn = False
     try:
@@ -376,6 +380,11 @@ async def _run(args: argparse.Namespace) -> int:
     except Exception as exc:  # the figure is a by-product; never lose the verdict over it
         log.warning("could not draw the timeline: %s", exc)
     summary = report.to_json()
+    if cut_short:
+        summary["error"] = (
+            f"demo: stopped by --max-duration {args.max_duration:g} s before the operator's source "
+            "ended; the segments after that were never played"
+        )
     if args.json:
         print(json.dumps(summary))
     else:
@@ -387,6 +396,8 @@ async def _run(args: argparse.Namespace) -> int:
             f"{len(states)} robot states, {n_cmd} commands; "
             + (f"timeline figure {timeline}" if drawn else "no timeline figure (see the warning above)")
         )
+        if cut_short:
+            print(summary["error"], file=sys.stderr)
     (log_dir / "summary.json").write_text(json.dumps(summary, indent=2))
     return 0 if report.ok else 1
 
@@ -447,7 +458,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--keep-console",
         action="store_true",
-        help="keep everything running after the script ends, until Ctrl-C or --max-duration (no score)",
+        help="keep everything running after the script ends, until Ctrl-C (no score) or "
+        "--max-duration (then scored over everything recorded)",
     )
     p.add_argument(
         "--log-dir", default="runs/demo", help="service logs, timeline and summary (default: runs/demo)"

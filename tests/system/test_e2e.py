@@ -323,3 +323,25 @@ def test_demo_paths_are_the_callers_and_json_stdout_is_one_object(tmp_path: Path
     assert "operator console: http://" in out.stderr and "demo: router" in out.stderr
     assert (tmp_path / "figs" / "new" / "timeline.png").stat().st_size > 10_000
     assert (tmp_path / "logs" / "summary.json").is_file()
+
+
+def test_a_demo_cut_short_by_max_duration_is_not_a_pass(tmp_path: Path) -> None:
+    """--max-duration ending the run before the operator's script did scored only the segments
+    seen so far: a run that never played its later actions printed ok true and exited 0."""
+    summary, out = run_json(
+        [
+            "--script",
+            "idle:2,stab:4,idle:2,cut:30,idle:2",
+            "--no-console",
+            "--max-duration",
+            "12",
+            "--log-dir",
+            str(tmp_path),
+        ],
+        timeout=300,
+    )
+    assert summary is not None, out.stderr[-3000:]
+    assert summary["ok"] is False and out.returncode == 1
+    assert "--max-duration" in summary["error"]
+    assert "flip" not in str(summary["segments"])  # sanity: the script has none
+    assert [s["expected"] for s in summary["segments"]][:2] == [None, "stab"]
