@@ -2,6 +2,8 @@
 
 The chain, for a window of raw nodes [N_w, 8, 2] (normalised image x, y; NaN = not detected):
 
+0. `sanitize_nodes`: a coordinate beyond `MAX_COORDINATE` counts as not detected, and so does
+   the right shoulder of a frame where it (nearly) sits on the left one (`MIN_SHOULDER_WIDTH`).
 1. `fill_missing`: each node carries its last valid value forward *within the window*; a gap at
    the window's start takes the node's first valid value. A node never seen in the window is
    placed on the centre node (feature 0, 0). A per-node `present` flag (1 detected, 0 imputed)
@@ -150,11 +152,31 @@ def features_from_centred(x: np.ndarray, present: np.ndarray, cfg: PreprocessCon
 #: live inference see the same frames.
 MAX_COORDINATE = 10.0
 
+#: A frame whose shoulders are closer than this (normalised image units) has its scale node
+#: taken as not detected, so the window carries the last plausible width forward. One glitched
+#: landmark on the other shoulder (or an operator turned side-on) divided that frame by the 0.02
+#: floor: features 10-70 times their size in 40 windows, and an idle operator's window read as
+#: push or stab at probability 1.0. The narrowest synthetic operator is ~0.17 wide; an adult
+#: 4 m from a 60-degree camera ~0.09.
+MIN_SHOULDER_WIDTH = 0.05
 
-def sanitize_nodes(nodes: np.ndarray) -> np.ndarray:
-    """Nodes far outside the image as NaN (not detected); NaN stays NaN (the test is False)."""
+
+def sanitize_nodes(nodes: np.ndarray, cfg: PreprocessConfig | None = None) -> np.ndarray:
+    """Nodes far outside the image as NaN (not detected), and with `cfg.scale` on, the scale node
+    of a frame whose shoulders (nearly) coincide. NaN stays NaN (every test is False). Frame-local,
+    so the streaming recognizer's per-frame cache stays exact. Never modifies `nodes`."""
+    cfg = cfg or PreprocessConfig()
     far = ~(np.abs(nodes) <= MAX_COORDINATE) & ~np.isnan(nodes)
-    return np.where(far, np.float32(np.nan), nodes) if far.any() else nodes
+    out = np.where(far, np.float32(np.nan), nodes) if far.any() else nodes
+    if cfg.scale:
+        d = out[..., cfg.scale_node, :] - out[..., cfg.center_node, :]
+        narrow = (d[..., 0] ** 2 + d[..., 1] ** 2) < MIN_SHOULDER_WIDTH**2  # NaN: False
+        if np.any(narrow):
+            out = out.copy() if out is nodes else out
+            out[..., cfg.scale_node, :] = np.where(
+                narrow[..., None], np.float32(np.nan), out[..., cfg.scale_node, :]
+            )
+    return out
 
 
 def preprocess_windows(nodes: np.ndarray, cfg: PreprocessConfig | None = None) -> Windows:
@@ -166,7 +188,7 @@ def preprocess_windows(nodes: np.ndarray, cfg: PreprocessConfig | None = None) -
         nodes = nodes[None]
     if nodes.ndim != 4 or nodes.shape[2:] != (FRAME_LAYOUT.n_nodes, 2):
         raise ValueError(f"windows must be [B, N_w, {FRAME_LAYOUT.n_nodes}, 2], got {nodes.shape}")
-    nodes = sanitize_nodes(nodes)
+    nodes = sanitize_nodes(nodes, cfg)
     c = cfg.center_node
     present = ~np.isnan(nodes).any(-1)
     scale_missing = None

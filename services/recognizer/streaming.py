@@ -193,7 +193,7 @@ class StreamingRecognizer:
         nodes = np.asarray(nodes, dtype=np.float32)
         if nodes.shape != (N_NODES, 2):
             raise ValueError(f"nodes must be [{N_NODES}, 2], got {nodes.shape}")
-        nodes = sanitize_nodes(nodes)  # far outside the image = not detected, as in training
+        nodes = sanitize_nodes(nodes, self.preprocess)  # implausible nodes = not detected, as in training
         n = self.window_size
         leaving = self._present[0].copy()
         self._raw[:-1] = self._raw[1:]

@@ -89,6 +89,7 @@ def test_a_window_that_never_sees_the_right_shoulder_is_not_classifiable() -> No
     w = np.random.default_rng(0).random((2, 10, 8, 2)).astype(np.float32)
     w[0, :, 1] = np.nan  # never seen
     w[1, :9, 1] = np.nan  # seen once
+    w[1, 9, 1] = w[1, 9, 0] + 0.2  # at a plausible width (random ones can nearly coincide)
     out = preprocess_windows(w)
     assert out.ok.tolist() == [False, True] and out.reasons() == [REASON_SCALE_MISSING, ""]
     assert np.abs(out.x[1]).max() < 50
@@ -109,3 +110,25 @@ def test_a_coordinate_far_outside_the_image_is_missing_in_training_too() -> None
     nan[5, 3] = np.nan
     a, b = preprocess_windows(huge), preprocess_windows(nan)
     assert np.array_equal(a.x, b.x) and np.isfinite(a.x).all()
+
+
+def test_a_right_shoulder_on_the_left_one_is_not_detected() -> None:
+    """A detected right shoulder on (or within a few mm of) the left one divided that frame by
+    the 0.02 width floor: features 10-70x their size in every window holding the frame. It now
+    counts as not detected, as a NaN right shoulder does; a plausible narrow width is kept."""
+    from services.recognizer.preprocess import MIN_SHOULDER_WIDTH, preprocess_windows
+
+    rng = np.random.default_rng(0)
+    win = rng.uniform(0.2, 0.8, (20, 8, 2)).astype(np.float32)
+    win[:, 1] = win[:, 0] + np.array([0.2, 0.0], np.float32)  # shoulders 0.2 apart
+    glitch, nan, narrow = win.copy(), win.copy(), win.copy()
+    glitch[7, 1] = glitch[7, 0] + 0.004
+    nan[7, 1] = np.nan
+    narrow[7, 1] = narrow[7, 0] + np.array([MIN_SHOULDER_WIDTH * 1.2, 0.0], np.float32)
+    a, b, c = preprocess_windows(glitch), preprocess_windows(nan), preprocess_windows(narrow)
+    assert np.array_equal(a.x, b.x) and np.abs(a.x).max() < 10
+    assert not np.array_equal(c.x, b.x)  # a narrow but plausible width is a real measurement
+    assert glitch[7, 1, 0] == win[7, 0, 0] + np.float32(0.004)  # the caller's array untouched
+    # the paper's features do not divide by the width: nothing to protect there
+    paper = PreprocessConfig(scale=False, velocity=False, present_feature=False)
+    assert not np.array_equal(preprocess_windows(glitch, paper).x, preprocess_windows(nan, paper).x)

@@ -150,3 +150,41 @@ def test_a_coordinate_far_outside_the_image_is_no_detection(continual: bool) -> 
         out, want = rec.push(bad), ref.push(nan)
     assert out.ready and out.probabilities is not None and np.all(np.isfinite(out.probabilities))
     assert out.label == want.label and np.allclose(out.probabilities, want.probabilities)
+
+
+@pytest.mark.parametrize("continual", [True, False])
+def test_a_collapsed_shoulder_width_is_no_detection(continual: bool) -> None:
+    """Streaming takes a right shoulder sitting on the left one as not detected, like training."""
+    rec = StreamingRecognizer(random_model(), 6, class_names(True), continual=continual)
+    ref = StreamingRecognizer(random_model(), 6, class_names(True), continual=continual)
+    nodes = synthesize(DEMO_SCRIPT[:1], seed=1).nodes
+    for t in range(12):
+        bad, nan = nodes[t].copy(), nodes[t].copy()
+        if t in (4, 9):
+            bad[1] = bad[0]
+            nan[1] = np.nan
+        out, want = rec.push(bad), ref.push(nan)
+        if want.ready:
+            assert out.label == want.label and np.allclose(out.probabilities, want.probabilities)
+
+
+def test_an_idle_operator_with_a_glitched_shoulder_commands_nothing() -> None:
+    """The shipped model and the service FSM: three frames with the right shoulder 5 mm from the
+    left one made an idle operator command push or stab at confidence 1.0 (4 of 4 seeds)."""
+    from services.operator_side.synthetic import Segment
+    from services.recognizer.fsm import ActionFSM, FSMConfig
+
+    rec = StreamingRecognizer.from_checkpoint()
+    for seed in range(4):
+        nodes = synthesize([Segment(None, 6.0)], seed=seed, clean=True).nodes.copy()
+        for t in (50, 51, 52):
+            nodes[t, 1] = nodes[t, 0] + np.float32(0.005)
+        rec.reset()
+        fsm = ActionFSM(FSMConfig())
+        started = []
+        for t, frame in enumerate(nodes):
+            out = rec.push(frame)
+            d = fsm.step(out.label, out.confidence, t / 20.0)
+            if d.transition is not None and d.transition.after != "hold":
+                started.append(d.transition.after)
+        assert started == [], f"seed {seed}"
