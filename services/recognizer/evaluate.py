@@ -6,10 +6,11 @@ Window level: every window of every session (stride 1 unless asked otherwise), l
 Scripted sessions (several actions with idle between) are run the way the live recognizer runs:
 the prediction at frame t is the window *ending* at t (no look-ahead), and frames before the
 window is full have none. On those frames we report per-frame accuracy (truth -1 = idle),
-segmental F1@{10,25,50} (MS-TCN's definition: a predicted segment is a hit when its IoU with an
-unmatched truth segment of the same class reaches the threshold), the delay from each action's
-onset to the first prediction of it that holds for `stable` consecutive frames (as the FSM asks),
-and the share of idle frames predicted idle: over all idle frames, and over "steady" idle
+segmental F1@{10,25,50} (MS-TCN's definition: a predicted segment is a hit when its best IoU
+with a truth segment of the same class reaches the threshold and that segment is not hit yet;
+tp, fp and fn pooled over all sessions), the delay from each action's onset to the first frame
+of the first run of `stable` consecutive frames predicting it (the FSM, asking for that run, can
+act `stable - 1` frames later), and the share of idle frames predicted idle: over all idle frames, and over "steady" idle
 frames whose whole window is idle.
 """
 
@@ -70,26 +71,41 @@ def _segments(seq: np.ndarray) -> list[tuple[int, int, int]]:
     return out
 
 
-def segmental_f1(truth: np.ndarray, pred: np.ndarray, threshold: float, ignore: int | None = None) -> float:
-    """Segmental F1@threshold (IoU), MS-TCN style; segments of class `ignore` (idle) are not scored."""
+def segment_counts(
+    truth: np.ndarray, pred: np.ndarray, threshold: float, ignore: int | None = None
+) -> tuple[int, int, int]:
+    """(tp, fp, fn) of segmental F1@threshold, as MS-TCN's eval.py counts them: each predicted
+    segment is compared with every truth segment of its class; it is a hit when the best IoU
+    reaches the threshold and that truth segment is not hit yet, else a false positive. Segments
+    of class `ignore` (idle) are not scored."""
     ts = [s for s in _segments(truth) if s[0] != ignore]
     ps = [s for s in _segments(pred) if s[0] != ignore]
-    used = [False] * len(ts)
+    hit = [False] * len(ts)
     tp = 0
     for lab, a, b in ps:
         best, best_j = 0.0, -1
         for j, (tl, ta, tb) in enumerate(ts):
-            if tl != lab or used[j]:
+            if tl != lab:
                 continue
-            inter = max(0, min(b, tb) - max(a, ta))
-            iou = inter / (max(b, tb) - min(a, ta))
+            iou = max(0, min(b, tb) - max(a, ta)) / (max(b, tb) - min(a, ta))
             if iou > best:
                 best, best_j = iou, j
-        if best_j >= 0 and best >= threshold:
-            used[best_j] = True
+        if best_j >= 0 and best >= threshold and not hit[best_j]:
+            hit[best_j] = True
             tp += 1
-    fp, fn = len(ps) - tp, len(ts) - tp
-    return 2 * tp / (2 * tp + fp + fn) if (tp + fp + fn) else 1.0
+    return tp, len(ps) - tp, len(ts) - tp
+
+
+def f1_from_counts(tp: int, fp: int, fn: int) -> float:
+    """F1 of pooled counts; 0 when nothing was predicted or nothing was there (MS-TCN)."""
+    precision = tp / (tp + fp) if tp + fp else 0.0
+    recall = tp / (tp + fn) if tp + fn else 0.0
+    return 2 * precision * recall / (precision + recall) if precision + recall else 0.0
+
+
+def segmental_f1(truth: np.ndarray, pred: np.ndarray, threshold: float, ignore: int | None = None) -> float:
+    """Segmental F1@threshold of one sequence (MS-TCN); over many, pool `segment_counts` instead."""
+    return f1_from_counts(*segment_counts(truth, pred, threshold, ignore))
 
 
 @torch.no_grad()
@@ -124,7 +140,7 @@ def scripted_metrics(
     idle_idx = classes.index(IDLE) if IDLE in classes else len(ACTION_CLASSES)
     correct = total = 0
     idle_hit = idle_tot = steady_hit = steady_tot = 0
-    f1 = {10: [], 25: [], 50: []}
+    f1 = {10: [0, 0, 0], 25: [0, 0, 0], 50: [0, 0, 0]}  # pooled (tp, fp, fn) over sessions
     delays: list[float] = []
     missed = 0
     fps = 20.0
@@ -146,9 +162,13 @@ def scripted_metrics(
         steady = is_idle & window_idle
         steady_tot += int(steady.sum())
         steady_hit += int((pred[steady] == idle_idx).sum())
-        p_seq = np.where(have, pred, idle_idx)
-        for th in f1:
-            f1[th].append(segmental_f1(truth[n_w - 1 :], p_seq[n_w - 1 :], th / 100, ignore=idle_idx))
+        # frames without a prediction (window not classifiable) count as idle; nothing else is
+        # overwritten (a 4-class model's frames on idle truth were: its segments then ended
+        # exactly where the truth's did)
+        p_seq = np.where(pred >= 0, pred, idle_idx)
+        for th, counts in f1.items():
+            c = segment_counts(truth[n_w - 1 :], p_seq[n_w - 1 :], th / 100, ignore=idle_idx)
+            f1[th] = [x + y for x, y in zip(counts, c, strict=True)]
         segs = list(_segments(truth))
         for i, (lab, a, b) in enumerate(segs):
             if lab == idle_idx or b < n_w:
@@ -172,7 +192,7 @@ def scripted_metrics(
         "n_frames": total,
         "idle_as_idle": idle_hit / idle_tot if idle_tot else float("nan"),
         "idle_as_idle_steady": steady_hit / steady_tot if steady_tot else float("nan"),
-        "f1": {f"F1@{k}": float(np.mean(v)) if v else float("nan") for k, v in f1.items()},
+        "f1": {f"F1@{k}": f1_from_counts(*v) for k, v in f1.items()},
         "onset_delay_s": {
             "median": float(np.median(delays)) if delays else float("nan"),
             "p90": float(np.percentile(delays, 90)) if delays else float("nan"),
