@@ -55,7 +55,28 @@ def build_parser() -> argparse.ArgumentParser:
     parser.allow_abbrev = False
     for p in _all_parsers(sub):
         p.allow_abbrev = False
+        p.set_defaults(_parser=p)  # the innermost subcommand's wins: it names unknown flags
     return parser
+
+
+def _parse(parser: argparse.ArgumentParser, argv: list[str] | None) -> argparse.Namespace:
+    """parse_args, but an unknown flag is reported by the subcommand it was given to, with the
+    closest flag it has: argparse's top-level "teleop: error: unrecognized arguments: --watchdog
+    2" named neither `teleop robot` nor `--watchdog-s`."""
+    import difflib
+
+    args, extra = parser.parse_known_args(argv)
+    if extra:
+        owner: argparse.ArgumentParser = getattr(args, "_parser", parser)
+        flags = [o for a in owner._actions for o in a.option_strings if o.startswith("--")]
+        hints = [
+            f"{x} (did you mean {m[0]}?)"
+            if (m := difflib.get_close_matches(x.split("=")[0], flags, 1))
+            else x
+            for x in extra
+        ]
+        owner.error("unrecognized arguments: " + " ".join(hints))
+    return args
 
 
 def _all_parsers(sub: argparse._SubParsersAction) -> list[argparse.ArgumentParser]:
@@ -96,7 +117,7 @@ def die_with_parent() -> None:
 def main(argv: list[str] | None = None) -> int:
     die_with_parent()
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args = _parse(parser, argv)
     level = logging.WARNING if args.quiet else (logging.DEBUG if args.verbose > 1 else logging.INFO)
     setup_logging(level)
     try:

@@ -1,7 +1,7 @@
 """`teleop demo` (= `make demo`): the whole system on loopback, driven by a scripted operator.
 
     teleop demo                               # synthetic operator: idle, stab, cut, push, flip
-    teleop demo --session runs/data/script_0000.npz --json
+    teleop demo --session runs/data/test/script_0000.npz --json
     teleop demo --impair 'robot/command=latency:150ms,jitter:30ms,loss:0.05'
     teleop demo --no-console                  # without the operator console web page
     teleop demo --keep-console                # keep serving the console after the run

@@ -132,3 +132,21 @@ def test_demo_resolves_path_flags_against_the_callers_directory(tmp_path: Path, 
         ["demo", "--json", "--no-console", "--session", "pyproject.toml", "--log-dir", "l"], cwd=tmp_path
     )
     assert out.returncode == 2 and str(tmp_path / "pyproject.toml") in out.stderr, out.stderr
+
+
+def test_an_unknown_flag_is_named_by_its_subcommand_with_the_closest_flag(capsys) -> None:
+    """argparse reported it from the top level: 'teleop: error: unrecognized arguments:
+    --watchdog 2', naming neither `teleop robot` nor its --watchdog-s."""
+    import pytest
+
+    from services.cli import _parse
+
+    for argv, owner, hint in (
+        (["robot", "--watchdog", "2"], "teleop robot", "--watchdog-s"),
+        (["detector", "train", "--epoch", "3"], "teleop detector train", "--epochs"),
+    ):
+        with pytest.raises(SystemExit) as stop:
+            _parse(build_parser(), argv)
+        err = capsys.readouterr().err
+        assert stop.value.code == 2
+        assert f"{owner}: error: unrecognized arguments: {argv[-2]} (did you mean {hint}?)" in err

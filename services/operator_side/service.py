@@ -2,7 +2,7 @@
 
     teleop operator --source synthetic --script demo
     teleop operator --source video --input kitchen.mp4
-    teleop operator --source session --input runs/data/script_0000.npz
+    teleop operator --source session --input runs/data/test/script_0000.npz
     python -m services.operator_side --source camera --input 0
 
 Keypoint sources publish Observations (perception is skipped; everything after it is the same);

@@ -54,6 +54,11 @@ def parse_script(text: str):
         if not m:
             raise SourceError(f"script segment {part!r}: expected ACTION:SECONDS, e.g. stab:5")
         action = None if m.group(1) == "idle" else m.group(1)
+        if action is not None and action not in ACTION_CLASSES:  # Segment's own error says "None"
+            raise SourceError(
+                f"script segment {part!r}: unknown action {action!r}; expected one of idle, "
+                + ", ".join(ACTION_CLASSES)
+            )
         try:
             segments.append(Segment(action, float(m.group(2))))
         except ValueError as exc:

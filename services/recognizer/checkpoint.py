@@ -108,7 +108,11 @@ def load_checkpoint(path: str | Path | None = None) -> Checkpoint:
     try:
         blob = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # noqa: BLE001 - torch raises many types for a bad file
-        raise CheckpointError(f"{path}: not a readable checkpoint ({exc})") from None
+        # torch's own message can be a bare number (a KeyError on a text file): name the type
+        raise CheckpointError(
+            f"{path}: not a readable torch checkpoint (corrupt or another kind of file: "
+            f"{type(exc).__name__}: {exc})"
+        ) from None
     if not isinstance(blob, dict) or blob.get("format") != FORMAT:
         raise CheckpointError(f"{path}: key 'format' must be {FORMAT!r}")
     for key in ("state_dict", "model", "layout", "window_size", "classes", "preprocess"):

@@ -190,12 +190,17 @@ class ActionFSM:
             state = "executing"
         else:
             state = HOLD if self.held else IDLE
+        needed = self.config.k
+        if self.candidate == IDLE and 2 * self.idle_votes < self.count:
+            # a run of mostly uncertain frames holds only at uncertain_hold (or K idle in a
+            # row): "confirming idle (12/5)" read as overdue while the robot kept executing
+            needed = self.config.uncertain_hold
         return Decision(
             desired=self.current or HOLD,
             state=state,
             candidate=self.candidate,
             count=self.count,
-            needed=self.config.k,
+            needed=needed,
             reason=self.reason,
             transition=transition,
         )

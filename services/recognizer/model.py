@@ -20,13 +20,19 @@ import contextlib
 import os
 import sys
 import tempfile
+import warnings
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
 import torch
 from torch import nn
-from torch_geometric.nn import GCNConv, global_mean_pool
+
+with warnings.catch_warnings():
+    # torch_geometric 2.x scripts a pooling helper at import time, and torch 2.14 warns that
+    # torch.jit.script is deprecated: on every `teleop eval`, train and recognizer start
+    warnings.filterwarnings("ignore", message=r"`torch\.jit\.script` is deprecated", category=FutureWarning)
+    from torch_geometric.nn import GCNConv, global_mean_pool
 
 from services.recognizer.train_config import POOLS
 from shared.schemas import N_NODES

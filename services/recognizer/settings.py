@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import ClassVar
 
-from pydantic import Field, model_validator
+from pydantic import Field, field_validator, model_validator
 from pydantic_settings import SettingsConfigDict
 
 from shared.settings import TeleopSettings
@@ -56,6 +56,15 @@ class RecognizerSettings(TeleopSettings):
     perception: bool = Field(
         True, description="run perception on incoming camera Frames (else keypoints only)"
     )
+
+    @field_validator("checkpoint")
+    @classmethod
+    def _checkpoint_file(cls, v: Path | None) -> Path | None:
+        # checked with the settings, before the network: with no router up a missing file was
+        # never mentioned (only "router not reachable" for ever), with one it failed seconds later
+        if v is not None and not v.is_file():
+            raise ValueError(f"{v} is not a file")
+        return v
 
     @model_validator(mode="after")
     def _uncertain_hold_not_shorter_than_k(self) -> RecognizerSettings:

@@ -10,7 +10,8 @@ sim, read `RobotState`s from `state()`. `service.py` wires it to Zenoh.
 Rules:
 - Commands repeat the desired action with monotonic ids per recognizer run (`epoch`). A repeated id
   is a duplicate and a lower one out of order: both are ignored. A higher epoch restarts the id
-  count (a new recognizer run); a lower epoch is ignored. A command older than its ttl_s is refused
+  count (a new recognizer run); a lower epoch is ignored while the run followed is alive, and
+  followed once that run is lost (watchdog or liveliness). A command older than its ttl_s is refused
   as stale. Each verdict is counted in `counters`.
 - The commanded action's preset runs and repeats while that action stays commanded (re-solved
   relative to the sponge's pose at each repeat). A different action preempts at once: the new plan
@@ -118,7 +119,7 @@ class Executor:
                 track[0], track[1] = cmd.epoch, cmd.command_id
             elif cmd.epoch == track[0]:
                 track[1] = max(track[1], cmd.command_id)
-            self.last_origin = cmd.origin
+            self.last_id, self.last_origin = cmd.command_id, cmd.origin
             return "applied"
         if cmd.epoch > track[0]:
             if track[0] >= 0:
@@ -150,7 +151,9 @@ class Executor:
             )
             return self._count("stale")
         track[1] = cmd.command_id
-        self.last_origin = cmd.origin
+        # acknowledged together: RobotState pairs last_command_id with last_command_origin (an
+        # operator stop paired the recognizer's last id with origin "operator")
+        self.last_id, self.last_origin = cmd.command_id, cmd.origin
         return "applied"
 
     def on_command(self, cmd: ActionCommand, now: float | None = None) -> str:
@@ -161,7 +164,7 @@ class Executor:
         verdict = self._judge(cmd, now)
         if verdict != "applied":
             return verdict
-        self.epoch, self.last_id = cmd.epoch, cmd.command_id
+        self.epoch = cmd.epoch
         self.last_valid = now
         self.armed = True
         if self.tripped:

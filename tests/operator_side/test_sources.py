@@ -26,6 +26,9 @@ def test_parse_script() -> None:
     for bad, needle in (("stab", "ACTION:SECONDS"), ("dance:3", "unknown action"), ("", "empty")):
         with pytest.raises(SourceError, match=needle):
             parse_script(bad)
+    with pytest.raises(SourceError) as err:  # the idle word users type, not Segment's None
+        parse_script("idle:3,stob:5")
+    assert "expected one of idle, cut, stab, flip, push" in str(err.value) and "None" not in str(err.value)
 
 
 def test_synthetic_source_yields_labelled_keypoints() -> None:

@@ -110,3 +110,19 @@ def test_a_preprocess_that_does_not_feed_the_model_is_refused(tmp_path: Path) ->
     torch.save(blob, path)
     with pytest.raises(CheckpointError, match=r"damaged.pt: key 'preprocess' makes 3 features .* takes 5"):
         load_checkpoint(path)
+
+
+def test_a_missing_or_corrupt_checkpoint_is_named_before_the_network(tmp_path) -> None:
+    """A missing --checkpoint was never mentioned while no router was up (the service only
+    logged 'router not reachable'), and a corrupt one said 'not a readable checkpoint
+    (174812789)', torch's bare KeyError."""
+    from services.recognizer.settings import RecognizerSettings
+    from shared.settings import SettingsError
+
+    with pytest.raises((SettingsError, ValueError), match="none.pt is not a file"):
+        RecognizerSettings(checkpoint=tmp_path / "none.pt")
+    junk = tmp_path / "junk.pt"
+    junk.write_text("junk\n")
+    assert RecognizerSettings(checkpoint=junk).checkpoint == junk
+    with pytest.raises(CheckpointError, match=r"junk.pt: not a readable torch checkpoint .*KeyError"):
+        load_checkpoint(junk)

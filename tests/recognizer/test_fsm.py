@@ -197,3 +197,23 @@ def test_the_idle_streak_reason_counts_only_the_uncertain_frames() -> None:
     fsm, out = run(labels, floor=0.8)
     assert out[-1] == "hold"
     assert fsm.transitions[-1].reason == "idle recognised 5 times in a row (after 9 uncertain)"
+
+
+def test_a_mostly_uncertain_hold_run_shows_the_count_it_needs() -> None:
+    """Uncertain frames while executing hold only at uncertain_hold: the display said
+    'confirming idle (12/5)', a count past what it needed with nothing happening."""
+    fsm = ActionFSM(FSMConfig())
+    t = 0.0
+    for _ in range(5):
+        fsm.step("cut", 0.95, t)
+        t += 0.05
+    for i in range(12):
+        d = fsm.step("push", 0.5, t)  # below the floor: no confident action
+        t += 0.05
+        assert (d.candidate, d.count, d.needed) == ("idle", i + 1, 20) and fsm.current == "cut"
+    d = fsm.step("idle", 0.99, t)
+    assert d.needed == 20  # 1 idle of 13: still the uncertain rule
+    fresh = ActionFSM(FSMConfig())
+    for _ in range(5):
+        fresh.step("cut", 0.95, t)
+    assert fresh.step("idle", 0.99, t).needed == 5  # idle votes: K

@@ -412,3 +412,22 @@ def test_an_api_motion_reports_its_progress(sim) -> None:
     sim.step(240)
     st = ex.state()
     assert st.executing.startswith("api:") and 0.0 < st.progress < 1.0
+
+
+def test_the_acknowledged_id_and_origin_belong_to_one_command() -> None:
+    """After an operator stop the state paired the recognizer's last id (7) with origin operator."""
+    import time
+
+    from services.robot_side.sim import SawyerSim
+
+    sim = SawyerSim(realtime=False)
+    now = time.time()
+    ex = Executor(sim, ExecutorConfig(), clock=lambda: now)
+    ex.on_command(ActionCommand(session="s", command_id=7, action="hold", issued_time=now, epoch=1))
+    assert (ex.state(now).last_command_id, ex.state(now).last_command_origin) == (7, "recognizer")
+    ex.on_command(
+        ActionCommand(session="s", command_id=2, action="stop", issued_time=now, epoch=5, origin="operator")
+    )
+    assert (ex.state(now).last_command_id, ex.state(now).last_command_origin) == (2, "operator")
+    ex.on_command(ActionCommand(session="s", command_id=8, action="hold", issued_time=now, epoch=1))
+    assert (ex.state(now).last_command_id, ex.state(now).last_command_origin) == (8, "recognizer")

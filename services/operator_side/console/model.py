@@ -23,9 +23,9 @@ Latencies, each labelled with what it measures:
   to RobotState.started_time of the trajectory X that follows it.
 - round trip: console -> robot API query -> reply, timed by the console (`on_round_trip`).
 - stop/resume applied: publish -> first RobotState received whose mode shows it ("stopped" after
-  stop, anything else after resume; only a stop latches "stopped": the console's, or stop_trajectory over the robot's API during a commanded action). RobotState does
-  not carry the operator's command id (last_command_id is the recognizer's), so the mode is the
-  acknowledgement.
+  stop, anything else after resume; only a stop latches "stopped": the console's, or stop_trajectory over the robot's API during a commanded action). The mode is the
+  acknowledgement (RobotState's last_command_id / last_command_origin name the last command
+  applied from any origin, and the recognizer's 10 Hz commands overwrite an operator's at once).
 """
 
 from __future__ import annotations
