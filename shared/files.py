@@ -1,0 +1,54 @@
+"""Writing a file so that it is either complete or absent, never half-written.
+
+A Ctrl-C (or a crash, or a full disk) in the middle of a write onto the final name leaves a
+truncated file that looks like the real one: a session `.npz` that refuses a whole dataset, a
+checkpoint that no longer loads. Writing to a temporary file in the same folder and renaming it
+over the final name (`os.replace`, atomic on one filesystem) leaves the old file or the new one.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import tempfile
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import IO
+
+_UMASK = os.umask(0o022)
+os.umask(_UMASK)  # read once at import (the call sets it): mkstemp's 0600 is not what users get
+
+
+
+@contextlib.contextmanager
+def atomic_open(path: str | Path, mode: str = "wb") -> Iterator[IO]:
+    """Open a temporary sibling of `path` for writing; on a clean exit it replaces `path`, on any
+    exception (KeyboardInterrupt included) it is removed and `path` is untouched."""
+    if mode not in ("wb", "w"):
+        raise ValueError(f"atomic_open writes whole files ('wb' or 'w'), got mode {mode!r}")
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".part")
+    try:
+        os.chmod(tmp, path.stat().st_mode & 0o7777 if path.exists() else 0o666 & ~_UMASK)
+        with os.fdopen(fd, mode, **({} if "b" in mode else {"encoding": "utf-8"})) as fh:
+            yield fh
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
+
+
+def atomic_write_text(path: str | Path, text: str) -> Path:
+    with atomic_open(path, "w") as fh:
+        fh.write(text)
+    return Path(path)
+
+
+def atomic_write_with(path: str | Path, write: Callable[[IO], object]) -> Path:
+    """Run `write(fh)` on a binary temporary file that becomes `path` (torch.save, np.savez)."""
+    with atomic_open(path, "wb") as fh:
+        write(fh)
+    return Path(path)

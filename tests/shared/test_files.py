@@ -1,0 +1,31 @@
+"""atomic_open: the file is the old one or the new one, never a half-written one."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+
+from shared.files import atomic_open, atomic_write_text
+
+
+def test_an_interrupted_write_leaves_the_old_file_and_no_temporary(tmp_path: Path) -> None:
+    path = tmp_path / "summary.json"
+    path.write_text("old")
+    with pytest.raises(KeyboardInterrupt), atomic_open(path, "w") as fh:
+        fh.write("half of the new")
+        raise KeyboardInterrupt
+    assert path.read_text() == "old"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["summary.json"]
+
+
+def test_a_clean_write_replaces_the_file_with_the_usual_permissions(tmp_path: Path) -> None:
+    path = atomic_write_text(tmp_path / "new.json", "{}")
+    assert path.read_text() == "{}"
+    umask = os.umask(0)
+    os.umask(umask)
+    assert path.stat().st_mode & 0o777 == 0o666 & ~umask  # not mkstemp's 0600
+    with atomic_open(path, "wb") as fh:
+        fh.write(b"[]")
+    assert path.read_bytes() == b"[]" and len(list(tmp_path.iterdir())) == 1
