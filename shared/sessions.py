@@ -12,6 +12,7 @@ malformed file fails in one place, with an error naming the file and the offendi
 
 from __future__ import annotations
 
+import io
 import json
 import math
 import zipfile
@@ -22,6 +23,7 @@ from typing import Any
 
 import numpy as np
 
+from shared.files import atomic_write_with
 from shared.schemas import ACTION_CLASSES, N_NODES
 
 REQUIRED_KEYS = ("nodes", "labels", "classes", "fps")
@@ -197,7 +199,11 @@ def load_session(path: str | Path) -> SessionData:
 
 
 def save_session(path: str | Path, data: SessionData) -> Path:
-    """Write `data` as a compressed `.npz`; returns the path written."""
+    """Write `data` as a compressed `.npz`; returns the path written.
+
+    The file is complete or absent (or the old one), never a truncated archive under the real
+    name: an interrupted `teleop synth` left one, and a dataset holding it is refused whole.
+    """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     arrays: dict[str, np.ndarray] = {
@@ -210,6 +216,8 @@ def save_session(path: str | Path, data: SessionData) -> Path:
         arrays["confidence"] = data.confidence.astype(np.float32)
     if data.meta:
         arrays["meta"] = np.asarray(json.dumps(data.meta, sort_keys=True))
-    with path.open("wb") as fh:
-        np.savez_compressed(fh, **arrays)
-    return path
+    # Compressed in memory first: numpy's savez leaves its ZipFile unclosed when interrupted, and
+    # its __del__ then wrote to the closed file ("Exception ignored ... seek of closed file").
+    buf = io.BytesIO()
+    np.savez_compressed(buf, **arrays)
+    return atomic_write_with(path, lambda fh: fh.write(buf.getbuffer()))

@@ -446,10 +446,16 @@ def generate_dataset(
     script_rng = np.random.default_rng([seed, 7])
     for i in range(scripted_sessions):
         jobs.append((f"script_{i:04d}", random_script(script_rng)))
-    paths = []
-    for k, (name, script) in enumerate(tqdm(jobs, desc="synth", unit="session", disable=not progress)):
-        data = synthesize(script, fps=fps, seed=int(np.random.SeedSequence([seed, k]).generate_state(1)[0]))
-        paths.append(save_session(out / f"{name}.npz", data))
+    paths: list[Path] = []
+    try:  # the bar is closed on Ctrl-C too, so the line below starts on a line of its own
+        with tqdm(jobs, desc="synth", unit="session", disable=not progress) as bar:
+            for k, (name, script) in enumerate(bar):
+                state = int(np.random.SeedSequence([seed, k]).generate_state(1)[0])
+                data = synthesize(script, fps=fps, seed=state)
+                paths.append(save_session(out / f"{name}.npz", data))  # whole file or none
+    except KeyboardInterrupt:
+        log.warning("interrupted: %d of %d sessions written to %s", len(paths), len(jobs), out)
+        raise
     log.info("wrote %d sessions to %s", len(paths), out)
     return paths
 

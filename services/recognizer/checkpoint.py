@@ -21,6 +21,7 @@ import torch
 from services.recognizer.layout import LAYOUTS, FrameLayout
 from services.recognizer.model import SSTGCN, ModelConfig
 from services.recognizer.preprocess import PreprocessConfig
+from shared.files import atomic_write_with
 from shared.schemas import ACTION_CLASSES, IDLE
 
 FORMAT = "teleop.sstgcn/1"
@@ -50,6 +51,8 @@ class Checkpoint:
 
 
 def save_checkpoint(path: str | Path, ckpt: Checkpoint) -> Path:
+    """Write `ckpt` to `path`: the complete new file, or the old one if interrupted, never a cut-off
+    one (a Ctrl-C just after an epoch left a checkpoint.pt that no longer loaded)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     lay = ckpt.layout
@@ -70,8 +73,7 @@ def save_checkpoint(path: str | Path, ckpt: Checkpoint) -> Path:
         "metrics": ckpt.metrics,
         "train": ckpt.train,
     }
-    torch.save(blob, path)
-    return path
+    return atomic_write_with(path, lambda fh: torch.save(blob, fh))
 
 
 def _is_int(v: Any) -> bool:

@@ -18,7 +18,7 @@ from __future__ import annotations
 import json
 import logging
 import time
-from dataclasses import asdict, replace
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -35,8 +35,57 @@ from services.recognizer.layout import FRAME_LAYOUT
 from services.recognizer.model import SSTGCN, ModelConfig, forward_windows
 from services.recognizer.preprocess import PreprocessConfig
 from services.recognizer.train_config import DEFAULT_POOL, TrainConfig
+from shared.files import atomic_write_text, atomic_write_with
 
 log = logging.getLogger(__name__)
+
+#: What a finished run writes beside its checkpoint, and a new run into the same --out replaces.
+RUN_OUTPUTS = ("metrics.json", "confusion.png", "curves.png")
+
+
+@dataclass
+class _RunState:
+    """How far a run got, for the line an interrupt logs (the CLI itself exits 130 silently)."""
+
+    checkpoint: Path
+    data: Path
+    epochs_done: int = 0
+    saved_epoch: int = 0  # the epoch whose weights the checkpoint file holds (0: none of this run's)
+    stage: str = "epochs"  # epochs | finishing (recalibrate, test) | writing (final outputs)
+
+    def interrupted(self) -> str:
+        ck = self.checkpoint
+        if self.stage == "writing":
+            return (
+                f"interrupted while writing the outputs: {ck} is the finished model; "
+                "metrics.json or the plots may be missing"
+            )
+        where = f"after epoch {self.epochs_done}" if self.epochs_done else "during epoch 1"
+        if not self.saved_epoch:
+            earlier = f" ({ck} is an earlier run's)" if ck.is_file() else ""
+            return f"interrupted {where}: no checkpoint written by this run{earlier}"
+        if self.stage == "finishing":
+            return (
+                f"interrupted while finishing the run ({where}): {ck} holds the best epoch "
+                f"({self.saved_epoch}), not yet recalibrated or tested; "
+                f"`teleop calibrate --checkpoint {ck} --data {self.data}` finishes it"
+            )
+        return f"interrupted {where}: {ck} holds the best epoch so far ({self.saved_epoch})"
+
+
+def _remove_earlier_outputs(out: Path) -> None:
+    """Delete a previous run's metrics.json and plots from `out` as this run starts, so the folder
+    never pairs this run's checkpoint with another run's figures (an interrupted run into a finished
+    run's folder left the new checkpoint beside the old run's metrics). The checkpoint itself is
+    left: it may be this run's --init, and the first epoch replaces it."""
+    removed = []
+    for name in RUN_OUTPUTS:
+        path = out / name
+        if path.is_file():
+            path.unlink()
+            removed.append(name)
+    if removed:
+        log.info("removed the earlier run's %s from %s (this run writes its own)", ", ".join(removed), out)
 
 
 def _train_info(cfg: TrainConfig) -> dict[str, Any]:
@@ -85,7 +134,11 @@ def train(cfg: TrainConfig) -> dict[str, Any]:
         torch.set_num_threads(cfg.threads)
     rng = np.random.default_rng(cfg.seed)
     cfg.out.mkdir(parents=True, exist_ok=True)
-    sessions = load_sessions(cfg.data)
+    try:
+        sessions = load_sessions(cfg.data)
+    except KeyboardInterrupt:
+        log.warning("interrupted while loading %s: nothing written", cfg.data)
+        raise
     return train_on_sessions(cfg, sessions, rng, tqdm)
 
 
@@ -112,6 +165,18 @@ def split_and_augment(
 
 def train_on_sessions(
     cfg: TrainConfig, sessions: list[Session], rng: np.random.Generator, tqdm: Any = None
+) -> dict[str, Any]:
+    """Train on `sessions`; on Ctrl-C, log what the output folder holds and re-raise."""
+    state = _RunState(cfg.out / cfg.checkpoint_name, cfg.data)
+    try:
+        return _train_on_sessions(cfg, sessions, rng, tqdm, state)
+    except KeyboardInterrupt:
+        log.warning("%s", state.interrupted())
+        raise
+
+
+def _train_on_sessions(
+    cfg: TrainConfig, sessions: list[Session], rng: np.random.Generator, tqdm: Any, state: _RunState
 ) -> dict[str, Any]:
     if tqdm is None:
         from tqdm import tqdm
@@ -177,33 +242,33 @@ def train_on_sessions(
     best_state = {k: v.clone() for k, v in model.state_dict().items()}
     t0 = time.monotonic()
     stop_reason = "epochs done"
+    _remove_earlier_outputs(cfg.out)  # after every check that could refuse the run
     for epoch in range(1, cfg.epochs + 1):
         model.train()
         rows = _strided(tr, cfg.train_stride, rng)
         loss_sum = correct = seen = 0.0
-        bar = tqdm(
+        perm = rng.permutation(rows)
+        with tqdm(  # closed on Ctrl-C too, so the interrupt's log line starts on a line of its own
             total=len(rows),
             desc=f"epoch {epoch}/{cfg.epochs}",
             unit="win",
             leave=False,
             disable=not cfg.progress,
-        )
-        perm = rng.permutation(rows)
-        for i in range(0, len(perm), cfg.batch_size):
-            r = perm[i : i + cfg.batch_size]
-            x = torch.from_numpy(_features(tr, r))
-            y = torch.from_numpy(tr.labels[r].astype(np.int64))
-            logits = forward_windows(model, x)
-            loss = torch.nn.functional.cross_entropy(logits, y)
-            opt.zero_grad()
-            loss.backward()
-            opt.step()
-            loss_sum += float(loss.detach()) * len(r)
-            correct += float((logits.argmax(1) == y).sum())
-            seen += len(r)
-            bar.update(len(r))
-            bar.set_postfix(loss=f"{loss_sum / seen:.3f}", acc=f"{correct / seen:.3f}")
-        bar.close()
+        ) as bar:
+            for i in range(0, len(perm), cfg.batch_size):
+                r = perm[i : i + cfg.batch_size]
+                x = torch.from_numpy(_features(tr, r))
+                y = torch.from_numpy(tr.labels[r].astype(np.int64))
+                logits = forward_windows(model, x)
+                loss = torch.nn.functional.cross_entropy(logits, y)
+                opt.zero_grad()
+                loss.backward()
+                opt.step()
+                loss_sum += float(loss.detach()) * len(r)
+                correct += float((logits.argmax(1) == y).sum())
+                seen += len(r)
+                bar.update(len(r))
+                bar.set_postfix(loss=f"{loss_sum / seen:.3f}", acc=f"{correct / seen:.3f}")
         val_acc = _accuracy(model, va, val_rows)
         if cfg.schedule == "plateau":
             sched.step(val_acc)
@@ -220,6 +285,7 @@ def train_on_sessions(
                 "time_s": time.monotonic() - t0,
             }
         )
+        state.epochs_done = epoch
         log.info(
             "epoch %d: loss %.4f train %.3f valid %.3f lr %.1e (%.0f s)",
             epoch,
@@ -237,12 +303,14 @@ def train_on_sessions(
             save_checkpoint(
                 cfg.out / cfg.checkpoint_name, _checkpoint(model, cfg, classes, pre, tr_s, progress)
             )
+            state.saved_epoch = epoch  # only once written: an interrupted write kept the previous one
         elif epoch - best[1] >= cfg.early_stop:
             stop_reason = f"early stop: no validation gain for {cfg.early_stop} epochs"
             break
         if cfg.max_minutes and time.monotonic() - t0 > cfg.max_minutes * 60:
             stop_reason = f"time limit {cfg.max_minutes} min"
             break
+    state.stage = "finishing"
     model.load_state_dict(best_state)
     model.eval()
     log.info("%s; best validation %.3f at epoch %d", stop_reason, best[0], best[1])
@@ -261,7 +329,8 @@ def train_on_sessions(
     )
     kept = {k: v for k, v in metrics.items() if k != "history"}
     save_checkpoint(cfg.out / cfg.checkpoint_name, _checkpoint(model, cfg, classes, pre, tr_s, kept))
-    (cfg.out / "metrics.json").write_text(json_out.dumps(metrics, indent=2))
+    state.stage = "writing"
+    atomic_write_text(cfg.out / "metrics.json", json_out.dumps(metrics, indent=2))
     if cfg.plots:
         plot_confusion(
             metrics["test"]["confusion"],
@@ -346,8 +415,10 @@ def plot_curves(history: list[dict[str, float]], path: Path, window: int) -> Non
     a2.legend()
     fig.suptitle(f"S-ST-GCN training, N_w={window}", fontsize=9)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    try:  # a PNG cut short by Ctrl-C under the real name would pass for this run's curves
+        atomic_write_with(path, lambda fh: fig.savefig(fh, format="png", dpi=120))
+    finally:
+        plt.close(fig)
 
 
 def _recorded_history(path: Path) -> list:
@@ -423,7 +494,7 @@ def finish_checkpoint(checkpoint: Path, data: Path, out: Path) -> dict[str, Any]
             train=train_info,
         ),
     )
-    (out / "metrics.json").write_text(json_out.dumps(metrics, indent=2))
+    atomic_write_text(out / "metrics.json", json_out.dumps(metrics, indent=2))
     plot_confusion(
         metrics["test"]["confusion"],
         ck.classes,

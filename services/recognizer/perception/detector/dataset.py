@@ -23,6 +23,7 @@ import cv2
 import numpy as np
 
 from services.recognizer.perception.detector.scene import make_scene
+from shared.files import atomic_write_text
 
 log = logging.getLogger(__name__)
 
@@ -49,11 +50,12 @@ def split_counts(count: int, fractions: tuple[float, float, float] = (0.7, 0.2, 
 
 def write_data_yaml(root: Path) -> Path:
     path = root / "data.yaml"
-    path.write_text(
+    atomic_write_text(
+        path,
         f"# synthetic sponge dataset (teleop detector synth); see manifest.json\n"
         # quoted (JSON is YAML): a folder name with " #" or ": " was cut short or did not parse
         f"path: {json.dumps(str(root.resolve()))}\ntrain: images/train\nval: images/val\ntest: images/test\n"
-        f"names:\n  0: {CLASS_NAME}\n"
+        f"names:\n  0: {CLASS_NAME}\n",
     )
     return path
 
@@ -129,7 +131,7 @@ def synthesize(
         "jpeg_quality": list(jpeg_quality),
         "images_without_sponge": empty,
     }
-    (out / "manifest.json").write_text(json.dumps(manifest, indent=2) + "\n")
+    atomic_write_text(out / "manifest.json", json.dumps(manifest, indent=2) + "\n")
     path = write_data_yaml(out)
     log.info(
         "wrote %d images (%d train, %d val, %d test; %d without a sponge) to %s",

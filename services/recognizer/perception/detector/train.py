@@ -24,6 +24,7 @@ from pathlib import Path
 from typing import Any
 
 from services.recognizer.perception.detector.offline import disable_ultralytics_sync, prepare_offline
+from shared.files import atomic_write_text, atomic_write_with
 
 log = logging.getLogger(__name__)
 
@@ -223,7 +224,8 @@ def train(cfg: TrainConfig) -> TrainResult:
         onnx = export_onnx(best, shape).resolve()
         metrics["onnx"] = str(onnx)
         metrics["onnx_shape"] = list(shape)
-    (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
+    # whole or absent: load_result refuses a cut-off one as "not a metrics file" of a finished run
+    atomic_write_text(out / "metrics.json", json.dumps(metrics, indent=2) + "\n")
     log.info("trained in %.0f s; weights %s; metrics in %s", train_s, best, out / "metrics.json")
     return TrainResult(best, onnx, metrics)
 
@@ -310,7 +312,9 @@ def install(result: TrainResult, target_dir: Path, stem: str = "sponge_yolo11n")
                 res.hit_rate,
             )
     target_dir.mkdir(parents=True, exist_ok=True)
-    shutil.copyfile(src, dst)
-    (target_dir / f"{stem}.json").write_text(json.dumps(metrics, indent=2) + "\n")
+    # run time loads dst: an interrupted copy must leave the old model, not a truncated one
+    with src.open("rb") as fin:
+        atomic_write_with(dst, lambda fh: shutil.copyfileobj(fin, fh))
+    atomic_write_text(target_dir / f"{stem}.json", json.dumps(metrics, indent=2) + "\n")
     log.info("installed %s (%.1f MB)", dst, dst.stat().st_size / 1e6)
     return dst
