@@ -11,6 +11,8 @@ processes (their logs go to --log-dir), prints one live line a second, and at th
 of each scripted segment with the expected action, the executed action and the delay from its
 onset, plus a timeline figure like the paper's. Exit code 0 only when every action segment was
 executed as the right action and nothing was executed during idle stretches.
+
+A new run removes the previous run's summary.json, timeline and service logs from --log-dir.
 """
 
 from __future__ import annotations
@@ -25,14 +27,34 @@ import signal
 import socket
 import subprocess
 import sys
+import tempfile
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import IO, TYPE_CHECKING
 
 from services.cli import DIE_WITH_PARENT_ENV
+from shared.files import atomic_write_text
+
+if TYPE_CHECKING:
+    from services.demo_report import Report
+    from shared.schemas import ActionCommand, Observation, Recognition, RobotState
 
 log = logging.getLogger("teleop.demo")
+
+EXIT_CODES = """\
+exit codes:
+  0    every action segment executed as the right action, nothing executed during idle stretches
+  1    the run failed: a wrong or missing action, a command during an idle stretch, a run
+       cut short by --max-duration, a service that died or did not come up
+  2    bad input, refused before any service starts: --session, --script, --impair or
+       --checkpoint unusable, a --log-dir that cannot be created or written to, a --port or
+       --console-port already in use (or a --port the router then finds taken)
+  130  interrupted (Ctrl-C, SIGTERM) before the run ended: services stopped, no score. Once the
+       run has ended it is scored and reported; a Ctrl-C then only skips the timeline figure.
+"""
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -123,6 +145,13 @@ def _non_negative(text: str) -> int:
     return value
 
 
+def _port_number(text: str) -> int:
+    value = int(text)
+    if not 0 <= value <= 65535:
+        raise argparse.ArgumentTypeError(f"must be a port number, 0 to 65535, got {value}")
+    return value
+
+
 def _absolute(path: str | None) -> str | None:
     """A path flag as the user meant it: relative to the demo's working directory, since the
     services run with the repository root as theirs."""
@@ -154,18 +183,120 @@ def _check_inputs(args: argparse.Namespace) -> str | None:
     return None
 
 
-def _say(args: argparse.Namespace, text: str) -> None:
-    """A progress line: stdout, or stderr with --json (stdout then carries the summary only)."""
-    print(text, file=sys.stderr if args.json else sys.stdout, flush=True)
+class _Output:
+    """The demo's stdout and stderr, looked up at each write (a test's capture replaces them).
+
+    A reader that goes away (`teleop demo | head -c 10`) made the next live line raise
+    BrokenPipeError: a traceback, exit 1 and no score. Now that stream is silenced and the run
+    goes on to be scored (summary.json is written all the same)."""
+
+    def __init__(self, json_mode: bool) -> None:
+        self.json = json_mode
+        self.closed: set[str] = set()
+
+    def out(self, text: str = "") -> None:
+        self._write("stdout", text)
+
+    def err(self, text: str) -> None:
+        self._write("stderr", text)
+
+    def say(self, text: str) -> None:
+        """A progress line: stdout, or stderr with --json (stdout then carries the summary only)."""
+        self._write("stderr" if self.json else "stdout", text)
+
+    @property
+    def out_closed(self) -> bool:
+        return "stdout" in self.closed
+
+    def _write(self, name: str, text: str) -> None:
+        if name in self.closed:
+            return
+        stream = getattr(sys, name)
+        try:
+            print(text, file=stream, flush=True)
+        except BrokenPipeError:
+            self.closed.add(name)
+            _silence(stream)
 
 
-def _fail(args: argparse.Namespace, message: str, rc: int = 1) -> int:
+def _silence(stream: IO) -> None:
+    """Point a stream whose reader went away at /dev/null: what is still in its buffer would
+    raise again at the final flush (services.cli.main_exit) or at interpreter exit."""
+    with contextlib.suppress(OSError, ValueError):  # no file descriptor (a test's capture)
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        try:
+            os.dup2(devnull, stream.fileno())
+        finally:
+            os.close(devnull)
+
+
+def _fail(o: _Output, message: str, rc: int = 1) -> int:
     """Report a run that produced no score: the message on stderr and, with --json, a summary
     with ok false and the error, so stdout is one JSON object whatever happened."""
-    print(message, file=sys.stderr, flush=True)
-    if args.json:
-        print(json.dumps({"segments": [], "false_commands": 0, "ok": False, "error": message}), flush=True)
+    o.err(message)
+    if o.json:
+        o.out(json.dumps({"segments": [], "false_commands": 0, "ok": False, "error": message}))
     return rc
+
+
+def _port_problem(flag: str, port: int) -> str | None:
+    """Why `port` cannot be listened on at 127.0.0.1 (taken, privileged), or None: checked before
+    anything starts. A taken --port had the services join whoever listened there, and a taken
+    --console-port printed the URL of someone else's server; both failed ~10 s later."""
+    with socket.socket() as s:
+        # as the router and the console bind: a port in TIME_WAIT is free, one listened on is not
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            s.bind(("127.0.0.1", port))
+        except OSError as exc:
+            return f"{flag} {port}: cannot listen on 127.0.0.1:{port} ({exc.strerror or exc})"
+    return None
+
+
+def _check_ports(args: argparse.Namespace) -> str | None:
+    if args.port and args.console and args.port == args.console_port:
+        return f"--port and --console-port are both {args.port}"
+    flags = [("--port", args.port), ("--console-port", args.console_port if args.console else 0)]
+    for flag, port in flags:
+        problem = _port_problem(flag, port) if port else None  # 0: a free one, picked later
+        if problem is not None:
+            return problem
+    return None
+
+
+#: What the demo writes into --log-dir; a run removes the previous run's (see _prepare_outputs).
+SERVICE_LOGS = ("router.log", "robot.log", "recognizer.log", "operator.log")
+
+
+def _prepare_outputs(args: argparse.Namespace) -> tuple[Path, Path] | str:
+    """The log folder (created) and the timeline path, or what is wrong with them (exit 2).
+
+    The previous run's summary.json, timeline and service logs are removed here: a run
+    interrupted (or failing) before writing its own left them beside its logs, as if they were
+    its results. A folder that cannot be created or written to was a traceback."""
+    log_dir = Path(args.log_dir).expanduser()
+    timeline = Path(args.timeline).expanduser() if args.timeline else log_dir / "timeline.png"
+    try:
+        log_dir.mkdir(parents=True, exist_ok=True)
+    except FileExistsError:
+        return f"--log-dir {log_dir}: exists and is not a folder"
+    except OSError as exc:
+        return f"--log-dir {log_dir}: cannot create it ({exc.strerror or exc})"
+    try:
+        with tempfile.TemporaryFile(dir=log_dir):
+            pass
+    except OSError as exc:
+        return f"--log-dir {log_dir}: cannot write into it ({exc.strerror or exc})"
+    for stale in (log_dir / "summary.json", timeline, *(log_dir / name for name in SERVICE_LOGS)):
+        if stale.is_dir():
+            return f"{stale} is a folder; the demo writes a file there"
+        try:
+            stale.unlink(missing_ok=True)
+        except NotADirectoryError:  # --timeline under a file: reported when the figure is drawn
+            pass
+        except OSError as exc:
+            return f"cannot remove the previous run's {stale} ({exc.strerror or exc})"
+    return log_dir, timeline
 
 
 def run_json(args: list[str], timeout: float = 900.0) -> tuple[dict | None, subprocess.CompletedProcess]:
@@ -202,19 +333,133 @@ def _live_line(elapsed: float, rec, state, truth: str) -> str:
     return f"t={elapsed:5.1f}s operator={truth:5s} | {r} | fsm {fsm} | robot {robot} | capture->recognition {lat}"
 
 
-async def _run(args: argparse.Namespace) -> int:
-    from services.demo_report import plot_timeline, score
+@dataclass
+class Recording:
+    """What the demo's own client received during a run, scored once the fleet has stopped."""
+
+    observations: list[Observation] = field(default_factory=list)
+    recognitions: list[Recognition] = field(default_factory=list)
+    states: list[RobotState] = field(default_factory=list)
+    commands: list[ActionCommand] = field(default_factory=list)
+    cut_short: bool = False  # --max-duration ended the run before the operator's source did
+
+
+class _LateSignals:
+    """SIGINT and SIGTERM once the run's outcome is settled (see _Outcome).
+
+    They no longer cancel anything: while `abortable()` runs (the timeline figure, a by-product)
+    one raises KeyboardInterrupt to skip it; elsewhere (stopping the fleet, scoring, printing,
+    summary.json: all short) it is ignored, so the verdict is printed once and stands."""
+
+    SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+    def __init__(self) -> None:
+        self._original = {sig: signal.getsignal(sig) for sig in self.SIGNALS}
+        self._abortable = False
+        self._active = False
+        self.received = 0
+
+    def take_over(self) -> None:
+        if self._active or threading.current_thread() is not threading.main_thread():
+            return
+        # inside the event loop the demo's SIGTERM handler cancels the run; the loop's own
+        # removal (at its close) would reset SIGTERM to the default, a silent death
+        with contextlib.suppress(RuntimeError):  # no running loop
+            asyncio.get_running_loop().remove_signal_handler(signal.SIGTERM)
+        for sig, original in self._original.items():
+            if original is not signal.SIG_IGN:  # `nohup`, a background job: left ignored
+                signal.signal(sig, self._handle)
+        self._active = True
+
+    def restore(self) -> None:
+        if not self._active:
+            return
+        for sig, original in self._original.items():
+            if original is not None:
+                signal.signal(sig, original)
+        self._active = False
+
+    def _handle(self, signum: int, frame: object) -> None:
+        self.received += 1
+        if self._abortable:
+            raise KeyboardInterrupt
+
+    @contextlib.contextmanager
+    def abortable(self) -> Iterator[None]:
+        self._abortable = True
+        try:
+            yield
+        finally:
+            self._abortable = False
+
+
+class _Outcome:
+    """How a run ended, settled once inside the event loop and acted on after asyncio.run.
+
+    Scoring, plotting and printing used to happen in the task that asyncio.run's Ctrl-C handling
+    cancels: a Ctrl-C during that last step discarded the task's result after the summary was
+    printed, and a second verdict ("interrupted", exit 130) followed it; a SIGTERM then was
+    ignored. Now the task only records. The first outcome settled here, a failure or the end of
+    the recording, is the one reported, and from then on signals are _LateSignals'."""
+
+    def __init__(self) -> None:
+        self.recording = Recording()
+        self.failure: tuple[str, int] | None = None
+        self.recorded = False
+        self.signals = _LateSignals()
+
+    @property
+    def settled(self) -> bool:
+        return self.recorded or self.failure is not None
+
+    def fail(self, message: str, rc: int = 1) -> None:
+        if not self.settled:
+            self.failure = (message, rc)
+        self.signals.take_over()
+
+    def record_ended(self) -> None:
+        if not self.settled:
+            self.recorded = True
+        self.signals.take_over()
+
+
+async def _router_up(
+    proc: subprocess.Popen, log_file: Path, endpoint: str, timeout: float, port_given: bool
+) -> tuple[str, int] | None:
+    """Wait for the router child's 'router ready on' line (or its exit): None, or (why not, exit
+    code). Connecting at once reached whatever already listened on the port: a foreign router
+    took the robot and recognizer while the demo's own one died of 'Address already in use'."""
+    deadline = time.monotonic() + timeout
+    while True:
+        with contextlib.suppress(OSError):
+            if "router ready on" in log_file.read_text(errors="replace"):
+                return None
+        if proc.poll() is not None:
+            try:
+                text = log_file.read_text(errors="replace")
+            except OSError:
+                text = ""
+            if "Address already in use" in text:
+                port = endpoint.rsplit(":", 1)[-1]
+                return (
+                    f"demo: port {port} is already in use: the router could not listen on {endpoint};"
+                    " choose another --port, or none for a free one",
+                    2 if port_given else 1,  # a free port taken in the meantime is no bad input
+                )
+            return f"demo: the router exited with {proc.returncode} during start-up; see {log_file}", 1
+        if time.monotonic() > deadline:
+            return f"demo: the router was not ready within {timeout:.0f} s; see {log_file}", 1
+        await asyncio.sleep(0.05)
+
+
+async def _run(args: argparse.Namespace, o: _Output, outcome: _Outcome, log_dir: Path) -> None:
+    """Start the fleet, record the run into outcome.recording, stop the fleet; nothing printed
+    but progress: the verdict is reported by _cmd once the event loop is gone."""
     from shared import keys
     from shared.schemas import ACTION_CLASSES, ActionCommand, Heartbeat, Observation, Recognition, RobotState
     from shared.settings import NetworkSettings
     from shared.transport import open_transport
 
-    args.session, args.checkpoint = _absolute(args.session), _absolute(args.checkpoint)
-    problem = _check_inputs(args)
-    if problem is not None:
-        return _fail(args, f"demo: {problem}", 2)
-    log_dir = Path(args.log_dir)
-    log_dir.mkdir(parents=True, exist_ok=True)
     port = args.port or _free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     session = args.session_id
@@ -223,10 +468,7 @@ async def _run(args: argparse.Namespace) -> int:
         env["TELEOP_NET_IMPAIR"] = args.impair
     fleet = Fleet(log_dir, env)
     net = NetworkSettings(connect=[endpoint], session_id=session)
-    observations: list[Observation] = []
-    recognitions: list[Recognition] = []
-    states: list[RobotState] = []
-    commands: list[ActionCommand] = []
+    rec = outcome.recording
     # Ends the connect-retry thread when the router cannot come up (or the demo stops): without
     # it the demo would retry for ever, and asyncio.run would wait for that thread at exit.
     connect_stop = threading.Event()
@@ -240,9 +482,13 @@ async def _run(args: argparse.Namespace) -> int:
 
     connected = asyncio.Event()
     watcher = None
-    cut_short = False  # --max-duration ended the run before the operator's source did
     try:
-        fleet.start("router", ["router", "--listen", endpoint])
+        router = fleet.start("router", ["router", "--listen", endpoint])
+        problem = await _router_up(
+            router, log_dir / "router.log", endpoint, args.startup_timeout, bool(args.port)
+        )
+        if problem is not None:
+            return outcome.fail(*problem)
         watcher = asyncio.create_task(watch_router_start())
         async with contextlib.AsyncExitStack() as stack:
             try:
@@ -252,13 +498,13 @@ async def _run(args: argparse.Namespace) -> int:
             except asyncio.CancelledError:
                 if not connect_stop.is_set():
                     raise  # Ctrl-C
-                rc = fleet.procs["router"].poll()
+                rc = router.poll()
                 why = (
                     f"exited with {rc}"
                     if rc is not None
                     else f"was not reachable within {args.startup_timeout:.0f} s"
                 )
-                return _fail(args, f"demo: the router {why}; see {log_dir / 'router.log'}")
+                return outcome.fail(f"demo: the router {why}; see {log_dir / 'router.log'}")
             connected.set()
             t.watch_peers()
             subs = {
@@ -277,18 +523,16 @@ async def _run(args: argparse.Namespace) -> int:
             fleet.start("recognizer", rec_args)
             deadline = time.monotonic() + args.startup_timeout
             while {"robot", "recognizer"} - t.peers:
-                for name in ("robot", "recognizer"):
+                for name in ("router", "robot", "recognizer"):
                     if fleet.procs[name].poll() is not None:
-                        return _fail(
-                            args,
+                        return outcome.fail(
                             f"demo: the {name} exited with {fleet.procs[name].returncode} during start-up;"
-                            f" see {log_dir / (name + '.log')}",
+                            f" see {log_dir / (name + '.log')}"
                         )
                 if time.monotonic() > deadline:
-                    return _fail(
-                        args,
+                    return outcome.fail(
                         f"demo: services not up after {args.startup_timeout:.0f} s: missing "
-                        f"{sorted({'robot', 'recognizer'} - t.peers)}; logs in {log_dir}",
+                        f"{sorted({'robot', 'recognizer'} - t.peers)}; logs in {log_dir}"
                     )
                 await asyncio.sleep(0.1)
             await asyncio.sleep(0.5)  # let the recognizer's subscriptions propagate
@@ -302,37 +546,35 @@ async def _run(args: argparse.Namespace) -> int:
                 op_args += ["--console", "--console-port", str(console_port)]
             operator = fleet.start("operator", op_args)
             if args.console:
-                _say(args, f"operator console: http://127.0.0.1:{console_port}/")
-            _say(args, f"demo: router {endpoint}, session {session}, logs in {log_dir}")
+                o.say(f"operator console: http://127.0.0.1:{console_port}/")
+            o.say(f"demo: router {endpoint}, session {session}, logs in {log_dir}")
             last = {"rec": None, "state": None}
             t_start = time.monotonic()
             next_line = t_start + 1.0
             done_at: float | None = None
             while True:
                 for key, into in (
-                    ("obs", observations),
-                    ("rec", recognitions),
-                    ("state", states),
-                    ("cmd", commands),
+                    ("obs", rec.observations),
+                    ("rec", rec.recognitions),
+                    ("state", rec.states),
+                    ("cmd", rec.commands),
                 ):
                     items = subs[key].drain()
                     into.extend(items)
                     if items and key in last:
                         last[key] = items[-1]
                 now = time.monotonic()
-                if now >= next_line and not args.json:
+                if now >= next_line and not o.json and not o.out_closed:
                     truth = "-"
-                    if observations and observations[-1].truth is not None:
-                        lab = observations[-1].truth
+                    if rec.observations and rec.observations[-1].truth is not None:
+                        lab = rec.observations[-1].truth
                         truth = ACTION_CLASSES[lab] if lab >= 0 else "idle"
-                    print(_live_line(now - t_start, last["rec"], last["state"], truth), flush=True)
+                    o.out(_live_line(now - t_start, last["rec"], last["state"], truth))
                     next_line += 1.0
                 beat = subs["hb"].get_nowait()
                 if operator.poll() not in (None, 0):
-                    return _fail(
-                        args,
-                        f"demo: the operator failed (exit {operator.returncode}); see "
-                        f"{log_dir / 'operator.log'}",
+                    return outcome.fail(
+                        f"demo: the operator failed (exit {operator.returncode}); see {log_dir / 'operator.log'}"
                     )
                 source_done = operator.poll() is not None or (beat is not None and beat.status == "done")
                 if done_at is None and source_done and not args.keep_console:
@@ -341,80 +583,121 @@ async def _run(args: argparse.Namespace) -> int:
                     break
                 if now - t_start > args.max_duration:
                     log.warning("demo stopped after --max-duration %.0f s", args.max_duration)
-                    cut_short = not source_done
+                    rec.cut_short = not source_done
                     break
                 for name in ("robot", "recognizer", "router"):
                     if fleet.procs[name].poll() is not None:
-                        return _fail(
-                            args,
+                        return outcome.fail(
                             f"demo: the {name} died (exit {fleet.procs[name].returncode}); see "
-                            f"{log_dir / (name + '.log')}",
+                            f"{log_dir / (name + '.log')}"
                         )
                 await asyncio.sleep(0.05)
+            outcome.record_ended()  # the verdict is this recording's, whatever happens next
             for sub in subs.values():
                 sub.close()
-    except KeyboardInterrupt:
-        return _fail(args, "demo: interrupted; stopping the services", 130)
     finally:
         connect_stop.set()
         if watcher is not None:
             watcher.cancel()
         fleet.stop_all()
 
-    report = score(observations, states)
-    if cut_short:  # the segments not yet played cannot have been executed: never a pass
-        report.ok = False
-    timeline = Path(args.timeline) if args.timeline else log_dir / "timeline.png"
-    drawn = False
+
+def _draw(
+    args: argparse.Namespace, timeline: Path, rec: Recording, report: Report, signals: _LateSignals
+) -> bool:
+    """The timeline figure, a by-product: a failure or a Ctrl-C skips it, never the verdict."""
+    from services.demo_report import plot_timeline
+
     try:
-        timeline.parent.mkdir(parents=True, exist_ok=True)
-        plot_timeline(
-            str(timeline),
-            observations,
-            recognitions,
-            states,
-            report,
-            title=f"teleop demo ({args.session or 'synthetic ' + args.script})",
-        )
-        drawn = True
-    except Exception as exc:  # the figure is a by-product; never lose the verdict over it
+        with signals.abortable():
+            timeline.parent.mkdir(parents=True, exist_ok=True)
+            plot_timeline(
+                str(timeline),
+                rec.observations,
+                rec.recognitions,
+                rec.states,
+                report,
+                title=f"teleop demo ({args.session or 'synthetic ' + args.script})",
+            )
+        return True
+    except KeyboardInterrupt:
+        log.warning("interrupted: no timeline figure (the run is scored all the same)")
+    except Exception as exc:
         log.warning("could not draw the timeline: %s", exc)
+    return False
+
+
+def _write_summary(path: Path, summary: dict) -> bool:
+    """summary.json, whole or not at all; a failure is a warning (the verdict is printed)."""
+    try:
+        atomic_write_text(path, json.dumps(summary, indent=2))
+    except OSError as exc:
+        log.warning("could not write %s: %s", path, exc)
+        return False
+    return True
+
+
+def _finish(args: argparse.Namespace, o: _Output, outcome: _Outcome, log_dir: Path, timeline: Path) -> int:
+    """Score the recorded run, draw its timeline, print the verdict once, write summary.json."""
+    from services.demo_report import score
+
+    rec = outcome.recording
+    report = score(rec.observations, rec.states)
+    if rec.cut_short:  # the segments not yet played cannot have been executed: never a pass
+        report.ok = False
+    drawn = _draw(args, timeline, rec, report, outcome.signals)
     summary = report.to_json()
-    if cut_short:
+    if rec.cut_short:
         summary["error"] = (
             f"demo: stopped by --max-duration {args.max_duration:g} s before the operator's source "
             "ended; the segments after that were never played"
         )
-    if args.json:
-        print(json.dumps(summary))
+    if o.json:
+        o.out(json.dumps(summary))
     else:
-        print()
-        print(report.table())
-        n_cmd = len(commands)
-        print(
-            f"messages seen: {len(observations)} observations, {len(recognitions)} recognitions, "
-            f"{len(states)} robot states, {n_cmd} commands; "
+        o.out()
+        o.out(report.table())
+        o.out(
+            f"messages seen: {len(rec.observations)} observations, {len(rec.recognitions)} recognitions, "
+            f"{len(rec.states)} robot states, {len(rec.commands)} commands; "
             + (f"timeline figure {timeline}" if drawn else "no timeline figure (see the warning above)")
         )
-        if cut_short:
-            print(summary["error"], file=sys.stderr)
-    (log_dir / "summary.json").write_text(json.dumps(summary, indent=2))
+        if rec.cut_short:
+            o.err(summary["error"])
+    _write_summary(log_dir / "summary.json", summary)
     return 0 if report.ok else 1
 
 
 def _cmd(args: argparse.Namespace) -> int:
-    async def main() -> int:
+    o = _Output(args.json)
+    args.session, args.checkpoint = _absolute(args.session), _absolute(args.checkpoint)
+    problem = _check_inputs(args) or _check_ports(args)
+    prepared = _prepare_outputs(args) if problem is None else problem
+    if isinstance(prepared, str):
+        return _fail(o, f"demo: {prepared}", 2)
+    log_dir, timeline = prepared
+    outcome = _Outcome()
+
+    async def main() -> None:
         # SIGTERM (a test harness, a supervisor) must stop the services too: cancel the run so
-        # its `finally` stops the fleet, exactly as Ctrl-C does.
+        # its `finally` stops the fleet, exactly as Ctrl-C does (until the outcome is settled).
         task = asyncio.current_task()
         assert task is not None
         asyncio.get_running_loop().add_signal_handler(signal.SIGTERM, task.cancel)
-        return await _run(args)
+        await _run(args, o, outcome, log_dir)
 
     try:
-        return asyncio.run(main())
-    except (asyncio.CancelledError, KeyboardInterrupt):
-        return _fail(args, "demo: interrupted; services stopped", 130)
+        try:
+            asyncio.run(main())
+        except (asyncio.CancelledError, KeyboardInterrupt):
+            outcome.signals.take_over()  # a second Ctrl-C must not cut the report short
+        if outcome.failure is not None:
+            return _fail(o, *outcome.failure)
+        if not outcome.recorded:
+            return _fail(o, "demo: interrupted; services stopped", 130)
+        return _finish(args, o, outcome, log_dir, timeline)
+    finally:
+        outcome.signals.restore()
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -422,6 +705,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         "demo",
         help="run router, robot, recognizer and a scripted operator; score the run",
         description=__doc__,
+        epilog=EXIT_CODES,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument(
@@ -441,7 +725,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--k", type=int, default=5, help="FSM consecutive recognitions (default: 5)")
     p.add_argument("--checkpoint", default=None, help="S-ST-GCN checkpoint (default: the shipped one)")
     p.add_argument("--speed-ratio", type=float, default=None, help="robot joint speed ratio")
-    p.add_argument("--port", type=int, default=0, help="router port (default: a free one)")
+    p.add_argument("--port", type=_port_number, default=0, help="router port (default: a free one)")
     p.add_argument(
         "--session-id",
         type=_session_id,
@@ -454,7 +738,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         default=True,
         help="serve the operator console during the run and print its URL (default: on)",
     )
-    p.add_argument("--console-port", type=int, default=0, help="console port (default: a free one)")
+    p.add_argument("--console-port", type=_port_number, default=0, help="console port (default: a free one)")
     p.add_argument(
         "--keep-console",
         action="store_true",

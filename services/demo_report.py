@@ -7,9 +7,11 @@ Pure functions over recorded messages, so the demo, the system tests and bench/e
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field
+from pathlib import Path
 
 import numpy as np
 
+from shared.files import atomic_write_with
 from shared.schemas import ACTION_CLASSES, Observation, Recognition, RobotState
 
 #: A robot start up to this long before an action segment's onset counts for that segment: the
@@ -304,8 +306,12 @@ def plot_timeline(
         axes[2].set_xlim(-1.0, obs[-1].frame_time - t0 + 1.0)
     axes[0].set_title(f"{title} — {'OK' if report.ok else 'FAILED'}, false commands {report.false_commands}")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    try:
+        # whole or absent: a Ctrl-C in the demo skips the figure, and must not leave half a PNG
+        fmt = Path(path).suffix[1:].lower() or None
+        atomic_write_with(path, lambda fh: fig.savefig(fh, format=fmt, dpi=110))
+    finally:
+        plt.close(fig)
 
 
 __all__ = [
