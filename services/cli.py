@@ -9,18 +9,21 @@
 Each service package contributes its own subcommands through a `register(subparsers)` function
 in its `cli.py`, so this module stays a frame and imports no heavy dependency before a
 subcommand is chosen.
+
+Every entry (the `teleop` console script, `python -m services.cli`, `python -m services.<name>`)
+goes through `main_exit`. This module imports nothing at its top but `os` and `sys`: the console
+script imports it before calling `main_exit`, and a Ctrl-C during an import made there (pydantic
+took a few hundred ms) printed a traceback through the import machinery instead of exiting 130.
 """
 
 from __future__ import annotations
 
-import argparse
-import importlib
-import logging
 import os
 import sys
+from typing import TYPE_CHECKING, NoReturn
 
-from shared.logs import setup_logging
-from shared.settings import SettingsError
+if TYPE_CHECKING:
+    import argparse
 
 # Modules whose `register(subparsers)` adds subcommands, in --help order.
 COMMAND_MODULES = (
@@ -34,6 +37,9 @@ COMMAND_MODULES = (
 
 
 def build_parser() -> argparse.ArgumentParser:
+    import argparse
+    import importlib
+
     parser = argparse.ArgumentParser(
         prog="teleop",
         description="Teleoperation by action recognition: operator camera -> S-ST-GCN -> FSM -> simulated Sawyer.",
@@ -80,6 +86,8 @@ def _parse(parser: argparse.ArgumentParser, argv: list[str] | None) -> argparse.
 
 
 def _all_parsers(sub: argparse._SubParsersAction) -> list[argparse.ArgumentParser]:
+    import argparse
+
     out = []
     for p in sub.choices.values():
         out.append(p)
@@ -115,6 +123,13 @@ def die_with_parent() -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run one command; returns its exit code. A Ctrl-C before the command runs (imports, the
+    parser) propagates: main_exit turns it into a quiet 130."""
+    import logging
+
+    from shared.logs import setup_logging
+    from shared.settings import SettingsError
+
     die_with_parent()
     parser = build_parser()
     args = _parse(parser, argv)
@@ -129,17 +144,38 @@ def main(argv: list[str] | None = None) -> int:
         return 130
 
 
-def main_exit(argv: list[str] | None = None) -> None:
-    """Console-script entry: run, flush, and leave at once.
+#: Exit code of a process ended by Ctrl-C (128 + SIGINT), as shells report it.
+INTERRUPTED = 130
+
+
+def main_exit(argv: list[str] | None = None) -> NoReturn:
+    """Every entry point's: run, flush, and leave at once.
 
     The CUDA build of torch takes several seconds to tear down at interpreter exit (measured
     4-6 s here), which would break the 2 s shutdown promise of every service that imports it.
     By the time main() returns every session is closed and every file written, so skip the
-    interpreter's finalisation."""
-    rc = main(argv)
-    logging.shutdown()
-    sys.stdout.flush()
-    sys.stderr.flush()
+    interpreter's finalisation. A Ctrl-C before a service installs its own handling (during
+    the imports and the parser's building, the first second or so) exits 130 without a
+    traceback: a group Ctrl-C just after `teleop demo` started its children left one in each
+    child's log."""
+    try:
+        rc = main(argv)
+    except KeyboardInterrupt:
+        rc = INTERRUPTED
+    _leave(rc)
+
+
+def _leave(rc: int) -> NoReturn:
+    """Flush what is buffered and exit with `rc` without the interpreter's finalisation. A
+    flush that fails (a reader that went away, a second Ctrl-C) must not change `rc` or print."""
+    logging = sys.modules.get("logging")  # not imported yet: nothing to shut down
+    flushes = [logging.shutdown] if logging is not None else []
+    flushes += [s.flush for s in (sys.stdout, sys.stderr) if s is not None]
+    for flush in flushes:
+        try:
+            flush()
+        except (Exception, KeyboardInterrupt):  # noqa: BLE001, S110 - leaving anyway
+            pass
     os._exit(rc)
 
 

@@ -24,6 +24,7 @@ log = logging.getLogger("teleop.router")
 def run_router(settings: RouterSettings, stop: threading.Event | None = None) -> int:
     import zenoh
 
+    from shared.service import print_line
     from shared.transport import zenoh_config
 
     stop = stop or threading.Event()
@@ -41,7 +42,7 @@ def run_router(settings: RouterSettings, stop: threading.Event | None = None) ->
         return 1
     try:
         log.info("zenoh router %s listening on %s", session.info.zid(), ",".join(settings.listen))
-        print(f"router ready on {','.join(settings.listen)}", flush=True)
+        print_line(f"router ready on {','.join(settings.listen)}")  # a closed stdout is no failure
         while not stop.wait(0.2):
             pass
     finally:

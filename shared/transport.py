@@ -492,6 +492,18 @@ class Transport:
     def declare_alive(self) -> None:
         self._token = self.session.liveliness().declare_token(keys.alive_key(self.session_id, self.service))
 
+    def alive_elsewhere(self, service: str | None = None, timeout: float = 1.0) -> bool:
+        """Whether `service` (default: ours) holds a liveliness token on this session now.
+
+        Blocks until the router has answered (about a millisecond; at most `timeout`), so call
+        it off the event loop, and before `declare_alive`: zenoh merges tokens on one key into
+        one reply, so after declaring ours this cannot tell another instance from ourselves.
+        Nor just after `watch_peers`: a get within a millisecond of declaring that liveliness
+        subscriber (history=True) answered nothing (zenoh 1.x); `peers` has it by then."""
+        key = keys.alive_key(self.session_id, service or self.service)
+        replies = self.session.liveliness().get(key, timeout=timeout)
+        return any(reply.ok is not None for reply in replies)
+
     def watch_peers(self, listener: Callable[[str, bool], None] | None = None) -> None:
         """Track which services are alive; `listener(service, alive)` runs on the event loop."""
         if listener is not None:

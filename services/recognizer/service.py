@@ -17,11 +17,13 @@ from __future__ import annotations
 
 import asyncio
 import collections
+import concurrent.futures
 import contextlib
 import logging
 import threading
 import time
-from typing import Literal
+from collections.abc import Callable
+from typing import Generic, Literal, TypeVar
 
 import numpy as np
 
@@ -32,9 +34,10 @@ from shared import keys
 from shared.logs import RateLimitedLog
 from shared.pacing import Pacer
 from shared.schemas import IDLE, ActionCommand, Frame, Observation, Recognition
-from shared.service import ServiceContext
+from shared.service import ServiceContext, print_line
 
 log = logging.getLogger("teleop.recognizer")
+T = TypeVar("T")
 
 #: The source rate assumed until frame times tell it (the operator side's default).
 DEFAULT_FPS = 20.0
@@ -184,6 +187,56 @@ def _load_pipeline(fut: asyncio.Future, settings: RecognizerSettings, session: s
         pipeline, error = None, exc
     with contextlib.suppress(RuntimeError):  # the loop is gone: the service already stopped
         loop.call_soon_threadsafe(settle, pipeline, error)
+
+
+class DaemonLoad(Generic[T]):
+    """`make()` in a daemon thread, awaited with `await load.result()`.
+
+    For slow loads a stop may interrupt (MediaPipe + the detector): asyncio.to_thread's worker
+    cannot be cancelled and asyncio.run waits for it at exit, so a stop during the load was
+    logged at once but the process lingered 1.4-2.8 s, and the perceiver it loaded was never
+    closed. Here exit does not wait, and what finishes loading after the waiter was cancelled
+    is handed to `close` (the load's own thread then closes it)."""
+
+    def __init__(self, make: Callable[[], T], close: Callable[[T], object], name: str) -> None:
+        self._close = close
+        self._future: concurrent.futures.Future[T] = concurrent.futures.Future()
+        threading.Thread(target=self._run, args=(make,), name=name, daemon=True).start()
+
+    def _run(self, make: Callable[[], T]) -> None:
+        try:
+            obj = make()
+        except BaseException as exc:  # noqa: BLE001 - handed to the waiter, which raises it
+            with contextlib.suppress(concurrent.futures.InvalidStateError):  # nobody waits any more
+                self._future.set_exception(exc)
+            return
+        try:
+            self._future.set_result(obj)
+        except concurrent.futures.InvalidStateError:  # abandoned while loading: nobody will use it
+            self._discard(obj)
+
+    async def result(self) -> T:
+        try:
+            return await asyncio.wrap_future(self._future)
+        except asyncio.CancelledError:
+            self.abandon()
+            raise
+
+    def abandon(self) -> None:
+        """Nobody will use the result: close it if it is already there, else when it comes.
+
+        Cancelling the concurrent future here, not through wrap_future's chaining (one loop
+        iteration later), leaves no moment where a result could arrive and be dropped unclosed:
+        either the cancel wins (the load's thread then closes it) or the result is there."""
+        f = self._future
+        if not f.cancel() and f.exception() is None:
+            self._discard(f.result())
+
+    def _discard(self, obj: T) -> None:
+        try:
+            self._close(obj)
+        except Exception:
+            log.exception("closing an abandoned load failed")
 
 
 class ObservationOrder:
@@ -337,7 +390,12 @@ async def run_recognizer(
         try:
             async for frame in frames:
                 if perceiver is None:  # MediaPipe + detector load only once frames actually come
-                    perceiver = await asyncio.to_thread(Perceiver, perception or PerceptionSettings())
+                    load = DaemonLoad(
+                        lambda: Perceiver(perception or PerceptionSettings()),
+                        Perceiver.close,
+                        name="perception-load",
+                    )
+                    perceiver = await load.result()
                 try:
                     result = await asyncio.to_thread(perceiver.process_frame, frame)
                 except Exception as exc:  # one frame that breaks a model must not end perception
@@ -374,16 +432,19 @@ async def run_recognizer(
             issuer.send()
             await pacer.wait()
 
+    # Before the tasks: no command goes out before the token says who sends it.
+    await ctx.ready()  # model loaded, subscriptions declared: peers may rely on us now
     tasks = [asyncio.create_task(consume_observations()), asyncio.create_task(ticker())]
     if s.perception:
         tasks.append(asyncio.create_task(perceive_frames()))
-    ctx.ready()  # model loaded, subscriptions declared: peers may rely on us now
-    log.info(
-        "recognizer ready: observations on %s, commands on %s", t.key(keys.OBSERVATION), t.key(keys.COMMAND)
-    )
-    print("recognizer ready", flush=True)
     stopper = asyncio.create_task(ctx.stop.wait())
     try:
+        log.info(
+            "recognizer ready: observations on %s, commands on %s",
+            t.key(keys.OBSERVATION),
+            t.key(keys.COMMAND),
+        )
+        print_line("recognizer ready")
         # A task that dies (a bug, perception that cannot load) fails the service loudly: a
         # recognizer that heartbeats "ok" without perceiving would hold the robot for no reason.
         pending = {stopper, *tasks}

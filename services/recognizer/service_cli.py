@@ -16,7 +16,15 @@ def _cmd(args: argparse.Namespace) -> int:
     net = load_settings(NetworkSettings, args)
     s = load_settings(RecognizerSettings, args)
     perception = load_settings(PerceptionSettings, args)
-    return run_service("recognizer", net, lambda ctx: run_recognizer(ctx, s, perception), announce="ready")
+    # A second recognizer on the session is allowed (a restart may overlap the old run) but
+    # warned about: the robot follows the newer epoch and ignores the other one.
+    return run_service(
+        "recognizer",
+        net,
+        lambda ctx: run_recognizer(ctx, s, perception),
+        announce="ready",
+        duplicates="warn",
+    )
 
 
 DESCRIPTION = """The recognizer: Frame -> perception -> Observation -> moving window -> S-ST-GCN -> FSM -> ActionCommand.

@@ -14,7 +14,9 @@ def _cmd(args: argparse.Namespace) -> int:
 
     net = load_settings(NetworkSettings, args)
     s = load_settings(RobotSettings, args)
-    return run_service("robot", net, lambda ctx: run_robot(ctx, s))
+    # Two robots on one session would both execute every command, and their states would
+    # interleave on robot/state: the second one is refused (exit 2).
+    return run_service("robot", net, lambda ctx: run_robot(ctx, s), duplicates="refuse")
 
 
 DESCRIPTION = """The robot side: a simulated Sawyer (PyBullet, no display) that executes the recognizer's

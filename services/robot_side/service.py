@@ -30,7 +30,7 @@ import numpy as np
 from shared import keys
 from shared.logs import RateLimitedLog
 from shared.schemas import ActionCommand, CameraFrame, Heartbeat, Reply, Request, RobotState
-from shared.service import ServiceContext
+from shared.service import ServiceContext, print_line
 
 from .executor import Executor, ExecutorConfig
 from .intera import CommandRefused, Limb, MotionCommandResult, MotionTrajectory
@@ -392,17 +392,20 @@ async def run_robot(ctx: ServiceContext, s: RobotSettings) -> None:
         asyncio.create_task(pump(heartbeats, lambda _hb: ex.on_heartbeat())),
         asyncio.create_task(report()),
     ]
-    log.info(
-        "robot ready: commands on %s, state on %s (%g Hz), camera on %s (%g Hz), api on %s",
-        t.key(keys.COMMAND),
-        t.key(keys.STATE),
-        s.state_hz,
-        t.key(keys.CAMERA),
-        s.camera_hz,
-        t.key(keys.ROBOT_API) if s.api else "-",
-    )
-    print("robot ready", flush=True)
+    # Everything from here on is inside the try: the sim thread publishes until runtime.stop(),
+    # and a failure before the loop (it was the ready line) left it publishing into the
+    # transport being closed.
     try:
+        log.info(
+            "robot ready: commands on %s, state on %s (%g Hz), camera on %s (%g Hz), api on %s",
+            t.key(keys.COMMAND),
+            t.key(keys.STATE),
+            s.state_hz,
+            t.key(keys.CAMERA),
+            s.camera_hz,
+            t.key(keys.ROBOT_API) if s.api else "-",
+        )
+        print_line("robot ready")
         while not await ctx.sleep(0.2):
             if not thread.is_alive():  # the sim thread died: fail, never heartbeat "ok" over a dead arm
                 raise RuntimeError("the simulation thread stopped (its error is logged above)")

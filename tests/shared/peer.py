@@ -2,7 +2,7 @@
 
 python tests/shared/peer.py sink   --connect tcp/127.0.0.1:7447 --session-id t
 python tests/shared/peer.py source --connect ... --count 200 --rate 200
-python tests/shared/peer.py idle   --connect ...
+python tests/shared/peer.py idle   --connect ... --name robot --duplicates refuse
 """
 
 from __future__ import annotations
@@ -27,6 +27,7 @@ def main() -> int:
     p.add_argument("--name", default=None)
     p.add_argument("--count", type=int, default=100)
     p.add_argument("--rate", type=float, default=100.0)
+    p.add_argument("--duplicates", choices=["allow", "warn", "refuse"], default="allow")
     a = p.parse_args()
     setup_logging()
     net = NetworkSettings(connect=[a.connect], session_id=a.session_id, heartbeat_hz=5.0)
@@ -64,7 +65,7 @@ def main() -> int:
             print("READY", flush=True)
             await ctx.stop.wait()
 
-    return run_service(name, net, body)
+    return run_service(name, net, body, duplicates=a.duplicates)
 
 
 if __name__ == "__main__":

@@ -514,6 +514,8 @@ class MotionTrajectory:
         sim, m = self.limb.sim, self._motion
         finished = sim.wait_until(lambda: m.done or bool(m.interrupted), timeout)
         duration = m.trajectory.duration
+        if not finished and _released(sim):
+            return self._service_stopping(sim.sim_time - m.start, duration)
         if not finished:
             return MotionCommandResult(
                 False, TIMEOUT, self._last_waypoint(sim.sim_time - m.start), "still moving", duration
@@ -531,6 +533,8 @@ class MotionTrajectory:
         )
         if settled and sim.motion is m:
             self._result = MotionCommandResult(True, "", self._n_user - 1, "", duration)
+        elif not settled and _released(sim):
+            return self._service_stopping(sim.sim_time - m.start, duration)
         else:
             err = np.abs(sim.joint_state().positions - final)
             self._result = MotionCommandResult(
@@ -541,6 +545,18 @@ class MotionTrajectory:
                 duration,
             )
         return self._result
+
+    def _service_stopping(self, elapsed: float, duration: float) -> MotionCommandResult:
+        """The robot service stopped stepping the sim while this motion ran: a client waiting
+        for it must hear that, not TIMEOUT "still moving" (its timeout had not passed, and the
+        motion will not go on)."""
+        return MotionCommandResult(
+            False,
+            STOPPED,
+            self._last_waypoint(elapsed),
+            "the robot service is stopping: the motion was cut short",
+            duration,
+        )
 
     def stop_trajectory(
         self, wait_for_result: bool = True, timeout: float | None = None
@@ -558,6 +574,9 @@ class MotionTrajectory:
         if stop.interrupted:
             why = f"the stop was {stop.interrupted} by another motion before the arm came to rest"
             return MotionCommandResult(False, PREEMPTED, 0, why, stop.trajectory.duration)
+        if _released(sim):
+            why = "the robot service is stopping: the arm was not at rest yet"
+            return MotionCommandResult(False, STOPPED, 0, why, stop.trajectory.duration)
         return MotionCommandResult(
             False, TIMEOUT, 0, f"not at rest after {timeout} s", stop.trajectory.duration
         )
@@ -568,6 +587,12 @@ class MotionTrajectory:
             return "idle"
         m = self._motion
         return m.interrupted or ("done" if m.done else "running")
+
+
+def _released(sim) -> bool:
+    """Whether the service loop that stepped `sim` has let go of it (SawyerSim.driving): its
+    waits then return at once, and nothing moves the arm any more."""
+    return bool(getattr(sim, "_released", False))
 
 
 def _slerp(q0, q1, s: float) -> np.ndarray:
