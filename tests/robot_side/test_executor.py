@@ -431,3 +431,76 @@ def test_the_acknowledged_id_and_origin_belong_to_one_command() -> None:
     assert (ex.state(now).last_command_id, ex.state(now).last_command_origin) == (2, "operator")
     ex.on_command(ActionCommand(session="s", command_id=8, action="hold", issued_time=now, epoch=1))
     assert (ex.state(now).last_command_id, ex.state(now).last_command_origin) == (8, "recognizer")
+
+
+# Command rules the console and the network exercise: repeated and overtaken operator stops,
+# adjacent reordering, preset repeats, liveliness against flowing commands, the watchdog.
+
+
+def test_a_repeated_operator_stop_keeps_the_latch(script) -> None:
+    script.run(0.5, "cut")
+    assert script.send("stop", origin="operator", epoch=7, cid=0) == "control"
+    assert script.send("stop", origin="operator", epoch=7, cid=1) == "control"  # console pressed twice
+    script.run(1.0, "cut")
+    assert script.ex.operator_stopped and script.ex.state().mode == "stopped"
+    assert script.send("stop", origin="operator", epoch=7, cid=1) == "control"  # a network duplicate
+    script.run(0.5, "cut")
+    assert script.ex.operator_stopped and script.ex.state().mode == "stopped"
+
+
+def test_a_resume_sent_before_the_stop_cannot_release_it(script) -> None:
+    script.run(0.5, "cut")
+    script.send("stop", origin="operator", epoch=7, cid=5)
+    assert script.send("resume", origin="operator", epoch=7, cid=4) == "out_of_order"  # overtaken
+    assert script.ex.operator_stopped
+
+
+def test_a_late_older_stop_does_not_reopen_older_resumes(script) -> None:
+    script.send("stop", origin="operator", epoch=7, cid=5)
+    script.send("stop", origin="operator", epoch=7, cid=3)  # delayed copy of an older stop
+    assert script.send("resume", origin="operator", epoch=7, cid=4) == "out_of_order"
+    assert script.ex.operator_stopped
+
+
+def test_a_command_one_id_behind_is_out_of_order(script) -> None:
+    assert script.send("cut", cid=5) == "applied"
+    assert script.send("stab", cid=4) == "out_of_order"
+    assert script.ex.desired == "cut" and script.ex.last_id == 5
+
+
+def test_the_preset_really_restarts_at_each_cycle(script) -> None:
+    ex = script.ex
+    motions = set()
+    script.run(8.0, "stab", watch=lambda: motions.add(id(ex.plan.motion)) if ex.plan else None)
+    assert ex.counters["cycles"] >= 2
+    assert len(motions) >= 3 and not script.sim.motion.done
+
+
+def test_commands_flowing_count_as_life_after_a_lost_token(sim) -> None:
+    s = Script(sim)
+    s.ex.on_peer(True)
+    s.run(0.5, "cut")
+    s.ex.on_peer(False)  # a liveliness glitch, but commands keep arriving
+    s.run(2.0, "cut")
+    assert s.ex.state().mode == "executing" and s.ex.counters["watchdog"] == 0
+
+
+def test_an_old_consoles_resume_cannot_release_the_stop_while_the_watchdog_holds(script) -> None:
+    script.send("cut")
+    script.send("stop", origin="operator", epoch=2000, cid=0)
+    script.run(2.0, None)  # recognizer silent: the watchdog trips
+    assert script.ex.tripped
+    assert script.send("resume", origin="operator", epoch=1000, cid=9) == "old_epoch"
+    assert script.ex.operator_stopped
+
+
+def test_heartbeats_before_the_first_command_do_not_trip_the_watchdog(script) -> None:
+    script.ex.on_heartbeat()
+    script.ex.on_peer(False)
+    script.run(3.0)
+    assert script.ex.counters["watchdog"] == 0 and script.ex.state().mode == "idle"
+
+
+def test_hold_as_the_first_command_reports_hold(script) -> None:
+    script.run(0.3, "hold")
+    assert script.ex.state().mode == "hold"
