@@ -62,10 +62,9 @@ def test_confidence_floor() -> None:
     fsm, out = run(["flip"] * 5 + [("push", 0.2)] * 2 + [("cut", 0.3)] * 18)
     assert set(out[4:-1]) == {"flip"}
     assert out[-1] == "hold" and "no confident action recognised 20 times" in fsm.transitions[-1].reason
-    # ... but weak votes for the running action keep it running, and interrupt a hold streak
-    fsm, out = run(
-        ["flip"] * 5 + [("flip", 0.3)] * 10 + [("cut", 0.3)] * 4 + [("flip", 0.2)] + [("cut", 0.3)] * 4
-    )
+    # ... but weak votes for the running action keep it running (that they also break a hold
+    # run is test_fsm_rules.py's: 4 + 1 + 4 uncertain frames here hold neither way)
+    fsm, out = run(["flip"] * 5 + [("flip", 0.3)] * 10)
     assert set(out[4:]) == {"flip"} and [t.after for t in fsm.transitions] == ["flip"]
 
 
