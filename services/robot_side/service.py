@@ -36,7 +36,7 @@ from .executor import Executor, ExecutorConfig
 from .intera import CommandRefused, Limb, MotionCommandResult, MotionTrajectory
 from .intera.errors import UnknownEndpointError
 from .intera.limb import ENDPOINTS
-from .intera.msgs import PREEMPTED, TIMEOUT
+from .intera.msgs import PREEMPTED, STOPPED, TIMEOUT
 from .settings import RobotSettings
 from .sim import CameraConfig, SawyerSim, check_sponge_position
 
@@ -317,6 +317,9 @@ class RobotApi:
             elif motion.interrupted:
                 error_id = PREEMPTED
                 message = f"the stop was {motion.interrupted} before the arm came to rest; {latched}"
+            elif self.rt.sim.released:  # the service is stopping: not a timeout of the stop
+                error_id = STOPPED
+                message = f"the robot service is stopping: the arm was not at rest yet; {latched}"
             else:
                 error_id, message = TIMEOUT, f"the arm was not at rest after 5 s; {latched}"
             return MotionCommandResult(

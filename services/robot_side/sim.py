@@ -252,6 +252,12 @@ class SawyerSim:
     def sim_time(self) -> float:
         return round(self._steps * self.dt, 9)
 
+    @property
+    def released(self) -> bool:
+        """Whether the service loop that stepped this sim has let go of it (the service is
+        stopping): waits return at once and nothing moves the arm any more."""
+        return self._released
+
     @contextlib.contextmanager
     def driving(self) -> Iterator[None]:
         """Mark the calling thread as the one that steps the sim (a service loop)."""

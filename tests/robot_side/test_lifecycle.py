@@ -98,3 +98,53 @@ def test_a_second_robot_on_the_session_is_refused(router: RouterProc) -> None:
         stop_proc(first)
         if second is not None:
             stop_proc(second)
+
+
+def test_an_api_stop_cut_short_by_the_service_stopping_says_so() -> None:
+    """stop_trajectory over the API during a commanded action, and the robot service stops
+    before the arm is at rest: the reply said TIMEOUT 'not at rest after 5 s' at once."""
+    import asyncio
+    import functools
+
+    import numpy as np
+
+    from services.robot_side.service import RobotApi, RobotRuntime
+    from services.robot_side.settings import RobotSettings
+    from services.robot_side.sim import SawyerSim
+    from shared.schemas import ActionCommand, Request
+
+    sim = SawyerSim(realtime=True)
+    t0 = time.time()
+    rt = RobotRuntime(
+        RobotSettings(realtime=True, camera_hz=0), "t", clock=lambda: t0 + sim.sim_time, sim=sim
+    )
+    api = RobotApi(rt)
+    loop = threading.Thread(target=rt.run, daemon=True)
+    loop.start()
+    try:
+        for i in range(40):  # the recognizer commands cut until the arm is well under way
+            c = ActionCommand(
+                session="t", command_id=i, action="cut", issued_time=rt.executor.clock(), epoch=1
+            )
+            rt.post(functools.partial(rt.executor.on_command, c))
+            time.sleep(0.05)
+            if rt.executor.busy() and float(np.max(np.abs(sim.joint_state().velocities))) > 0.2:
+                break
+        assert rt.executor.busy()
+
+        def stop_the_service_once_latched() -> None:
+            deadline = time.monotonic() + 5
+            while not rt.executor.operator_stopped and time.monotonic() < deadline:
+                time.sleep(0.001)
+            rt.stop()
+
+        stopper = threading.Thread(target=stop_the_service_once_latched)
+        stopper.start()
+        reply = asyncio.run(api.handle(Request(session="t", method="stop_trajectory")))
+        stopper.join(5)
+        assert reply.ok and reply.result["errorId"] == "STOPPED", reply.result
+        assert "robot service is stopping" in reply.result["message"]
+    finally:
+        rt.stop()
+        loop.join(3)
+        rt.close()

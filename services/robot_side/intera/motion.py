@@ -590,9 +590,8 @@ class MotionTrajectory:
 
 
 def _released(sim) -> bool:
-    """Whether the service loop that stepped `sim` has let go of it (SawyerSim.driving): its
-    waits then return at once, and nothing moves the arm any more."""
-    return bool(getattr(sim, "_released", False))
+    """SawyerSim.released, for any sim-like object (one without it is never released)."""
+    return bool(getattr(sim, "released", False))
 
 
 def _slerp(q0, q1, s: float) -> np.ndarray:
