@@ -27,6 +27,8 @@ def atomic_open(path: str | Path, mode: str = "wb") -> Iterator[IO]:
     if mode not in ("wb", "w"):
         raise ValueError(f"atomic_open writes whole files ('wb' or 'w'), got mode {mode!r}")
     path = Path(path)
+    if path.is_symlink():  # replace what the link points at, as open(path, "w") would, not the link
+        path = path.resolve()
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".part")
     try:
         os.chmod(tmp, path.stat().st_mode & 0o7777 if path.exists() else 0o666 & ~_UMASK)

@@ -29,3 +29,15 @@ def test_a_clean_write_replaces_the_file_with_the_usual_permissions(tmp_path: Pa
     with atomic_open(path, "wb") as fh:
         fh.write(b"[]")
     assert path.read_bytes() == b"[]" and len(list(tmp_path.iterdir())) == 1
+
+
+def test_a_symlinked_path_writes_through_the_link(tmp_path: Path) -> None:
+    """os.replace onto a symlink replaced the link with a file: the target kept the old data."""
+    target = tmp_path / "real" / "checkpoint.pt"
+    target.parent.mkdir()
+    target.write_bytes(b"old")
+    link = tmp_path / "checkpoint.pt"
+    link.symlink_to(target)
+    with atomic_open(link, "wb") as fh:
+        fh.write(b"new")
+    assert link.is_symlink() and target.read_bytes() == b"new"
