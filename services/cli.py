@@ -74,14 +74,16 @@ def _parse(parser: argparse.ArgumentParser, argv: list[str] | None) -> argparse.
     args, extra = parser.parse_known_args(argv)
     if extra:
         owner: argparse.ArgumentParser = getattr(args, "_parser", parser)
+        top = {o for a in parser._actions for o in a.option_strings}
         flags = [o for a in owner._actions for o in a.option_strings if o.startswith("--")]
-        hints = [
-            f"{x} (did you mean {m[0]}?)"
-            if (m := difflib.get_close_matches(x.split("=")[0], flags, 1))
-            else x
-            for x in extra
-        ]
-        owner.error("unrecognized arguments: " + " ".join(hints))
+
+        def hint(x: str) -> str:
+            if x.split("=")[0] in top:  # `teleop robot --quiet`: a teleop option, given too late
+                return f"{x} (a teleop option: put it before the subcommand)"
+            m = difflib.get_close_matches(x.split("=")[0], flags, 1)
+            return f"{x} (did you mean {m[0]}?)" if m else x
+
+        owner.error("unrecognized arguments: " + " ".join(hint(x) for x in extra))
     return args
 
 

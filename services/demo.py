@@ -23,6 +23,7 @@ import contextlib
 import json
 import logging
 import os
+import re
 import signal
 import socket
 import subprocess
@@ -51,7 +52,8 @@ exit codes:
        cut short by --max-duration, a service that died or did not come up
   2    bad input, refused before any service starts: --session, --script, --impair or
        --checkpoint unusable, a --log-dir that cannot be created or written to, a --port or
-       --console-port already in use (or a --port the router then finds taken)
+       --console-port already in use (or a --port the router then finds taken), or a service
+       refusing its input at start-up (a corrupt --checkpoint: its reason is quoted)
   130  interrupted (Ctrl-C, SIGTERM) before the run ended: services stopped, no score. Once the
        run has ended it is scored and reported; a Ctrl-C then only skips the timeline figure.
 """
@@ -423,6 +425,16 @@ class _Outcome:
         self.signals.take_over()
 
 
+def _last_line(path: Path) -> str:
+    """A service's last error line from its log ('' if none), to quote in the demo's error."""
+    try:
+        lines = path.read_text(errors="replace").splitlines()
+    except OSError:
+        return ""
+    errors = [ln.split("] ", 1)[-1].strip() for ln in lines if re.match(r"\S+ E \[", ln)]
+    return errors[-1][:200] if errors else ""
+
+
 async def _router_up(
     proc: subprocess.Popen, log_file: Path, endpoint: str, timeout: float, port_given: bool
 ) -> tuple[str, int] | None:
@@ -524,10 +536,16 @@ async def _run(args: argparse.Namespace, o: _Output, outcome: _Outcome, log_dir:
             deadline = time.monotonic() + args.startup_timeout
             while {"robot", "recognizer"} - t.peers:
                 for name in ("router", "robot", "recognizer"):
-                    if fleet.procs[name].poll() is not None:
+                    rc = fleet.procs[name].poll()
+                    if rc is not None:
+                        # a service refusing its input (exit 2: a corrupt --checkpoint, say) is
+                        # the demo's bad input too: exit 2, with the service's own last words
+                        why = _last_line(log_dir / (name + ".log"))
                         return outcome.fail(
-                            f"demo: the {name} exited with {fleet.procs[name].returncode} during start-up;"
-                            f" see {log_dir / (name + '.log')}"
+                            f"demo: the {name} exited with {rc} during start-up"
+                            + (f" ({why})" if why else "")
+                            + f"; see {log_dir / (name + '.log')}",
+                            2 if rc == 2 else 1,
                         )
                 if time.monotonic() > deadline:
                     return outcome.fail(
@@ -552,6 +570,7 @@ async def _run(args: argparse.Namespace, o: _Output, outcome: _Outcome, log_dir:
             t_start = time.monotonic()
             next_line = t_start + 1.0
             done_at: float | None = None
+            source_ended = False  # sticky: the operator's "done" heartbeat comes at 2 Hz, not every pass
             while True:
                 for key, into in (
                     ("obs", rec.observations),
@@ -577,13 +596,14 @@ async def _run(args: argparse.Namespace, o: _Output, outcome: _Outcome, log_dir:
                         f"demo: the operator failed (exit {operator.returncode}); see {log_dir / 'operator.log'}"
                     )
                 source_done = operator.poll() is not None or (beat is not None and beat.status == "done")
+                source_ended = source_ended or source_done
                 if done_at is None and source_done and not args.keep_console:
                     done_at = now
                 if done_at is not None and now - done_at > args.tail_s:
                     break
                 if now - t_start > args.max_duration:
                     log.warning("demo stopped after --max-duration %.0f s", args.max_duration)
-                    rec.cut_short = not source_done
+                    rec.cut_short = not source_ended
                     break
                 for name in ("robot", "recognizer", "router"):
                     if fleet.procs[name].poll() is not None:

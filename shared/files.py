@@ -19,7 +19,6 @@ _UMASK = os.umask(0o022)
 os.umask(_UMASK)  # read once at import (the call sets it): mkstemp's 0600 is not what users get
 
 
-
 @contextlib.contextmanager
 def atomic_open(path: str | Path, mode: str = "wb") -> Iterator[IO]:
     """Open a temporary sibling of `path` for writing; on a clean exit it replaces `path`, on any
@@ -29,7 +28,17 @@ def atomic_open(path: str | Path, mode: str = "wb") -> Iterator[IO]:
     path = Path(path)
     if path.is_symlink():  # replace what the link points at, as open(path, "w") would, not the link
         path = path.resolve()
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".part")
+    if path.exists() and not os.access(path, os.W_OK):  # a rename would overwrite a read-only file
+        raise PermissionError(f"{path} is not writable")
+    try:
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".part")
+    except PermissionError:
+        if not (path.exists() and os.access(path, os.W_OK)):
+            raise
+        # a writable file in a folder we may not create files in: write in place, as before
+        with open(path, mode, **({} if "b" in mode else {"encoding": "utf-8"})) as fh:
+            yield fh
+        return
     try:
         os.chmod(tmp, path.stat().st_mode & 0o7777 if path.exists() else 0o666 & ~_UMASK)
         with os.fdopen(fd, mode, **({} if "b" in mode else {"encoding": "utf-8"})) as fh:

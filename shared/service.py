@@ -125,7 +125,8 @@ class ServiceContext:
             raise AlreadyRunning(
                 f"another {self.name} is already alive on session {t.session_id!r} ({key}): two would "
                 f"both act on every command. Stop that one, or give this one a session of its own: "
-                f"--session-id NAME (and the same --session-id to its peers)"
+                f"--session-id NAME (and the same --session-id to its peers). One that died or lost "
+                f"the network in the last ~10 s (zenoh's lease) still counts: retry after that"
             )
         self.warned_older = True
         log.warning(
@@ -194,8 +195,8 @@ def _other_instance(ctx: ServiceContext, hb: Heartbeat, newer: bool) -> None:
     sid = ctx.transport.session_id
     if ctx.duplicates == "refuse" and not newer:
         raise AlreadyRunning(
-            f"another {ctx.name} (pid {hb.pid}) started on session {sid!r} at the same time as "
-            f"this one, a moment earlier: this one stops (two would both act on every command). "
+            f"another {ctx.name} (pid {hb.pid}, started before this one) is serving session {sid!r} "
+            f"too: this one stops (two would both act on every command). "
             f"Give each a session of its own: --session-id NAME"
         )
     if ctx.duplicates == "refuse":

@@ -150,3 +150,13 @@ def test_an_unknown_flag_is_named_by_its_subcommand_with_the_closest_flag(capsys
         err = capsys.readouterr().err
         assert stop.value.code == 2
         assert f"{owner}: error: unrecognized arguments: {argv[-2]} (did you mean {hint}?)" in err
+
+
+def test_a_teleop_option_after_the_subcommand_says_where_it_goes(capsys) -> None:
+    import pytest
+
+    from services.cli import _parse
+
+    with pytest.raises(SystemExit):
+        _parse(build_parser(), ["robot", "--quiet"])
+    assert "--quiet (a teleop option: put it before the subcommand)" in capsys.readouterr().err

@@ -41,3 +41,15 @@ def test_a_symlinked_path_writes_through_the_link(tmp_path: Path) -> None:
     with atomic_open(link, "wb") as fh:
         fh.write(b"new")
     assert link.is_symlink() and target.read_bytes() == b"new"
+
+
+def test_a_read_only_file_is_refused_not_replaced(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A rename replaced a file the user may not write (open(path, "w") refused it). The mode
+    check is os.access's; it is stubbed so the test means the same when run as root."""
+    path = tmp_path / "frozen.json"
+    path.write_text("keep")
+    real = os.access
+    monkeypatch.setattr(os, "access", lambda p, m: False if Path(p) == path else real(p, m))
+    with pytest.raises(PermissionError, match="not writable"):
+        atomic_write_text(path, "new")
+    assert path.read_text() == "keep" and len(list(tmp_path.iterdir())) == 1

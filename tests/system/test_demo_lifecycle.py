@@ -337,3 +337,40 @@ def test_a_demo_piped_into_head_is_still_scored(tmp_path: Path) -> None:
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert proc.returncode == (0 if summary["ok"] else 1), err[-2000:]
     assert (tmp_path / "timeline.png").stat().st_size > 10_000
+
+
+@pytest.mark.slow
+def test_a_keep_console_run_ended_by_max_duration_is_scored(tmp_path: Path) -> None:
+    """--keep-console keeps the operator running after its script, so 'source done' showed only
+    in its 2 Hz heartbeat, seen in a pass of the loop now and then: a --max-duration end read
+    as 'stopped before the operator's source ended' (ok false, exit 1) in 3 of 3 runs."""
+    summary, out = demo.run_json(
+        [
+            "--keep-console",
+            "--script",
+            "idle:3,stab:5,idle:3",
+            "--max-duration",
+            "22",
+            "--log-dir",
+            str(tmp_path),
+        ],
+        timeout=300,
+    )
+    assert summary is not None, out.stderr[-3000:]
+    assert "error" not in summary, summary["error"]
+    assert summary["ok"] is True and out.returncode == 0
+    assert [s["executed"] for s in summary["segments"]] == [[], ["stab"], []]
+
+
+@pytest.mark.slow
+def test_a_service_refusing_its_input_is_exit_2_with_its_reason(tmp_path: Path) -> None:
+    """A corrupt --checkpoint passes the demo's own check (it is a file) and the recognizer
+    refuses it with exit 2: the demo said exit 1 'the recognizer exited with 2', the reason only
+    in recognizer.log."""
+    bad = tmp_path / "bad.pt"
+    bad.write_text("x\n")
+    summary, out = demo.run_json(
+        ["--no-console", "--checkpoint", str(bad), "--log-dir", str(tmp_path / "logs")], timeout=300
+    )
+    assert summary is not None and out.returncode == 2, out.stderr[-3000:]
+    assert "not a readable torch checkpoint" in summary["error"]
