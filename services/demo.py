@@ -34,10 +34,11 @@ import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import IO, TYPE_CHECKING
+from typing import TYPE_CHECKING
 
 from services.cli import DIE_WITH_PARENT_ENV
 from shared.files import atomic_write_text
+from shared.logs import silence_stream
 
 if TYPE_CHECKING:
     from services.demo_report import Report
@@ -218,18 +219,7 @@ class _Output:
             print(text, file=stream, flush=True)
         except BrokenPipeError:
             self.closed.add(name)
-            _silence(stream)
-
-
-def _silence(stream: IO) -> None:
-    """Point a stream whose reader went away at /dev/null: what is still in its buffer would
-    raise again at the final flush (services.cli.main_exit) or at interpreter exit."""
-    with contextlib.suppress(OSError, ValueError):  # no file descriptor (a test's capture)
-        devnull = os.open(os.devnull, os.O_WRONLY)
-        try:
-            os.dup2(devnull, stream.fileno())
-        finally:
-            os.close(devnull)
+            silence_stream(stream)
 
 
 def _fail(o: _Output, message: str, rc: int = 1) -> int:

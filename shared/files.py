@@ -30,18 +30,19 @@ def atomic_open(path: str | Path, mode: str = "wb") -> Iterator[IO]:
         path = path.resolve()
     if path.exists() and not os.access(path, os.W_OK):  # a rename would overwrite a read-only file
         raise PermissionError(f"{path} is not writable")
+    text = {} if "b" in mode else {"encoding": "utf-8"}
     try:
         fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".part")
     except PermissionError:
-        if not (path.exists() and os.access(path, os.W_OK)):
+        if not path.exists():  # (an existing one is writable: checked above)
             raise
         # a writable file in a folder we may not create files in: write in place, as before
-        with open(path, mode, **({} if "b" in mode else {"encoding": "utf-8"})) as fh:
+        with open(path, mode, **text) as fh:
             yield fh
         return
     try:
         os.chmod(tmp, path.stat().st_mode & 0o7777 if path.exists() else 0o666 & ~_UMASK)
-        with os.fdopen(fd, mode, **({} if "b" in mode else {"encoding": "utf-8"})) as fh:
+        with os.fdopen(fd, mode, **text) as fh:
             yield fh
             fh.flush()
             os.fsync(fh.fileno())

@@ -57,3 +57,18 @@ class RateLimitedLog:
         self._suppressed = 0
         self._last = now
         self.logger.warning(msg, *args)
+
+
+def silence_stream(stream) -> None:
+    """Point a stream whose reader went away (`| head`, a closed pipe) at /dev/null: what is
+    still in its buffer would raise again at the next write, the final flush
+    (services.cli.main_exit) or interpreter exit. A stream without a file descriptor (a test's
+    capture, None) is left alone."""
+    import contextlib
+
+    with contextlib.suppress(OSError, ValueError, AttributeError):
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        try:
+            os.dup2(devnull, stream.fileno())
+        finally:
+            os.close(devnull)

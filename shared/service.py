@@ -33,6 +33,7 @@ from dataclasses import dataclass, field
 from typing import Literal, TypeVar
 
 from shared import keys
+from shared.logs import silence_stream
 from shared.schemas import Heartbeat
 from shared.settings import NetworkSettings
 from shared.transport import Transport, open_transport
@@ -75,12 +76,7 @@ def print_line(text: str) -> bool:
         print(text, flush=True)
         return True
     except (OSError, ValueError):  # ValueError: stdout was closed
-        with contextlib.suppress(OSError, ValueError, AttributeError):
-            devnull = os.open(os.devnull, os.O_WRONLY)
-            try:
-                os.dup2(devnull, sys.stdout.fileno())
-            finally:
-                os.close(devnull)
+        silence_stream(sys.stdout)
         return False
 
 

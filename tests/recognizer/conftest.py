@@ -11,6 +11,7 @@ import torch
 from services.operator_side.synthetic import Segment, generate_dataset, synthesize
 from services.recognizer.model import SSTGCN, ModelConfig
 from services.recognizer.preprocess import PreprocessConfig
+from services.recognizer.train_config import TrainConfig
 from shared.schemas import ACTION_CLASSES
 
 
@@ -49,3 +50,22 @@ def tiny_data(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def demo_nodes() -> np.ndarray:
     script = [Segment(None, 2.0), Segment("stab", 3.0), Segment(None, 2.0), Segment(ACTION_CLASSES[0], 3.0)]
     return synthesize(script, seed=11).nodes
+
+
+def tiny_train_config(out: Path, **overrides: object) -> TrainConfig:
+    """Small windows and batches: many cheap steps, so a few seconds of training suffice."""
+    base: dict[str, object] = dict(
+        data=out,
+        out=out,
+        window=10,
+        idle=False,
+        epochs=6,
+        batch_size=8,
+        train_stride=2,
+        eval_stride=2,
+        split=(0.5, 0.25, 0.25),
+        progress=False,
+        plots=True,
+        seed=0,
+    )
+    return TrainConfig(**{**base, **overrides})  # type: ignore[arg-type]

@@ -29,7 +29,7 @@ from services.recognizer.preprocess import PreprocessConfig
 from services.recognizer.train import TrainConfig, train_on_sessions
 from shared.schemas import ACTION_CLASSES
 from shared.sessions import SessionData, load_session, save_session
-from tests.recognizer.conftest import random_model
+from tests.recognizer.conftest import random_model, tiny_train_config
 
 
 def _session(t: int, value: float) -> SessionData:
@@ -139,21 +139,17 @@ def _sessions() -> list[Session]:
 
 
 def _config(out: Path, **overrides: Any) -> TrainConfig:
-    base: dict[str, Any] = dict(
-        data=out / "data",
-        out=out,
-        window=10,
-        idle=False,
-        epochs=3,
-        batch_size=16,
-        train_stride=4,
-        eval_stride=4,
-        split=(0.5, 0.25, 0.25),
-        progress=False,
-        plots=True,
-        seed=0,
+    return tiny_train_config(
+        out,
+        **{
+            "data": out / "data",
+            "epochs": 3,
+            "batch_size": 16,
+            "train_stride": 4,
+            "eval_stride": 4,
+            **overrides,
+        },
     )
-    return TrainConfig(**{**base, **overrides})
 
 
 def _earlier_run(out: Path) -> None:

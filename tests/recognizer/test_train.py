@@ -12,8 +12,9 @@ import pytest
 from services.cli import main
 from services.operator_side.synthetic import Segment, synthesize
 from services.recognizer.dataset import Session
-from services.recognizer.train import TrainConfig, train_on_sessions
+from services.recognizer.train import train_on_sessions
 from shared.schemas import ACTION_CLASSES
+from tests.recognizer.conftest import tiny_train_config
 
 
 def _tiny_sessions() -> list[Session]:
@@ -24,30 +25,11 @@ def _tiny_sessions() -> list[Session]:
     ]
 
 
-def _tiny_config(out: Path, **overrides: object) -> TrainConfig:
-    """Small windows and batches: many cheap steps, so a few seconds of training suffice."""
-    base: dict[str, object] = dict(
-        data=out,
-        out=out,
-        window=10,
-        idle=False,
-        epochs=6,
-        batch_size=8,
-        train_stride=2,
-        eval_stride=2,
-        split=(0.5, 0.25, 0.25),
-        progress=False,
-        plots=True,
-        seed=0,
-    )
-    return TrainConfig(**{**base, **overrides})  # type: ignore[arg-type]
-
-
 @pytest.fixture(scope="module")
 def trained(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict]:
     out = tmp_path_factory.mktemp("train")
     # the paper's model; the fine-tunes below turn it into the position pool
-    cfg = _tiny_config(out, pool="mean")
+    cfg = tiny_train_config(out, pool="mean")
     metrics = train_on_sessions(cfg, _tiny_sessions(), np.random.default_rng(0))
     return out, metrics
 
@@ -84,7 +66,7 @@ def test_eval_names_a_bad_checkpoint(
 
 
 def _fine_tune(init: Path, out: Path, pool: str | None) -> dict:
-    cfg = _tiny_config(out, epochs=1, plots=False, init=init, pool=pool)
+    cfg = tiny_train_config(out, epochs=1, plots=False, init=init, pool=pool)
     return train_on_sessions(cfg, _tiny_sessions(), np.random.default_rng(0))
 
 
@@ -137,7 +119,7 @@ def test_calibrate_splits_as_training_did_and_training_is_seeded(tmp_path: Path)
     sessions = load_sessions(data)  # the order calibrate will see
     runs = []
     for i in range(2):
-        cfg = _tiny_config(tmp_path / f"run{i}", epochs=1, plots=False, tempo_augment=(0.8, 0.9))
+        cfg = tiny_train_config(tmp_path / f"run{i}", epochs=1, plots=False, tempo_augment=(0.8, 0.9))
         cfg.out.mkdir()
         runs.append(train_on_sessions(cfg, sessions, np.random.default_rng(0)))
     a, b = (load_checkpoint(tmp_path / f"run{i}" / "checkpoint.pt").model.head.weight for i in range(2))

@@ -267,6 +267,21 @@ def _wait_for(pred, timeout: float, proc: subprocess.Popen, what: str) -> None:
         time.sleep(0.01)
 
 
+def _ctrl_c_once(proc: subprocess.Popen, ready, what: str, after_s: float) -> tuple[bytes, bytes]:
+    """Once `ready()`, wait `after_s`, Ctrl-C the demo (if still running) and collect its output;
+    the demo is killed whatever happens, so a failed test leaves no fleet behind."""
+    try:
+        _wait_for(ready, 180, proc, what)
+        time.sleep(after_s)
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGINT)
+        return proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+
+
 def _router_stopped(log_dir: Path) -> bool:
     try:
         return "router stopped" in (log_dir / "router.log").read_text()
@@ -280,16 +295,7 @@ def test_ctrl_c_while_the_demo_scores_gives_one_verdict(tmp_path: Path) -> None:
     and draws) printed ok true, wrote summary.json, then printed a second JSON object with ok
     false, 'interrupted', and exited 130."""
     proc = _demo("--json", *SHORT, "--log-dir", str(tmp_path))
-    try:
-        _wait_for(lambda: _router_stopped(tmp_path), 180, proc, "'router stopped'")
-        time.sleep(0.3)
-        if proc.poll() is None:
-            proc.send_signal(signal.SIGINT)
-        stdout, stderr = proc.communicate(timeout=60)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
+    stdout, stderr = _ctrl_c_once(proc, lambda: _router_stopped(tmp_path), "'router stopped'", 0.3)
     summary = _one_json(stdout.decode())
     assert "error" not in summary, stderr.decode()[-2000:]
     assert proc.returncode == (0 if summary["ok"] else 1), stderr.decode()[-2000:]
@@ -302,15 +308,9 @@ def test_an_interrupted_run_leaves_no_earlier_summary_or_timeline(tmp_path: Path
     summary.json (ok true) and timeline.png beside its own logs."""
     stale = _stale(tmp_path, tmp_path / "timeline.png")
     proc = _demo("--json", "--no-console", "--script", "idle:2,push:30", "--log-dir", str(tmp_path))
-    try:
-        _wait_for(lambda: (tmp_path / "operator.log").exists(), 180, proc, "the operator's start")
-        time.sleep(1.0)
-        proc.send_signal(signal.SIGINT)
-        stdout, stderr = proc.communicate(timeout=60)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
+    stdout, stderr = _ctrl_c_once(
+        proc, lambda: (tmp_path / "operator.log").exists(), "the operator's start", 1.0
+    )
     assert proc.returncode == 130, stderr.decode()[-2000:]
     assert "interrupted" in _one_json(stdout.decode())["error"]
     assert [p.name for p in stale if p.exists()] == ["robot.log"]  # this run's robot log
