@@ -3,7 +3,8 @@
 A payload is one msgpack map: the model's fields plus `schema` ("teleop.Frame/1"). Bytes stay
 bytes; numpy arrays are maps `{dtype: "<f4", shape: [8, 2], data: <raw little-endian bytes>}`.
 Decoding never trusts the sender: anything wrong (not msgpack, not a map, unknown schema or
-version, a missing or mistyped field, NaN where not allowed, a payload over the size limit)
+version, a missing or mistyped field, NaN where not allowed, a payload over its schema's size
+limit: `Message.MAX_BYTES`, 64 KiB for most, 4 MiB for images)
 raises `CodecError`, whose message says what was wrong. Subscribers count and drop those.
 """
 
@@ -17,12 +18,12 @@ from typing import Literal, TypeVar, Union, overload
 import msgpack
 from pydantic import PlainSerializer, ValidationError, WrapSerializer
 
-from shared.schemas import BY_SCHEMA, Message
+from shared.schemas import BY_SCHEMA, MAX_IMAGE_MESSAGE_BYTES, Message
 
 M = TypeVar("M", bound=Message)
 
-#: Largest payload a decoder accepts (a 1280x960 JPEG is ~200 KB; a raw 640x480 BGR frame ~0.9 MB).
-MAX_PAYLOAD_BYTES = 4 * 1024 * 1024
+#: Largest payload a decoder accepts whatever its schema; each schema's own limit is `MAX_BYTES`.
+MAX_PAYLOAD_BYTES = MAX_IMAGE_MESSAGE_BYTES
 
 
 class CodecError(ValueError):
@@ -101,9 +102,16 @@ def decode(
     expected: type[M] | None = None,
     max_bytes: int = MAX_PAYLOAD_BYTES,
 ) -> Message:
-    """Parse and validate one payload; `expected` restricts the schema accepted."""
-    if len(payload) > max_bytes:
-        raise CodecError("too_large", f"payload is {len(payload)} bytes, limit {max_bytes}")
+    """Parse and validate one payload; `expected` restricts the schema accepted.
+
+    With `expected`, its `MAX_BYTES` is enforced before unpacking (what bounds the memory a
+    hostile payload can make a subscriber allocate); without, the largest limit first and the
+    schema's own once the schema is known."""
+    size = len(payload)
+    limit = max_bytes if expected is None else min(max_bytes, expected.MAX_BYTES)
+    if size > limit:
+        what = f"{expected.SCHEMA} limit" if expected is not None and limit < max_bytes else "limit"
+        raise CodecError("too_large", f"payload is {size} bytes, {what} {limit}")
     try:
         body = msgpack.unpackb(payload, raw=False, strict_map_key=True, use_list=True)
     except (msgpack.ExtraData, msgpack.FormatError, msgpack.StackError, ValueError, TypeError) as exc:
@@ -124,6 +132,8 @@ def decode(
         raise CodecError("unknown_schema", f"unknown schema {schema!r}")
     if expected is not None and cls is not expected:
         raise CodecError("wrong_schema", f"got {schema}, expected {expected.SCHEMA}")
+    if size > cls.MAX_BYTES:
+        raise CodecError("too_large", f"payload is {size} bytes, {schema} limit {cls.MAX_BYTES}")
     try:
         return cls.__pydantic_validator__.validate_python(body)  # model_validate minus its Python wrapper
     except ValidationError as exc:

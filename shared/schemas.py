@@ -51,6 +51,10 @@ def encode_array(a: np.ndarray) -> dict[str, Any]:
 _DTYPE_RE = re.compile(r"[<>|=]?[fiub][0-9]{1,2}")
 _ARRAY_KEYS = frozenset(("dtype", "shape", "data"))
 MAX_ARRAY_DIMS = 8
+#: Payload limits (bytes) by kind of message; see `Message.MAX_BYTES`.
+MAX_IMAGE_MESSAGE_BYTES = 4 * 1024 * 1024  # a 1280x960 JPEG is ~200 KB; a raw 640x480 BGR frame ~0.9 MB
+MAX_API_MESSAGE_BYTES = 1024 * 1024  # a Request/Reply of the robot API: thousands of waypoints
+MAX_SMALL_MESSAGE_BYTES = 64 * 1024  # every other message is under 2 KB
 
 
 def _array_from_map(value: dict[Any, Any]) -> np.ndarray:
@@ -139,6 +143,10 @@ class Message(BaseModel):
         extra="forbid", arbitrary_types_allowed=True, allow_inf_nan=False, frozen=False, strict=True
     )
     SCHEMA: ClassVar[str] = ""
+    #: Largest payload a reader decodes for this schema, checked before unpacking: msgpack turns
+    #: each 1-byte empty map into a Python dict, so 4 MB of them on the command key cost a
+    #: subscriber ~270 MB. Small messages get a small limit.
+    MAX_BYTES: ClassVar[int] = MAX_SMALL_MESSAGE_BYTES
     session: str = Field(pattern=SESSION_PATTERN, description="sender's session id")
 
 
@@ -146,6 +154,7 @@ class Frame(Message):
     """One operator camera image."""
 
     SCHEMA: ClassVar[str] = "teleop.Frame/1"
+    MAX_BYTES: ClassVar[int] = MAX_IMAGE_MESSAGE_BYTES
     seq: int = Field(ge=0)
     capture_time: float = Field(description="unix time the image was captured, s")
     width: int = Field(gt=0, le=8192)
@@ -237,6 +246,7 @@ class CameraFrame(Message):
     """The robot-side camera image, for the operator's visual feedback."""
 
     SCHEMA: ClassVar[str] = "teleop.CameraFrame/1"
+    MAX_BYTES: ClassVar[int] = MAX_IMAGE_MESSAGE_BYTES
     seq: int = Field(ge=0)
     time: float
     width: int = Field(gt=0, le=8192)
@@ -262,6 +272,7 @@ class Request(Message):
     """A request to a queryable (the robot's Intera-style API): a method name and its arguments."""
 
     SCHEMA: ClassVar[str] = "teleop.Request/1"
+    MAX_BYTES: ClassVar[int] = MAX_API_MESSAGE_BYTES
     method: str
     args: dict[str, Any] = Field(
         default_factory=dict, description="free-form: any msgpack data; the method checks its own arguments"
@@ -272,6 +283,7 @@ class Reply(Message):
     """The answer to a Request: `ok` with a result, or an error text."""
 
     SCHEMA: ClassVar[str] = "teleop.Reply/1"
+    MAX_BYTES: ClassVar[int] = MAX_API_MESSAGE_BYTES
     ok: bool
     result: Any = Field(None, description="free-form: any msgpack data")
     error: str = ""

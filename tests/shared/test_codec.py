@@ -246,6 +246,43 @@ def test_payload_size_limit() -> None:
     assert info.value.kind == "too_large"
 
 
+def _bloated_command(n_maps: int) -> bytes:
+    """An ActionCommand map with a stray field holding `n_maps` empty maps: 1 byte each on the
+    wire, a Python dict each once unpacked."""
+    body = msgpack.unpackb(encode(ActionCommand(session="s", command_id=1, action="cut", issued_time=0)))
+    body["junk"] = [{}] * n_maps
+    return msgpack.packb(body)
+
+
+def test_small_schemas_have_a_small_limit_checked_before_unpacking() -> None:
+    hostile = _bloated_command(2_000_000)  # ~2 MB: ~300 MB of dicts if it were unpacked
+    assert ActionCommand.MAX_BYTES < len(hostile) < MAX_PAYLOAD_BYTES
+    with pytest.raises(CodecError) as info:
+        decode(hostile, ActionCommand)
+    assert info.value.kind == "too_large"
+    assert "teleop.ActionCommand/1 limit 65536" in str(info.value)
+    # Not even msgpack, but too large for the expected schema: refused by size, never parsed.
+    with pytest.raises(CodecError) as info:
+        decode(b"\xc1" * (ActionCommand.MAX_BYTES + 1), ActionCommand)
+    assert info.value.kind == "too_large"
+    # Untyped readers learn the schema first, then apply its limit.
+    with pytest.raises(CodecError) as info:
+        decode(_bloated_command(100_000))
+    assert info.value.kind == "too_large"
+    assert "teleop.ActionCommand/1 limit" in str(info.value)
+
+
+def test_image_and_api_messages_keep_their_larger_limits() -> None:
+    assert Frame.MAX_BYTES == CameraFrame.MAX_BYTES == MAX_PAYLOAD_BYTES
+    assert Request.MAX_BYTES == Reply.MAX_BYTES == 1024 * 1024
+    frame = Frame(session="s", seq=0, capture_time=0, width=1, height=1, data=b"x" * 1_000_000)
+    assert decode(encode(frame), Frame).data == frame.data
+    waypoints = [{"joint_angles": [0.1] * 7, "speed": 0.5}] * 2000  # ~150 KB
+    req = Request(session="s", method="run_trajectory", args={"waypoints": waypoints})
+    assert len(encode(req)) > Heartbeat.MAX_BYTES
+    assert decode(encode(req), Request).args["waypoints"][1999]["speed"] == 0.5
+
+
 def test_expected_type_is_enforced() -> None:
     payload = encode(Heartbeat(session="s", service="x", pid=1, seq=0, time=0, started_time=0))
     with pytest.raises(CodecError) as info:
