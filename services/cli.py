@@ -74,11 +74,18 @@ def _parse(parser: argparse.ArgumentParser, argv: list[str] | None) -> argparse.
     args, extra = parser.parse_known_args(argv)
     if extra:
         owner: argparse.ArgumentParser = getattr(args, "_parser", parser)
+        words = list(sys.argv[1:] if argv is None else argv)
+        if args.command in words and any(
+            words.index(x) < words.index(args.command) for x in extra if x in words
+        ):
+            owner = parser  # `teleop --foo robot`: the unknown word came before the subcommand
         top = {o for a in parser._actions for o in a.option_strings}
         flags = [o for a in owner._actions for o in a.option_strings if o.startswith("--")]
 
         def hint(x: str) -> str:
-            if x.split("=")[0] in top:  # `teleop robot --quiet`: a teleop option, given too late
+            if (
+                owner is not parser and x.split("=")[0] in top
+            ):  # `teleop robot --quiet`: a teleop option, given too late
                 return f"{x} (a teleop option: put it before the subcommand)"
             m = difflib.get_close_matches(x.split("=")[0], flags, 1)
             return f"{x} (did you mean {m[0]}?)" if m else x

@@ -160,3 +160,20 @@ def test_a_teleop_option_after_the_subcommand_says_where_it_goes(capsys) -> None
     with pytest.raises(SystemExit):
         _parse(build_parser(), ["robot", "--quiet"])
     assert "--quiet (a teleop option: put it before the subcommand)" in capsys.readouterr().err
+
+
+def test_an_unknown_flag_before_the_subcommand_is_the_top_level_parsers(capsys) -> None:
+    """`teleop --foo robot` said 'teleop robot: error: ... --foo', blaming the robot's flags."""
+    import pytest
+
+    from services.cli import _parse
+
+    for argv, expected in (
+        (["--foo", "robot"], "teleop: error: unrecognized arguments: --foo\n"),
+        (["--quiett", "robot"], "teleop: error: unrecognized arguments: --quiett (did you mean --quiet?)"),
+    ):
+        with pytest.raises(SystemExit) as stop:
+            _parse(build_parser(), argv)
+        assert stop.value.code == 2
+        err = capsys.readouterr().err
+        assert expected in err and "teleop robot: error" not in err, err
