@@ -7,11 +7,10 @@ Pure functions over recorded messages, so the demo, the system tests and bench/e
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field
-from pathlib import Path
 
 import numpy as np
 
-from shared.files import atomic_write_with
+from shared.files import save_figure
 from shared.schemas import ACTION_CLASSES, Observation, Recognition, RobotState
 
 #: A robot start up to this long before an action segment's onset counts for that segment: the
@@ -308,8 +307,7 @@ def plot_timeline(
     fig.tight_layout()
     try:
         # whole or absent: a Ctrl-C in the demo skips the figure, and must not leave half a PNG
-        fmt = Path(path).suffix[1:].lower() or None
-        atomic_write_with(path, lambda fh: fig.savefig(fh, format=fmt, dpi=110))
+        save_figure(fig, path, dpi=110)
     finally:
         plt.close(fig)
 

@@ -13,7 +13,7 @@ import os
 import tempfile
 from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import IO
+from typing import IO, Any
 
 _UMASK = os.umask(0o022)
 os.umask(_UMASK)  # read once at import (the call sets it): mkstemp's 0600 is not what users get
@@ -64,3 +64,10 @@ def atomic_write_with(path: str | Path, write: Callable[[IO], object]) -> Path:
     with atomic_open(path, "wb") as fh:
         write(fh)
     return Path(path)
+
+
+def save_figure(fig: Any, path: str | Path, dpi: int) -> Path:
+    """A matplotlib figure saved whole or not at all, in the format its suffix names (PNG when
+    it has none): savefig onto the real name leaves half a PNG when interrupted."""
+    fmt = Path(path).suffix[1:].lower() or "png"
+    return atomic_write_with(path, lambda fh: fig.savefig(fh, format=fmt, dpi=dpi))

@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
+from shared.files import save_figure
 from shared.schemas import ACTION_CLASSES
 from shared.sessions import SessionData, load_session
 
@@ -51,6 +52,8 @@ def plot_sessions(sessions: Sequence[str | Path | SessionData], out: str | Path,
     fig.tight_layout(rect=(0, 0, 1, 0.97))
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
+    try:
+        save_figure(fig, out, dpi=110)
+    finally:
+        plt.close(fig)
     return out

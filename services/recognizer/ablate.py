@@ -18,6 +18,7 @@ import numpy as np
 from services.recognizer import json_out
 from services.recognizer.dataset import load_sessions
 from services.recognizer.train import TrainConfig, train_on_sessions
+from shared.files import save_figure
 from shared.schemas import ACTION_CLASSES, IDLE
 
 log = logging.getLogger(__name__)
@@ -127,5 +128,7 @@ def plot(result: dict[str, Any], path: Path) -> None:
     ax.legend(fontsize=7, ncol=2)
     ax.set_title(f"S-ST-GCN window-size ablation ({result['epochs']} epochs max)", fontsize=9)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    try:
+        save_figure(fig, path, dpi=120)
+    finally:
+        plt.close(fig)

@@ -25,6 +25,7 @@ import torch
 from services.recognizer.dataset import Session, WindowSet
 from services.recognizer.model import SSTGCN, forward_windows
 from services.recognizer.preprocess import PreprocessConfig, preprocess_windows
+from shared.files import save_figure
 from shared.schemas import ACTION_CLASSES, IDLE
 
 
@@ -230,8 +231,10 @@ def plot_confusion(conf: Sequence[Sequence[int]], classes: Sequence[str], path: 
     ax.set_ylabel("truth")
     ax.set_title(title, fontsize=9)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    try:
+        save_figure(fig, path, dpi=120)
+    finally:
+        plt.close(fig)
 
 
 def evaluate_checkpoint(checkpoint: Any, data: Any, threads: int = 1, stride: int = 1) -> dict[str, Any]:

@@ -35,7 +35,7 @@ from services.recognizer.layout import FRAME_LAYOUT
 from services.recognizer.model import SSTGCN, ModelConfig, forward_windows
 from services.recognizer.preprocess import PreprocessConfig
 from services.recognizer.train_config import DEFAULT_POOL, TrainConfig
-from shared.files import atomic_write_text, atomic_write_with
+from shared.files import atomic_write_text, save_figure
 
 log = logging.getLogger(__name__)
 
@@ -416,7 +416,7 @@ def plot_curves(history: list[dict[str, float]], path: Path, window: int) -> Non
     fig.suptitle(f"S-ST-GCN training, N_w={window}", fontsize=9)
     fig.tight_layout()
     try:  # a PNG cut short by Ctrl-C under the real name would pass for this run's curves
-        atomic_write_with(path, lambda fh: fig.savefig(fh, format="png", dpi=120))
+        save_figure(fig, path, dpi=120)
     finally:
         plt.close(fig)
 

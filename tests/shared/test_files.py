@@ -53,3 +53,33 @@ def test_a_read_only_file_is_refused_not_replaced(tmp_path: Path, monkeypatch: p
     with pytest.raises(PermissionError, match="not writable"):
         atomic_write_text(path, "new")
     assert path.read_text() == "keep" and len(list(tmp_path.iterdir())) == 1
+
+
+def test_save_figure_is_whole_or_absent_and_follows_the_suffix(tmp_path: Path) -> None:
+    """Plots (confusion.png, the ablation and session previews) were savefig'd onto the real
+    name: a Ctrl-C mid-write left half a PNG that passed for the run's figure."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from shared.files import save_figure
+
+    class Interrupted:
+        def savefig(self, fh, format: str, dpi: int) -> None:
+            fh.write(b"\x89PNG half")
+            raise KeyboardInterrupt
+
+    old = tmp_path / "confusion.png"
+    old.write_bytes(b"the earlier figure")
+    with pytest.raises(KeyboardInterrupt):
+        save_figure(Interrupted(), old, dpi=100)
+    assert old.read_bytes() == b"the earlier figure"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["confusion.png"]
+
+    fig = plt.figure()
+    try:
+        assert save_figure(fig, tmp_path / "plot.svg", dpi=50).read_bytes().lstrip().startswith(b"<?xml")
+        assert save_figure(fig, tmp_path / "noext", dpi=50).read_bytes().startswith(b"\x89PNG")
+    finally:
+        plt.close(fig)
