@@ -13,7 +13,7 @@ The body gets an open `Transport` (liveliness token declared, peers watched), an
 event, and a `counters` dict whose values go out in every Heartbeat. When the body returns or
 raises, or a signal arrives, the transport is closed and the process exits.
 
-With `duplicates="refuse"` (the robot) or `"warn"` (the recognizer) a service looks for another
+With `duplicates="refuse"` (the robot, the operator) or `"warn"` (the recognizer) a service looks for another
 instance of itself on its session before declaring its token, and watches the heartbeats for
 one started at the same moment: "refuse" exits 2, "warn" logs a warning and runs on.
 """
@@ -53,6 +53,18 @@ Duplicates = Literal["allow", "warn", "refuse"]
 DUPLICATE_EFFECT = {
     "recognizer": "the robot follows the newer one ({newer}) and ignores the other's commands"
 }
+
+
+#: Why a second instance is refused (duplicates="refuse"), by service.
+REFUSE_REASON = {
+    "robot": "two would both act on every command",
+    "operator": "the recognizer would read two operators' frames as one stream and command the "
+    "robot from a mix of both",
+}
+
+
+def _refuse_reason(name: str) -> str:
+    return REFUSE_REASON.get(name, "two would both serve it")
 
 
 def _effect(name: str, newer: str) -> str:
@@ -119,8 +131,8 @@ class ServiceContext:
         key = keys.alive_key(t.session_id, self.name)
         if self.duplicates == "refuse":
             raise AlreadyRunning(
-                f"another {self.name} is already alive on session {t.session_id!r} ({key}): two would "
-                f"both act on every command. Stop that one, or give this one a session of its own: "
+                f"another {self.name} is already alive on session {t.session_id!r} ({key}): "
+                f"{_refuse_reason(self.name)}. Stop that one, or give this one a session of its own: "
                 f"--session-id NAME (and the same --session-id to its peers). One that died or lost "
                 f"the network in the last ~10 s (zenoh's lease) still counts: retry after that"
             )
@@ -192,7 +204,7 @@ def _other_instance(ctx: ServiceContext, hb: Heartbeat, newer: bool) -> None:
     if ctx.duplicates == "refuse" and not newer:
         raise AlreadyRunning(
             f"another {ctx.name} (pid {hb.pid}, started before this one) is serving session {sid!r} "
-            f"too: this one stops (two would both act on every command). "
+            f"too: this one stops ({_refuse_reason(ctx.name)}). "
             f"Give each a session of its own: --session-id NAME"
         )
     if ctx.duplicates == "refuse":

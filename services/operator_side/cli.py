@@ -25,7 +25,9 @@ def _cmd(args: argparse.Namespace) -> int:
         print(f"teleop operator: {exc}", file=sys.stderr)
         return 2
     try:
-        return run_service("operator", net, lambda ctx: run_operator(ctx, s, fps_explicit, source))
+        return run_service(
+            "operator", net, lambda ctx: run_operator(ctx, s, fps_explicit, source), duplicates="refuse"
+        )
     finally:
         source.close()  # also when the service stopped before its body ran
 
