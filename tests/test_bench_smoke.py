@@ -20,6 +20,7 @@ pytestmark = pytest.mark.slow
     "bench, args, expect",
     [
         ("transport.py", ["--n", "40", "--rounds", "2", "--warmup", "5"], "p50 ratio"),
+        ("transport_stages.py", ["--n", "30", "--warmup", "5"], "codec (2 encodes + 2 decodes)"),
         ("gnn.py", ["--steps", "5", "--warmup", "2"], "continual"),
         ("robot.py", ["--sim-s", "1", "--frames", "2", "--json", "{tmp}/robot.json"], "real time"),
         ("recognition.py", ["--scripts", "1"], "service defaults"),
