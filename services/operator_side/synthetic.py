@@ -228,7 +228,10 @@ def _push(n: int, fps: float, prof: OperatorProfile, rng: np.random.Generator, o
         elif p < 0.65:  # push: sponge and hand travel together
             w = _smoothstep(np.array((p - 0.2) / 0.45))
             tip[i] = contact + direction * np.array([dist * w, 0.0])
-            o = tip[i] + direction * np.array([half_w, 0.01])
+            # the sponge rides level with the hand's contact point (0.01 above it) either way:
+            # `direction * [half_w, 0.01]` lifted it 0.02 on every leftward stroke, and a long
+            # scripted take carried the lift on until the object left the training distribution
+            o = tip[i] + np.array([direction * half_w, 0.01])
         else:  # hand comes back, sponge stays
             w = _smoothstep(np.array((p - 0.65) / 0.35))
             end = contact + direction * np.array([dist, 0.0])

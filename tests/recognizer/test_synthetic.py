@@ -78,3 +78,17 @@ def test_a_very_low_frame_rate_still_ends() -> None:
     operator's --fps takes any positive rate)."""
     assert synthesize([Segment(None, 5.0)], fps=0.2).n_frames == 1
     assert synthesize([Segment(None, 60.0), Segment("cut", 30.0)], fps=0.5).n_frames == 45
+
+
+def test_a_push_keeps_the_sponge_level_whichever_way_it_goes() -> None:
+    """Each leftward stroke lifted the sponge 0.02 body units (the 0.01 offset above the hand
+    was multiplied by the direction too), and `synthesize` carries the object from segment to
+    segment: over a 12-minute scripted take the object climbed ~0.2 of the image and the model
+    recognised nothing after ~15 repeats of the demo script."""
+    from services.operator_side.synthetic import _push, nominal_operator
+
+    obj0 = np.array([0.3, 0.5])
+    for seed in range(6):  # both starting directions, several strokes each
+        m = _push(400, 20.0, nominal_operator(), np.random.default_rng(seed), obj0.copy())
+        assert np.abs(m.obj[:, 1] - obj0[1]).max() < 1e-9, seed
+        assert np.ptp(m.obj[:, 0]) > 0.2  # it does travel sideways
