@@ -6,26 +6,43 @@
     python -m services.operator_side --source camera --input 0
 
 Keypoint sources publish Observations (perception is skipped; everything after it is the same);
-image sources publish JPEG Frames. Publishing is paced at the source's rate. The robot's state
-and camera and the recognizer's output come back and are summarised in one log line a second.
+image sources publish JPEG Frames. Publishing is paced at the source's rate (a warning says when
+it stays well below it); items are read in a thread of their own, so a slow source never holds
+up the heartbeats or a stop. The robot's state and camera and the recognizer's output come back
+and are summarised in one log line a second ("recognizer silent 8 s" once one stops).
 """
 
 from __future__ import annotations
 
 import asyncio
 import logging
+import queue
+import threading
 import time
+from collections.abc import Callable, Iterator
+from typing import Any
 
 import numpy as np
 
-from services.operator_side.settings import OperatorSettings
-from services.operator_side.sources import ImageItem, KeypointItem, Source, open_source
+from services.operator_side.settings import FEEDBACK_STALE_S, FRAME_MAX_SIDE, OperatorSettings
+from services.operator_side.sources import ImageItem, KeypointItem, Source, SourceError, open_source
 from shared import keys
+from shared.logs import RateLimitedLog
 from shared.pacing import Pacer
 from shared.schemas import CameraFrame, Frame, Observation, Recognition, RobotState
 from shared.service import ServiceContext
 
 log = logging.getLogger("teleop.operator")
+
+#: Room left in Frame.MAX_BYTES for the fields around the JPEG (session, times, sizes: ~100 B).
+FRAME_ENVELOPE_BYTES = 64 * 1024
+#: Qualities tried, below --jpeg-quality, when a frame's JPEG is over the Frame limit.
+FALLBACK_JPEG_QUALITIES = (70, 50, 30, 10)
+#: Streaming below this share of the set rate over RATE_WINDOW_S is warned about (at most every
+#: RATE_WARNING_PERIOD_S): the pacer only counted it, in the summary at exit.
+RATE_FLOOR = 0.8
+RATE_WINDOW_S = 5.0
+RATE_WARNING_PERIOD_S = 30.0
 
 
 def recognition_text(rec: Recognition | None) -> str:
@@ -49,37 +66,179 @@ def fsm_text(rec: Recognition | None) -> str:
 
 
 class Feedback:
-    """The latest of what comes back to the operator, for the status line (and the console)."""
+    """The latest of what comes back to the operator, for the status line (and the console).
 
-    def __init__(self) -> None:
+    Each stream's arrival time is kept: a recognizer or robot that died must not go on being
+    reported as "executing push" with a latency that grows by a second a line."""
+
+    def __init__(self, clock: Callable[[], float] = time.monotonic) -> None:
+        self.clock = clock
         self.recognition: Recognition | None = None
         self.state: RobotState | None = None
         self.camera: CameraFrame | None = None
         self.camera_frames = 0
+        self.received: dict[str, float] = {}  # attribute -> clock() at arrival
+
+    def take(self, attr: str, msg: Any) -> None:
+        """A message arrived: attr is "recognition", "state" or "camera"."""
+        setattr(self, attr, msg)
+        self.received[attr] = self.clock()
+        if attr == "camera":
+            self.camera_frames += 1
+
+    def silent_s(self, attr: str) -> float | None:
+        """How long the stream has been silent, when longer than FEEDBACK_STALE_S (else None)."""
+        t = self.received.get(attr)
+        if t is None:
+            return None
+        age = self.clock() - t
+        return age if age > FEEDBACK_STALE_S else None
 
     def line(self, sent: int) -> str:
         r, s = self.recognition, self.state
-        if s is None:
+        rec_silent = self.silent_s("recognition")
+        if rec_silent is not None:
+            recognition = f"recognizer silent {rec_silent:.0f} s"
+        else:
+            recognition = f"{recognition_text(r)} | fsm {fsm_text(r)}"
+        robot_silent = self.silent_s("state")
+        if robot_silent is not None:
+            robot = f"robot silent {robot_silent:.0f} s"
+        elif s is None:
             robot = "robot: -"
         else:
             robot = f"robot {s.mode}{' ' + s.executing if s.executing else ''} {s.progress * 100:3.0f}%"
-            if r is not None:
+            if r is not None and rec_silent is None:
                 robot += f" lat {max(0.0, (time.time() - r.frame_time)) * 1e3:4.0f}ms"
-        return f"sent {sent:5d} | {recognition_text(r)} | fsm {fsm_text(r)} | {robot} | camera {self.camera_frames}"
+        camera = f"camera {self.camera_frames}"
+        camera_silent = self.silent_s("camera")
+        if camera_silent is not None:
+            camera += f" (silent {camera_silent:.0f} s)"
+        return f"sent {sent:5d} | {recognition} | {robot} | {camera}"
 
 
-def _encode_jpeg(img: np.ndarray, quality: int, max_width: int) -> tuple[bytes, int, int]:
+def _fit(img: np.ndarray, max_width: int) -> np.ndarray:
+    """Scaled down (aspect kept) to at most max_width wide and FRAME_MAX_SIDE on either side:
+    Frame refuses larger, and a 200x9000 video failed with a raw validation error on height."""
     import cv2
 
     h, w = img.shape[:2]
-    if w > max_width:
-        scale = max_width / w
-        img = cv2.resize(img, (max_width, round(h * scale)), interpolation=cv2.INTER_AREA)
-        h, w = img.shape[:2]
+    scale = min(1.0, max_width / w, FRAME_MAX_SIDE / w, FRAME_MAX_SIDE / h)
+    if scale >= 1.0:
+        return img
+    size = (max(1, min(round(w * scale), max_width)), max(1, min(round(h * scale), FRAME_MAX_SIDE)))
+    return cv2.resize(img, size, interpolation=cv2.INTER_AREA)
+
+
+def _jpeg(img: np.ndarray, quality: int) -> bytes:
+    import cv2
+
     ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, quality])
     if not ok:
         raise RuntimeError("JPEG encoding failed")
-    return buf.tobytes(), w, h
+    return buf.tobytes()
+
+
+def _encode_jpeg(
+    img: np.ndarray, quality: int, max_width: int, source: str = "the source"
+) -> tuple[bytes, int, int, int]:
+    """(JPEG, width, height, quality used). Over the Frame limit, lower qualities are tried
+    (every receiver drops a larger Frame as too_large, while this side counted it as sent);
+    SourceError when even the lowest does not fit."""
+    img = _fit(img, max_width)
+    h, w = img.shape[:2]
+    limit = Frame.MAX_BYTES - FRAME_ENVELOPE_BYTES
+    for q in (quality, *(q for q in FALLBACK_JPEG_QUALITIES if q < quality)):
+        data = _jpeg(img, q)
+        if len(data) <= limit:
+            return data, w, h, q
+    raise SourceError(
+        f"{source}: a {w}x{h} frame is {len(data)} bytes as JPEG even at quality {q}, over the "
+        f"{limit}-byte frame limit: lower --max-width (now {max_width}) or --jpeg-quality"
+    )
+
+
+class RateWatch:
+    """Notices a stream that stays well below its set rate (a slow read or encode): the pacer
+    only counted the overruns, in the summary at exit.
+
+    tick(now) once per item sent; it returns the achieved rate at the end of each RATE_WINDOW_S
+    window in which it was below RATE_FLOOR of the set rate, else None."""
+
+    def __init__(self, fps: float, window_s: float = RATE_WINDOW_S, floor: float = RATE_FLOOR) -> None:
+        self.fps = fps
+        self.window_s = window_s
+        self.floor = floor
+        self._start: float | None = None
+        self._count = 0
+
+    def tick(self, now: float) -> float | None:
+        if self._start is None:
+            self._start = now
+            return None
+        self._count += 1  # items since the window began (the first one opened it)
+        elapsed = now - self._start
+        if elapsed < self.window_s:
+            return None
+        rate = self._count / elapsed
+        self._start, self._count = now, 0
+        return rate if rate < self.floor * self.fps else None
+
+
+class SourceReader:
+    """Fetches a source's items in a daemon thread, one per request, so that a slow one (a
+    synthetic script synthesised whole at its first item and at each --loop: idle:36000 took a
+    minute, during which Ctrl-C and heartbeats waited) never blocks the event loop.
+
+    Not the loop's default executor: asyncio.run waits for its threads at exit, and so would
+    the service's stop. A daemon thread is left behind; the stream stops asking for items."""
+
+    def __init__(self, items: Iterator[Any], stop: asyncio.Event) -> None:
+        self._items = items
+        self._loop = asyncio.get_running_loop()
+        self._stopping = asyncio.ensure_future(stop.wait())
+        self._requests: queue.SimpleQueue[asyncio.Future | None] = queue.SimpleQueue()
+        self._thread = threading.Thread(target=self._run, name="operator-source", daemon=True)
+        self._thread.start()
+
+    async def next(self) -> Any:
+        """The next item; None when the source ended or the service is stopping (the fetch
+        under way, if any, finishes in the thread and is dropped)."""
+        if self._stopping.done():
+            return None
+        fut = self._loop.create_future()
+        self._requests.put(fut)
+        await asyncio.wait({fut, self._stopping}, return_when=asyncio.FIRST_COMPLETED)
+        if not fut.done():
+            fut.cancel()
+            return None
+        return fut.result()
+
+    def close(self) -> None:
+        self._stopping.cancel()
+        self._requests.put(None)
+
+    def _run(self) -> None:
+        while (fut := self._requests.get()) is not None:
+            try:
+                item, exc = next(self._items, None), None
+            except Exception as e:  # a SourceError from the source: the stream raises it
+                item, exc = None, e
+            try:
+                self._loop.call_soon_threadsafe(_settle, fut, item, exc)
+            except RuntimeError:  # the loop is closed: the service is gone
+                return
+            if item is None:
+                return
+
+
+def _settle(fut: asyncio.Future, item: Any, exc: BaseException | None) -> None:
+    if fut.done():  # cancelled: the stream stopped waiting
+        return
+    if exc is not None:
+        fut.set_exception(exc)
+    else:
+        fut.set_result(item)
 
 
 async def _wait_for_peers(ctx: ServiceContext, wanted: list[str], timeout: float) -> bool:
@@ -96,56 +255,92 @@ async def _wait_for_peers(ctx: ServiceContext, wanted: list[str], timeout: float
     return True
 
 
-async def stream(ctx: ServiceContext, source: Source, s: OperatorSettings, feedback: Feedback) -> int:
-    t = ctx.transport
-    obs_pub = t.publisher(keys.OBSERVATION)
-    frame_pub = t.publisher(keys.FRAME)
-    pacer = Pacer("operator", source.fps)
-    sent = 0
-    log.info("streaming %s source at %.1f fps", source.kind, source.fps)
-    loop = asyncio.get_running_loop()
-    it = source.items()
-    while not ctx.stop.is_set():
-        with pacer.section("read"):
-            item = (
-                await loop.run_in_executor(None, next, it, None)
-                if source.kind == "images"
-                else next(it, None)
-            )
-        if item is None:
-            break
+class _Sender:
+    """Publishes the items of one source: keypoints as Observations, images as JPEG Frames."""
+
+    def __init__(self, ctx: ServiceContext, source: Source, s: OperatorSettings, pacer: Pacer) -> None:
+        self.t = ctx.transport
+        self.source = source
+        self.settings = s
+        self.pacer = pacer
+        self.obs_pub = self.t.publisher(keys.OBSERVATION)
+        self.frame_pub = self.t.publisher(keys.FRAME)
+        self.quality_log = RateLimitedLog(log, RATE_WARNING_PERIOD_S)
+
+    def send(self, item: KeypointItem | ImageItem, seq: int) -> None:
         now = time.time()
         if isinstance(item, KeypointItem):
-            obs = Observation(
-                session=t.session_id,
-                seq=sent,
-                frame_time=now,
-                nodes=item.nodes,
-                confidence=item.confidence,
-                source=source.observation_source,  # type: ignore[arg-type]
-                truth=item.label,
-            )
-            obs_pub.put(obs)
-        else:
-            assert isinstance(item, ImageItem)
-            with pacer.section("encode"):
-                data, w, h = _encode_jpeg(item.image, s.jpeg_quality, s.max_width)
-            frame_pub.put(
-                Frame(
-                    session=t.session_id,
-                    seq=sent,
-                    capture_time=now,
-                    width=w,
-                    height=h,
-                    encoding="jpeg",
-                    data=data,
+            self.obs_pub.put(
+                Observation(
+                    session=self.t.session_id,
+                    seq=seq,
+                    frame_time=now,
+                    nodes=item.nodes,
+                    confidence=item.confidence,
+                    source=self.source.observation_source,  # type: ignore[arg-type]
                     truth=item.label,
                 )
             )
-        sent += 1
-        ctx.counters["sent"] = sent
-        await pacer.wait()
-    log.info("source ended after %d frames; %s", sent, pacer.summary())
+            return
+        s = self.settings
+        with self.pacer.section("encode"):
+            data, w, h, q = _encode_jpeg(item.image, s.jpeg_quality, s.max_width, self.source.name)
+        if q != s.jpeg_quality:
+            self.quality_log.warning(
+                "%s: %dx%d frames are over the frame limit at --jpeg-quality %d: sent at quality %d "
+                "(lower --jpeg-quality or --max-width)",
+                self.source.name,
+                w,
+                h,
+                s.jpeg_quality,
+                q,
+            )
+        self.frame_pub.put(
+            Frame(
+                session=self.t.session_id,
+                seq=seq,
+                capture_time=now,
+                width=w,
+                height=h,
+                encoding="jpeg",
+                data=data,
+                truth=item.label,
+            )
+        )
+
+
+async def stream(ctx: ServiceContext, source: Source, s: OperatorSettings, feedback: Feedback) -> int:
+    pacer = Pacer("operator", source.fps)
+    sender = _Sender(ctx, source, s, pacer)
+    rate = RateWatch(source.fps)
+    rate_log = RateLimitedLog(log, RATE_WARNING_PERIOD_S)
+    sent = 0
+    log.info("streaming %s source at %.1f fps", source.kind, source.fps)
+    reader = SourceReader(source.items(), ctx.stop)
+    try:
+        while not ctx.stop.is_set():
+            with pacer.section("read"):
+                item = await reader.next()
+            if item is None:
+                break
+            sender.send(item, sent)
+            sent += 1
+            ctx.counters["sent"] = sent
+            achieved = rate.tick(time.monotonic())
+            if achieved is not None:
+                rate_log.warning(
+                    "streaming at %.1f fps over the last %.0f s, below the set %.1f fps: reading or "
+                    "encoding the source is too slow (%s)",
+                    achieved,
+                    RATE_WINDOW_S,
+                    source.fps,
+                    pacer.summary(),
+                )
+            await pacer.wait()
+    finally:
+        reader.close()
+    ended = "stopped" if ctx.stop.is_set() else "source ended"
+    log.info("%s after %d frames; %s", ended, sent, pacer.summary())
     return sent
 
 
@@ -163,9 +358,7 @@ async def run_operator(
     async def follow(stream_name: str, msg_type, attr: str) -> None:
         sub = t.subscribe(stream_name, msg_type, policy="latest")
         async for msg in sub:
-            setattr(feedback, attr, msg)
-            if attr == "camera":
-                feedback.camera_frames += 1
+            feedback.take(attr, msg)
 
     async def status() -> None:
         while not await ctx.sleep(s.status_period_s):

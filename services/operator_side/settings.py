@@ -11,6 +11,11 @@ from shared.settings import TeleopSettings
 
 #: The services --wait-for can wait for: those that declare a liveliness token (the router has none).
 WAITABLE_SERVICES: tuple[str, ...] = ("operator", "recognizer", "robot")
+#: Feedback (a recognition, the robot's state, its camera) older than this is stale: the status
+#: line says the service is silent and the console fades its panel. One value for both.
+FEEDBACK_STALE_S = 1.0
+#: Frame's width/height limit (shared/schemas.py): larger frames are scaled down to fit.
+FRAME_MAX_SIDE = 8192
 
 
 class OperatorSettings(TeleopSettings):
@@ -35,7 +40,13 @@ class OperatorSettings(TeleopSettings):
     )
     loop: bool = Field(False, description="start the source again when it ends")
     jpeg_quality: int = Field(80, ge=10, le=100, description="JPEG quality of published frames")
-    max_width: int = Field(640, gt=0, description="frames wider than this are scaled down before publishing")
+    max_width: int = Field(
+        640,
+        gt=0,
+        le=FRAME_MAX_SIDE,
+        description="frames wider than this are scaled down before publishing (and any taller than "
+        f"{FRAME_MAX_SIDE}, the wire's limit)",
+    )
     wait_for: list[str] = Field(
         default_factory=lambda: ["recognizer"],
         description="services to wait for (liveliness) before streaming",

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import logging
 import re
+import threading
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -19,14 +20,34 @@ from shared.schemas import ACTION_CLASSES
 
 log = logging.getLogger(__name__)
 
-#: Native frame rates a video is played at; outside this (0 when the container does not say,
-#: or a bogus 1000) it plays at DEFAULT_VIDEO_FPS unless --fps is given.
+#: Native frame rates a video or a session file is played at; outside this (0 when a container
+#: does not say, a bogus 1000, a session saved with fps=1e6 that streamed at 18 kHz) it plays
+#: at DEFAULT_VIDEO_FPS unless --fps is given.
 VIDEO_FPS_RANGE = (1.0, 120.0)
 DEFAULT_VIDEO_FPS = 20.0
 
 
 class SourceError(ValueError):
     """A source that cannot be opened; the message names the path or setting."""
+
+
+def playing_fps(what: str, native: float, explicit: float | None) -> float:
+    """The rate a source with a rate of its own plays at: --fps when given, else its own when
+    plausible (VIDEO_FPS_RANGE), else DEFAULT_VIDEO_FPS with a warning naming `what`."""
+    lo, hi = VIDEO_FPS_RANGE
+    if explicit:
+        return explicit
+    if lo <= native <= hi:  # (False for NaN)
+        return native
+    log.warning(
+        "%s reports %g fps, outside %g-%g: playing it at %g fps (give --fps to choose)",
+        what,
+        native,
+        lo,
+        hi,
+        DEFAULT_VIDEO_FPS,
+    )
+    return DEFAULT_VIDEO_FPS
 
 
 @dataclass
@@ -72,6 +93,7 @@ class Source:
     kind: str = "keypoints"  # or "images"
     fps: float = 20.0
     observation_source: str = "synthetic"
+    name: str = "source"  # what the user gave, for messages: "video file kitchen.mp4"
 
     def items(self) -> Iterator[KeypointItem | ImageItem]:
         raise NotImplementedError
@@ -87,6 +109,7 @@ class SyntheticSource(Source):
         from services.operator_side.synthetic import SyntheticOperator
 
         self.fps = fps
+        self.name = f"synthetic script {script!r}"
         self.segments = parse_script(script)
         self._op = SyntheticOperator(self.segments, fps=fps, seed=seed, loop=loop)
 
@@ -109,7 +132,8 @@ class SessionSource(Source):
         if list(self.data.classes) != list(ACTION_CLASSES):
             # its labels are indices into ACTION_CLASSES everywhere downstream (truth, scoring)
             raise SourceError(f"session {path}: classes {self.data.classes}, expected {list(ACTION_CLASSES)}")
-        self.fps = fps or float(self.data.fps)
+        self.name = f"session {path}"
+        self.fps = playing_fps(f"session {path}: key 'fps'", float(self.data.fps), fps)
         self.loop = loop
 
     def items(self) -> Iterator[KeypointItem]:
@@ -123,7 +147,12 @@ class SessionSource(Source):
 
 
 class VideoSource(Source):
-    """A video file or a camera (cv2.VideoCapture)."""
+    """A video file or a camera (cv2.VideoCapture).
+
+    The first frame is decoded here, so a file that opens but holds nothing decodable is
+    reported at once (before the peer wait), not as "source ended after 0 frames". Reads and
+    close() may come from different threads (the service reads off its event loop, and closes
+    when stopped): a lock keeps a release from landing inside a read."""
 
     kind = "images"
 
@@ -132,75 +161,105 @@ class VideoSource(Source):
 
         self.target = target
         self.loop = loop
+        self.name = f"camera {target}" if isinstance(target, int) else f"video file {target}"
+        self._lock = threading.Lock()
+        self._closed = False
         self.cap = cv2.VideoCapture(target)
         if not self.cap.isOpened():
-            what = f"camera {target}" if isinstance(target, int) else f"video file {target}"
-            raise SourceError(f"cannot open {what}")
-        native = self.cap.get(cv2.CAP_PROP_FPS) or 0.0
-        lo, hi = VIDEO_FPS_RANGE
-        if fps:
-            self.fps = fps
-        elif lo <= native <= hi:
-            self.fps = native
-        else:
-            self.fps = DEFAULT_VIDEO_FPS
-            what = f"camera {target}" if isinstance(target, int) else f"video file {target}"
-            log.warning(
-                "%s reports %g fps, outside %g-%g: playing it at %g fps (give --fps to choose)",
-                what,
-                native,
-                lo,
-                hi,
-                DEFAULT_VIDEO_FPS,
-            )
+            raise SourceError(f"cannot open {self.name}")
+        self.fps = playing_fps(self.name, self.cap.get(cv2.CAP_PROP_FPS) or 0.0, fps)
+        ok, frame = self._read()
+        if not ok:
+            self.cap.release()
+            raise SourceError(f"{self.name}: no decodable frames")
+        # a file's first frame is played first; a camera's would be stale by then (the peer wait)
+        self._first: np.ndarray | None = None if isinstance(target, int) else frame
 
-    def items(self) -> Iterator[ImageItem]:
+    def _read(self) -> tuple[bool, np.ndarray | None]:
+        with self._lock:
+            if self._closed:
+                return False, None
+            ok, frame = self.cap.read()
+            if self._closed:  # close() came during the read and left the release to us
+                self.cap.release()
+            return ok, frame
+
+    def _reopen(self) -> None:
+        """Back to the first frame. Reopened, not seeked: a raw .mjpeg seeks "successfully" and
+        then reads nothing, which ended a --loop with a false "no decodable frames"."""
         import cv2
 
-        read_since_rewind = 0
+        with self._lock:
+            if not self._closed:
+                self.cap.release()
+                self.cap = cv2.VideoCapture(self.target)
+
+    def items(self) -> Iterator[ImageItem]:
+        frame, self._first = self._first, None
         while True:
-            ok, frame = self.cap.read()
-            if not ok:
-                if self.loop and not isinstance(self.target, int):
-                    if read_since_rewind == 0:  # rewinding again would spin for ever
-                        raise SourceError(f"video file {self.target}: no decodable frames")
-                    self.cap.set(cv2.CAP_PROP_POS_FRAMES, 0)
-                    read_since_rewind = 0
-                    continue
-                return
-            read_since_rewind += 1
+            if frame is None:
+                ok, frame = self._read()
+                if not ok:
+                    if not self.loop or isinstance(self.target, int) or self._closed:
+                        return
+                    self._reopen()
+                    ok, frame = self._read()
+                    if not ok:  # nothing after reopening: rewinding again would spin for ever
+                        if self._closed:
+                            return
+                        raise SourceError(f"{self.name}: no decodable frames after rewinding (--loop)")
             yield ImageItem(frame)
+            frame = None
 
     def close(self) -> None:
-        self.cap.release()
+        self._closed = True
+        if self._lock.acquire(blocking=False):  # else a read is under way: it releases
+            try:
+                self.cap.release()
+            finally:
+                self._lock.release()
 
 
 class ImageFolderSource(Source):
+    """The images of a folder in natural order. The first one is read here, so a folder whose
+    images are junk is reported at once, not after the peer wait."""
+
     kind = "images"
 
     def __init__(self, folder: str, loop: bool, fps: float) -> None:
         if not folder:  # Path("") is the current directory
             raise SourceError("--source images needs --input FOLDER")
         p = Path(folder)
-        if not p.is_dir():
+        if not p.exists():
             raise SourceError(f"image folder {folder} does not exist")
+        if not p.is_dir():
+            raise SourceError(f"image folder {folder} is not a folder (--source video plays a video file)")
+        self.name = f"image folder {folder}"
         self.paths = image_files(p)  # natural order, the suffixes `teleop extract` reads
         if not self.paths:
             raise SourceError(f"image folder {folder} holds no {'/'.join(IMAGE_SUFFIXES)} files")
         self.fps = fps
         self.loop = loop
+        self._first: np.ndarray | None = _read_image(self.paths[0])
 
     def items(self) -> Iterator[ImageItem]:
-        import cv2
-
+        first, self._first = self._first, None
         while True:
             for path in self.paths:
-                img = cv2.imread(str(path))
-                if img is None:
-                    raise SourceError(f"image {path} cannot be read")
-                yield ImageItem(img)
+                image = first if first is not None else _read_image(path)
+                first = None
+                yield ImageItem(image)
             if not self.loop:
                 return
+
+
+def _read_image(path: Path) -> np.ndarray:
+    import cv2
+
+    img = cv2.imread(str(path))
+    if img is None:
+        raise SourceError(f"image {path} cannot be read")
+    return img
 
 
 def open_source(s: OperatorSettings, fps_explicit: bool) -> Source:
@@ -210,8 +269,7 @@ def open_source(s: OperatorSettings, fps_explicit: bool) -> Source:
     if s.source == "session":
         return SessionSource(s.input, s.loop, fps)
     if s.source == "video":
-        if not s.input or not Path(s.input).is_file():
-            raise SourceError(f"video file {s.input or '(none: use --input)'} does not exist")
+        _check_video_path(s.input)
         return VideoSource(s.input, s.loop, fps)
     if s.source == "images":
         return ImageFolderSource(s.input, s.loop, s.fps)
@@ -220,3 +278,13 @@ def open_source(s: OperatorSettings, fps_explicit: bool) -> Source:
     except ValueError:
         raise SourceError(f"camera index must be an integer, got {s.input!r}") from None
     return VideoSource(index, False, fps)
+
+
+def _check_video_path(path: str) -> None:
+    p = Path(path)
+    if not path or not p.exists():
+        raise SourceError(f"video file {path or '(none: use --input)'} does not exist")
+    if p.is_dir():
+        raise SourceError(f"video file {path} is a folder, not a video file (--source images plays a folder)")
+    if not p.is_file():
+        raise SourceError(f"video file {path} is not a regular file")

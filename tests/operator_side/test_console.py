@@ -12,9 +12,11 @@ that message and the model tests still run. Screenshots go to $TELEOP_TEST_ARTIF
   robot camera image changes, and the stop button puts the robot in "stopped", checked on the
   robot's RobotState over Zenoh (and resume takes it out again).
 - `test_console_survives_restarts`: router, robot and operator only: the cue says nothing counts
-  (no recognizer), stop/resume work, the robot badge goes offline when the robot process is
-  stopped and online again when it is restarted while the page keeps drawing the new robot's
-  images, and when the operator service itself restarts the same page reconnects.
+  (no recognizer), stop/resume work, hand-published recognitions that stop leave the recognition
+  panel faded and marked stale, the robot badge goes offline (its panel and camera stale) when
+  the robot process is stopped and online again when it is restarted while the page keeps
+  drawing the new robot's images, and when the operator service itself restarts the same page
+  reconnects.
 - `test_console_draws_the_graph_over_the_operator_camera`: an image-folder source with
   observations published as the recognizer's perception would: the frame is the skeleton's
   background, the detector box and the landmarks are drawn on it (checked on canvas pixels).
@@ -36,7 +38,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from services.operator_side.console.model import HEARTBEAT_OFFLINE_S, ConsoleModel, cue_of, fsm_text
+from services.operator_side.console.model import (
+    HEARTBEAT_OFFLINE_S,
+    STALE_S,
+    ConsoleModel,
+    cue_of,
+    fsm_text,
+)
 from services.recognizer.layout import FRAME_LAYOUT
 from shared import keys
 from shared.schemas import ACTION_CLASSES, Heartbeat, Observation, Recognition, RobotState
@@ -255,6 +263,36 @@ def test_offline_by_liveliness_or_silent_heartbeats_and_missing_nodes() -> None:
     assert m.hello("s")["edges"][-1] == [5, 7]  # index finger -> object, from the layout table
 
 
+def test_old_recognition_robot_and_camera_data_is_marked_stale() -> None:
+    """Only the label and the mode row faded: after the recognizer and the robot were killed the
+    FSM state, the probability bars, the robot's action and progress and its last image stayed
+    bright. The snapshot says, per panel, that its data is stale (or its service offline)."""
+    from shared.schemas import CameraFrame
+
+    clock = Clock()
+    m = model(clock)
+    m.on_recognition(rec(label="push", fsm_state="executing", fsm_action="push"))
+    m.on_state(state(mode="executing", executing="push", progress=0.07))
+    m.on_camera(CameraFrame(session="s", seq=0, time=1000.0, width=2, height=2, data=b"x"))
+    snap = m.snapshot()
+    assert snap["recognition"]["stale"] is False
+    assert snap["robot"]["stale"] is False and snap["robot"]["camera_stale"] is False
+    clock.t += STALE_S + 0.5
+    snap = m.snapshot()
+    assert snap["recognition"]["stale"] is True
+    assert snap["robot"]["stale"] is True and snap["robot"]["camera_stale"] is True
+    assert snap["robot"]["camera_age_s"] == pytest.approx(STALE_S + 0.5)
+    m.on_recognition(rec(label="push"))
+    m.on_state(state())
+    m.on_camera(CameraFrame(session="s", seq=1, time=1001.0, width=2, height=2, data=b"x"))
+    assert m.snapshot()["recognition"]["stale"] is False and m.snapshot()["robot"]["stale"] is False
+    m.on_peer("robot", False)  # its token went: its data is old news even if just received
+    assert m.snapshot()["robot"]["stale"] is True and m.snapshot()["robot"]["camera_stale"] is True
+    from services.operator_side.settings import FEEDBACK_STALE_S
+
+    assert STALE_S == FEEDBACK_STALE_S == m.hello("s")["stale_s"]  # one threshold: page and status line
+
+
 # ------------------------------------------------------------------------------------ browser
 
 
@@ -439,6 +477,37 @@ async def test_console_during_demo(chromium: Path, playwright_, tmp_path: Path) 
         await asyncio.to_thread(stop_demo, demo)
 
 
+#: A page element faded as stale, with its "stale" note shown.
+STALE = (
+    "(document.querySelector('{panel}').classList.contains('stale') && "
+    "!document.getElementById('{note}').hidden)"
+)
+
+
+async def check_recognition_goes_stale(page: Page, t) -> None:
+    """Recognitions published by hand, then none: the whole panel (label, bars, FSM) fades."""
+    pub = t.publisher(keys.RECOGNITION)
+
+    async def recognise() -> None:
+        for seq in itertools.count():
+            pub.put(
+                Recognition(session=t.session_id, seq=seq, frame_time=time.time(), time=time.time(),
+                            classes=list(ACTION_CLASSES), window_fill=1.0, window_size=40, fps=20.0,
+                            label="push", confidence=0.9, fsm_state="executing", fsm_action="push",
+                            probabilities=np.array([0.02, 0.03, 0.05, 0.9], np.float32))
+            )  # fmt: skip
+            await asyncio.sleep(0.05)
+
+    panel = STALE.format(panel="section.recognition", note="recognition-stale")
+    task = asyncio.create_task(recognise())
+    try:
+        await page.wait_for("document.getElementById('fsm').textContent === 'executing push'", 10, "the FSM")
+        await page.wait_for("!" + panel, 5, "a fresh recognition panel")
+    finally:
+        task.cancel()
+    await page.wait_for(panel, 5, "the recognition panel stale")
+
+
 @pytest.mark.slow
 async def test_console_survives_restarts(chromium: Path, playwright_, router) -> None:
     cport = free_port()
@@ -464,14 +533,26 @@ async def test_console_survives_restarts(chromium: Path, playwright_, router) ->
             assert await page.page.get_attribute("#cue", "data-phase") == "offline"
             assert await page.page.get_attribute("#svc-recognizer", "data-online") == "false"
             await press_stop_and_resume(page, states)
+            await check_recognition_goes_stale(page, t)
 
             stop_proc(robot)
             await page.wait_for(robot_online.format("false"), 10, "the robot offline")
+            # its last mode, progress and image stay on the page, faded and marked stale
+            await page.wait_for(
+                STALE.format(panel="section.robotstate", note="robot-stale"), 5, "robot stale"
+            )
+            await page.wait_for(STALE.format(panel="#robot-camera", note="camera-stale"), 5, "camera stale")
             await page.shot("robot_offline")
             before = (await page.stats())["robotImages"]
             robot = spawn(["-m", "services.cli", "robot", *net_args])
             await page.wait_for(robot_online.format("true"), 60, "the robot online again")
             await page.wait_for(f"window.consoleStats.robotImages > {before + 3}", 20, "new robot images")
+            await page.wait_for(
+                "!" + STALE.format(panel="section.robotstate", note="robot-stale"), 5, "robot fresh"
+            )
+            await page.wait_for(
+                "!" + STALE.format(panel="#robot-camera", note="camera-stale"), 5, "camera fresh"
+            )
             stats = await page.stats()
             assert stats["connects"] == 1, "the page should not have needed to reconnect"
             assert page.errors == [], page.errors

@@ -113,9 +113,8 @@ def test_missing_inputs_are_clear(tmp_path) -> None:
         open_source(OperatorSettings(source="camera", input="front"), False)
 
 
-def test_a_looped_video_with_no_decodable_frame_is_refused(tmp_path) -> None:
-    """It opens, but every read fails: rewinding for ever would hang the operator."""
-    path = tmp_path / "v.avi"
+def _undecodable_video(path) -> None:
+    """An .avi that opens but whose every read fails (each frame's payload blanked)."""
     writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 20.0, (64, 48))
     for _ in range(5):
         writer.write(np.full((48, 64, 3), 128, np.uint8))
@@ -127,20 +126,107 @@ def test_a_looped_video_with_no_decodable_frame_is_refused(tmp_path) -> None:
         data[k + 8 : k + 8 + n] = bytes(n)
         k += 8 + n
     path.write_bytes(bytes(data))
-    src = open_source(OperatorSettings(source="video", input=str(path), loop=True), False)
+
+
+@pytest.mark.parametrize("loop", [True, False])
+def test_a_video_with_no_decodable_frame_is_refused_at_open(tmp_path, loop: bool) -> None:
+    """It opens, but every read fails: with --loop rewinding for ever hung the operator; without
+    it the operator exited 0 with "source ended after 0 frames", after the peer wait. Now the
+    first frame is decoded when the source is opened, and the error names the file."""
+    path = tmp_path / "v.avi"
+    _undecodable_video(path)
     outcome: list[BaseException | object] = []
 
-    def first() -> None:
+    def open_it() -> None:
         try:
-            outcome.append(next(iter(src.items())))
+            outcome.append(open_source(OperatorSettings(source="video", input=str(path), loop=loop), False))
         except BaseException as exc:  # noqa: BLE001 - handed to the assertion below
             outcome.append(exc)
 
-    reader = threading.Thread(target=first, daemon=True)
-    reader.start()
-    reader.join(10.0)
-    assert outcome, "the looped video source spun without yielding or failing"
-    assert isinstance(outcome[0], SourceError) and "no decodable frames" in str(outcome[0])
+    opener = threading.Thread(target=open_it, daemon=True)
+    opener.start()
+    opener.join(10.0)
+    assert outcome, "opening the video source hung"
+    assert isinstance(outcome[0], SourceError), outcome[0]
+    assert "no decodable frames" in str(outcome[0]) and "v.avi" in str(outcome[0])
+
+
+def _raw_mjpeg(path, n: int) -> None:
+    """Concatenated JPEGs, no container: ffmpeg reads it, but cannot seek in it."""
+    with path.open("wb") as f:
+        for i in range(n):
+            ok, buf = cv2.imencode(".jpg", np.full((48, 64, 3), 40 * i, np.uint8))
+            assert ok
+            f.write(buf.tobytes())
+
+
+def test_a_looped_video_that_cannot_seek_plays_again(tmp_path) -> None:
+    """A raw .mjpeg "seeks" to frame 0 and then reads nothing: --loop ended after the first pass
+    with a false "no decodable frames". The capture is reopened instead."""
+    path = tmp_path / "raw.mjpeg"
+    _raw_mjpeg(path, 3)
+    src = open_source(OperatorSettings(source="video", input=str(path), loop=True), False)
+    try:
+        it = src.items()
+        values = [round(int(next(it).image[0, 0, 0]) / 40) for _ in range(8)]
+    finally:
+        src.close()
+    assert values == [0, 1, 2, 0, 1, 2, 0, 1]
+    src = open_source(OperatorSettings(source="video", input=str(path)), False)
+    assert len(list(src.items())) == 3  # without --loop it ends after one pass
+    src.close()
+
+
+def test_a_video_source_closed_during_a_read_ends(tmp_path) -> None:
+    """close() comes from the event loop while the reader thread may be in a read: no release
+    inside the read, and the next item is the end."""
+    path = tmp_path / "raw.mjpeg"
+    _raw_mjpeg(path, 3)
+    src = open_source(OperatorSettings(source="video", input=str(path), loop=True), False)
+    it = src.items()
+    next(it)
+    src.close()
+    src.close()  # the CLI closes it again after the service: harmless
+    assert list(it) == []
+
+
+def test_an_image_folder_whose_first_image_is_junk_is_refused_at_open(tmp_path) -> None:
+    """Reported when the source is opened (before the 60 s peer wait), naming the file."""
+    folder = tmp_path / "imgs"
+    folder.mkdir()
+    (folder / "a1.png").write_text("not a png")
+    with pytest.raises(SourceError, match=r"a1\.png cannot be read"):
+        open_source(OperatorSettings(source="images", input=str(folder)), False)
+
+
+def test_a_video_folder_mixup_says_what_the_input_is(tmp_path) -> None:
+    folder = tmp_path / "frames"
+    folder.mkdir()
+    with pytest.raises(SourceError, match="frames is a folder, not a video file"):
+        open_source(OperatorSettings(source="video", input=str(folder)), False)
+    video = tmp_path / "clip.mjpeg"
+    _raw_mjpeg(video, 2)
+    with pytest.raises(SourceError, match="clip.mjpeg is not a folder"):
+        open_source(OperatorSettings(source="images", input=str(video)), False)
+
+
+@pytest.mark.parametrize("fps", [1e6, 1e-3])
+def test_a_session_with_an_implausible_frame_rate_plays_at_the_default(
+    tmp_path, caplog: pytest.LogCaptureFixture, fps: float
+) -> None:
+    """fps=1e6 streamed at 18 kHz, fps=1e-3 would send a frame every 1000 s: the video rule."""
+    path = save_session(
+        tmp_path / "odd.npz",
+        SessionData(nodes=np.zeros((4, 8, 2), np.float32), labels=np.zeros(4, np.int16), fps=fps),
+    )
+    with caplog.at_level("WARNING", logger="services.operator_side.sources"):
+        src = open_source(OperatorSettings(source="session", input=str(path)), False)
+    assert src.fps == 20.0
+    assert any("odd.npz" in r.getMessage() and "'fps'" in r.getMessage() for r in caplog.records)
+    caplog.clear()
+    with caplog.at_level("WARNING", logger="services.operator_side.sources"):
+        src = open_source(OperatorSettings(source="session", input=str(path), fps=12.0), True)
+    assert src.fps == 12.0 and not caplog.records  # an explicit --fps says it was chosen
 
 
 def test_image_folder_plays_extracts_suffixes_in_natural_order(tmp_path) -> None:

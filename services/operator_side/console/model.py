@@ -37,11 +37,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from services.operator_side.settings import FEEDBACK_STALE_S
 from shared.schemas import CameraFrame, Heartbeat, Observation, Recognition, RobotState
 
-# A stream older than this is shown as stale; a service silent for this long counts as offline
-# even if its liveliness token has not been withdrawn yet (a hung process keeps its token).
-STALE_S = 1.0
+# A stream older than this is shown as stale (the operator's status line uses the same); a
+# service silent for this long counts as offline even if its liveliness token has not been
+# withdrawn yet (a hung process keeps its token).
+STALE_S = FEEDBACK_STALE_S
 HEARTBEAT_OFFLINE_S = 3.0
 SERVICES: tuple[str, ...] = ("router", "recognizer", "robot")
 
@@ -209,6 +211,11 @@ class ConsoleModel:
         t = self._received.get(what)
         return None if t is None else max(0.0, self.now() - t)
 
+    def stale(self, what: str) -> bool:
+        """Nothing received for longer than STALE_S (the page fades the panel and says so)."""
+        age = self.age(what)
+        return age is None or age > STALE_S
+
     def online(self, service: str) -> bool:
         """Liveliness token present and, once heartbeats were seen, not silent for long."""
         if service not in self.peers:
@@ -258,6 +265,7 @@ class ConsoleModel:
             "classes": list(rec.classes),
             "probabilities": probs,
             "age_s": self.age("recognition"),
+            "stale": self.stale("recognition"),  # the label, the bars and the FSM alike
         }
 
     def _fsm(self) -> dict[str, object] | None:
@@ -290,6 +298,10 @@ class ConsoleModel:
             "camera_frames": self.camera_frames,
             "camera_seq": self.camera_seq,
             "age_s": self.age("state"),
+            # a robot that went away leaves its last mode, progress and image on the page
+            "stale": not self.online("robot") or self.stale("state"),
+            "camera_age_s": self.age("camera"),
+            "camera_stale": not self.online("robot") or self.stale("camera"),
         }
 
     def _latency(self) -> dict[str, object]:

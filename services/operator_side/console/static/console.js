@@ -24,6 +24,13 @@ window.consoleStats = { connects: 0, states: 0, robotImages: 0, operatorImages: 
 
 function fmtMs(v) { return v === null || v === undefined ? "–" : `${v.toFixed(1)} ms`; }
 function setText(id, text) { const el = $(id); if (el.textContent !== text) el.textContent = text; }
+// Old data (the model's `stale` flags): fade what shows it and show the "stale" note by its title.
+function markStale(el, noteId, stale) { el.classList.toggle("stale", stale); $(noteId).hidden = !stale; }
+function markAllStale() {
+  markStale(document.querySelector("section.recognition"), "recognition-stale", true);
+  markStale(document.querySelector("section.robotstate"), "robot-stale", true);
+  markStale($("robot-camera"), "camera-stale", true);
+}
 
 // ---------------------------------------------------------------------------- connection
 function connect() {
@@ -35,6 +42,7 @@ function connect() {
     $("svc-console").dataset.online = "false";
     for (const name of ["router", "recognizer", "robot"]) $(`svc-${name}`).dataset.online = "false";
     setCue({ phase: "offline", fill: 0, text: "console link lost: reconnecting…" });
+    if (lastState) markAllStale();
     setTimeout(connect, 1000);
   };
   ws.onmessage = (ev) => {
@@ -99,7 +107,7 @@ function render(s) {
   setCue(s.cue);
   drawSkeleton(s.skeleton, s.cue.phase);
   renderRecognition(s.recognition, s.fsm);
-  renderRobot(s.robot, s.control, s.services.robot.online, s.time);
+  renderRobot(s.robot, s.control, s.time);
   const l = s.latency;
   setText("lat-capture", fmtMs(l.capture_to_recognition_ms));
   setText("lat-start", l.recognition_to_robot_start_ms === null ? "–" : `${fmtMs(l.recognition_to_robot_start_ms)} (${l.recognition_to_robot_start_action})`);
@@ -124,7 +132,7 @@ function renderRecognition(rec, fsm) {
   if (!rec) { setText("label", "–"); setText("confidence", ""); probs.replaceChildren(); setText("fsm", "–"); return; }
   setText("label", rec.label !== null ? rec.label : rec.window_fill >= 1 ? "(not classifiable)" : "(window filling)");
   setText("confidence", rec.label === null ? "" : `${(rec.confidence * 100).toFixed(0)} %`);
-  $("label").parentElement.classList.toggle("stale", rec.age_s !== null && rec.age_s > layout.staleS);
+  markStale(document.querySelector("section.recognition"), "recognition-stale", rec.stale);
   if (rec.probabilities) {
     if (probs.childElementCount !== rec.classes.length * 3) {
       probs.replaceChildren();
@@ -150,12 +158,13 @@ function renderRecognition(rec, fsm) {
   setText("fsm", fsm.text);
 }
 
-function renderRobot(r, control, online, now) {
+function renderRobot(r, control, now) {
   if (!r) { setText("robot-mode", "–"); return; }
   const m = $("robot-mode");
   m.dataset.mode = r.mode;
   setText("robot-mode", r.stopped_by_operator ? "stopped (latched: resume to release)" : r.mode);
-  m.parentElement.classList.toggle("stale", !online || (r.age_s !== null && r.age_s > layout.staleS));
+  markStale(document.querySelector("section.robotstate"), "robot-stale", r.stale);
+  markStale($("robot-camera"), "camera-stale", r.camera_frames > 0 && r.camera_stale);
   const idleText = r.stopped_by_operator ? "nothing: recognised actions are ignored until resume" : "nothing";
   setText("robot-action", r.executing ? `${r.executing} ${(r.progress * 100).toFixed(0)} %` : idleText);
   $("robot-progress").style.width = `${(r.executing ? r.progress * 100 : 0).toFixed(1)}%`;
