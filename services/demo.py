@@ -41,8 +41,7 @@ from shared.files import atomic_write_text
 from shared.logs import silence_stream
 
 if TYPE_CHECKING:
-    from services.demo_report import Report
-    from shared.schemas import ActionCommand, Observation, Recognition, RobotState
+    from services.demo_report import ObservationSample, RecognitionSample, Report, StateSample
 
 log = logging.getLogger("teleop.demo")
 
@@ -316,6 +315,15 @@ def run_json(args: list[str], timeout: float = 900.0) -> tuple[dict | None, subp
         return None, out
 
 
+def _truth(obs) -> str:
+    """The scripted action of the operator's latest frame, for the live line."""
+    from shared.schemas import ACTION_CLASSES
+
+    if obs is None or obs.truth is None:
+        return "-"
+    return ACTION_CLASSES[obs.truth] if obs.truth >= 0 else "idle"
+
+
 def _live_line(elapsed: float, rec, state, truth: str) -> str:
     from services.operator_side.service import fsm_text, recognition_text
 
@@ -325,15 +333,45 @@ def _live_line(elapsed: float, rec, state, truth: str) -> str:
     return f"t={elapsed:5.1f}s operator={truth:5s} | {r} | fsm {fsm} | robot {robot} | capture->recognition {lat}"
 
 
+#: The demo's subscriptions whose messages are recorded, by their key in `_run`'s `subs`.
+RECORDED = ("obs", "rec", "state", "cmd")
+
+
 @dataclass
 class Recording:
-    """What the demo's own client received during a run, scored once the fleet has stopped."""
+    """What the demo's own client received during a run, scored once the fleet has stopped.
 
-    observations: list[Observation] = field(default_factory=list)
-    recognitions: list[Recognition] = field(default_factory=list)
-    states: list[RobotState] = field(default_factory=list)
-    commands: list[ActionCommand] = field(default_factory=list)
+    Only what scoring, the timeline figure and the summary read is kept, as small samples built
+    on receipt (services/demo_report.py: StateSample...); commands are only counted. Keeping every
+    decoded message grew the demo by ~19 MB a minute (a RobotState is ~4.3 kB decoded, at the
+    robot's state rate). `close()` ends the recording while messages keep coming (--keep-console
+    after the script's end): they are counted, no longer kept."""
+
+    observations: list[ObservationSample] = field(default_factory=list)
+    recognitions: list[RecognitionSample] = field(default_factory=list)
+    states: list[StateSample] = field(default_factory=list)
+    seen: dict[str, int] = field(default_factory=lambda: dict.fromkeys(RECORDED, 0))
     cut_short: bool = False  # --max-duration ended the run before the operator's source did
+    closed: bool = False
+
+    def add(self, key: str, messages: list) -> None:
+        """Record the messages just drained from the `key` subscription (see RECORDED)."""
+        from services.demo_report import observation_sample, recognition_sample, state_sample
+
+        self.seen[key] += len(messages)
+        if self.closed or key == "cmd":
+            return
+        if key == "obs":
+            self.observations.extend(map(observation_sample, messages))
+        elif key == "rec":
+            self.recognitions.extend(map(recognition_sample, messages))
+        elif key == "state":
+            self.states.extend(map(state_sample, messages))
+        else:
+            raise KeyError(key)
+
+    def close(self) -> None:
+        self.closed = True
 
 
 class _LateSignals:
@@ -458,7 +496,7 @@ async def _run(args: argparse.Namespace, o: _Output, outcome: _Outcome, log_dir:
     """Start the fleet, record the run into outcome.recording, stop the fleet; nothing printed
     but progress: the verdict is reported by _cmd once the event loop is gone."""
     from shared import keys
-    from shared.schemas import ACTION_CLASSES, ActionCommand, Heartbeat, Observation, Recognition, RobotState
+    from shared.schemas import ActionCommand, Heartbeat, Observation, Recognition, RobotState
     from shared.settings import NetworkSettings
     from shared.transport import open_transport
 
@@ -556,29 +594,19 @@ async def _run(args: argparse.Namespace, o: _Output, outcome: _Outcome, log_dir:
             if args.console:
                 o.say(f"operator console: http://127.0.0.1:{console_port}/")
             o.say(f"demo: router {endpoint}, session {session}, logs in {log_dir}")
-            last = {"rec": None, "state": None}
+            last: dict = dict.fromkeys(RECORDED)  # each stream's latest message, for the live line
             t_start = time.monotonic()
             next_line = t_start + 1.0
-            done_at: float | None = None
-            source_ended = False  # sticky: the operator's "done" heartbeat comes at 2 Hz, not every pass
+            ended_at: float | None = None  # when the operator's source ended (its script, its file)
             while True:
-                for key, into in (
-                    ("obs", rec.observations),
-                    ("rec", rec.recognitions),
-                    ("state", rec.states),
-                    ("cmd", rec.commands),
-                ):
+                for key in RECORDED:
                     items = subs[key].drain()
-                    into.extend(items)
-                    if items and key in last:
+                    rec.add(key, items)
+                    if items:
                         last[key] = items[-1]
                 now = time.monotonic()
                 if now >= next_line and not o.json and not o.out_closed:
-                    truth = "-"
-                    if rec.observations and rec.observations[-1].truth is not None:
-                        lab = rec.observations[-1].truth
-                        truth = ACTION_CLASSES[lab] if lab >= 0 else "idle"
-                    o.out(_live_line(now - t_start, last["rec"], last["state"], truth))
+                    o.out(_live_line(now - t_start, last["rec"], last["state"], _truth(last["obs"])))
                     next_line += 1.0
                 beat = subs["hb"].get_nowait()
                 if operator.poll() not in (None, 0):
@@ -586,14 +614,20 @@ async def _run(args: argparse.Namespace, o: _Output, outcome: _Outcome, log_dir:
                         f"demo: the operator failed (exit {operator.returncode}); see {log_dir / 'operator.log'}"
                     )
                 source_done = operator.poll() is not None or (beat is not None and beat.status == "done")
-                source_ended = source_ended or source_done
-                if done_at is None and source_done and not args.keep_console:
-                    done_at = now
-                if done_at is not None and now - done_at > args.tail_s:
-                    break
+                if ended_at is None and source_done:  # sticky: the "done" heartbeat comes at 2 Hz
+                    ended_at = now
+                if ended_at is not None and now - ended_at > args.tail_s:
+                    if not args.keep_console:
+                        break
+                    if not rec.closed:  # scored as without --keep-console: the script and its tail
+                        rec.close()
+                        o.say(
+                            "demo: the operator's script has ended and is recorded (scored when "
+                            "--max-duration ends the run); the services keep running"
+                        )
                 if now - t_start > args.max_duration:
                     log.warning("demo stopped after --max-duration %.0f s", args.max_duration)
-                    rec.cut_short = not source_ended
+                    rec.cut_short = ended_at is None
                     break
                 for name in ("robot", "recognizer", "router"):
                     if fleet.procs[name].poll() is not None:
@@ -668,8 +702,8 @@ def _finish(args: argparse.Namespace, o: _Output, outcome: _Outcome, log_dir: Pa
         o.out()
         o.out(report.table())
         o.out(
-            f"messages seen: {len(rec.observations)} observations, {len(rec.recognitions)} recognitions, "
-            f"{len(rec.states)} robot states, {len(rec.commands)} commands; "
+            f"messages seen: {rec.seen['obs']} observations, {rec.seen['rec']} recognitions, "
+            f"{rec.seen['state']} robot states, {rec.seen['cmd']} commands; "
             + (f"timeline figure {timeline}" if drawn else "no timeline figure (see the warning above)")
         )
         if rec.cut_short:
@@ -753,7 +787,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--keep-console",
         action="store_true",
         help="keep everything running after the script ends, until Ctrl-C (no score) or "
-        "--max-duration (then scored over everything recorded)",
+        "--max-duration (then the script and its --tail-s are scored, as without this flag)",
     )
     p.add_argument(
         "--log-dir", default="runs/demo", help="service logs, timeline and summary (default: runs/demo)"

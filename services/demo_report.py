@@ -2,11 +2,16 @@
 segment, how long after the segment's onset, and whether anything moved during idle stretches.
 
 Pure functions over recorded messages, so the demo, the system tests and bench/e2e.py share them.
+They read only a few fields of each message: the demo records those as samples (`StateSample`...,
+built on receipt), and scoring or plotting the samples gives what the messages give.
 """
 
 from __future__ import annotations
 
+import sys
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 
@@ -28,6 +33,68 @@ LEAD_TOLERANCE_S = 1.0
 #: and command links). 2 s leaves about 1 s for a loaded machine and stays under the demo's
 #: shortest idle stretch (2.5 s), so a robot that executes through a whole one is caught.
 IDLE_STOP_GRACE_S = 2.0
+
+#: The graph nodes the timeline figure plots (actions.md order): the right index finger, the object.
+PLOTTED_NODES = (5, 7)
+
+
+class ObservationSample(NamedTuple):
+    """What scoring and the timeline read of an Observation. The demo keeps one per frame for the
+    whole run: a decoded message (arrays, timings, a payload buffer) is several times bigger."""
+
+    seq: int
+    frame_time: float
+    truth: int | None
+    plotted: np.ndarray  # nodes[PLOTTED_NODES]: (2, 2) x,y, a copy, not a view of the payload
+
+
+class RecognitionSample(NamedTuple):
+    """What the timeline reads of a Recognition."""
+
+    seq: int
+    frame_time: float
+    label: str | None
+
+
+class StateSample(NamedTuple):
+    """What scoring and the timeline read of a RobotState: ~0.3 kB instead of the ~4.3 kB decoded
+    message, which the demo used to keep at the robot's state rate (~13 MB a minute)."""
+
+    time: float
+    mode: str
+    executing: str | None
+    started_time: float | None
+    endpoint_position: tuple[float, float, float]
+
+
+ObservationLike = Observation | ObservationSample
+RecognitionLike = Recognition | RecognitionSample
+StateLike = RobotState | StateSample
+
+
+def _name(text: str | None) -> str | None:
+    # a decoded string is a new object per message; the few names there are are shared instead
+    return None if text is None else sys.intern(text)
+
+
+def observation_sample(o: ObservationLike) -> ObservationSample:
+    if isinstance(o, ObservationSample):
+        return o
+    # fancy indexing copies: the sample keeps no reference to the message's payload buffer
+    return ObservationSample(o.seq, o.frame_time, o.truth, o.nodes[list(PLOTTED_NODES)])
+
+
+def recognition_sample(r: RecognitionLike) -> RecognitionSample:
+    if isinstance(r, RecognitionSample):
+        return r
+    return RecognitionSample(r.seq, r.frame_time, _name(r.label))
+
+
+def state_sample(s: StateLike) -> StateSample:
+    if isinstance(s, StateSample):
+        return s
+    x, y, z = (float(v) for v in s.endpoint_position)
+    return StateSample(s.time, sys.intern(s.mode), _name(s.executing), s.started_time, (x, y, z))
 
 
 @dataclass
@@ -97,7 +164,7 @@ class Report:
         return "\n".join(lines)
 
 
-def segments_from_observations(observations: list[Observation]) -> tuple[list[Segment], float]:
+def segments_from_observations(observations: Sequence[ObservationLike]) -> tuple[list[Segment], float]:
     """Contiguous runs of the ground-truth label (idle = -1 or None); times relative to the first frame."""
     obs = sorted((o for o in observations if o.truth is not None), key=lambda o: o.seq)
     if not obs:
@@ -124,13 +191,13 @@ def _segments(times: list[float], labels: list[int]) -> list[Segment]:
     return segments
 
 
-def _executing(s: RobotState) -> str | None:
+def _executing(s: StateLike) -> str | None:
     """The recognised action the robot is executing in this state (API motions are not one)."""
     action = s.executing if s.mode == "executing" else None
     return action if action in ACTION_CLASSES else None
 
 
-def robot_starts(states: list[RobotState], t0: float) -> list[Start]:
+def robot_starts(states: Sequence[StateLike], t0: float) -> list[Start]:
     """Each time the robot began a trajectory of a different action than the one before."""
     starts: list[Start] = []
     previous: str | None = None
@@ -144,7 +211,7 @@ def robot_starts(states: list[RobotState], t0: float) -> list[Start]:
 
 
 def mark_idle_overruns(
-    segments: list[Segment], states: list[RobotState], t0: float, grace_s: float = IDLE_STOP_GRACE_S
+    segments: list[Segment], states: Sequence[StateLike], t0: float, grace_s: float = IDLE_STOP_GRACE_S
 ) -> int:
     """Set each idle segment's stop delay and overrun flag; returns the number of overruns.
 
@@ -182,7 +249,7 @@ def segments_from_labels(labels: np.ndarray, fps: float) -> list[Segment]:
 
 
 def score(
-    observations: list[Observation], states: list[RobotState], grace_s: float = IDLE_STOP_GRACE_S
+    observations: Sequence[ObservationLike], states: Sequence[StateLike], grace_s: float = IDLE_STOP_GRACE_S
 ) -> Report:
     """Starts attributed to segments (`score_starts`), plus idle stretches the robot executed into
     (`mark_idle_overruns`): each such stretch is a false command and fails the run."""
@@ -241,9 +308,9 @@ def score_starts(segments: list[Segment], starts: list[Start], t0: float = 0.0) 
 
 def plot_timeline(
     path: str,
-    observations: list[Observation],
-    recognitions: list[Recognition],
-    states: list[RobotState],
+    observations: Sequence[ObservationLike],
+    recognitions: Sequence[RecognitionLike],
+    states: Sequence[StateLike],
     report: Report,
     title: str = "teleoperation run",
 ) -> None:
@@ -255,18 +322,18 @@ def plot_timeline(
 
     t0 = report.t0
     fig, axes = plt.subplots(3, 1, figsize=(11, 7.5), sharex=True, gridspec_kw={"height_ratios": [2, 1.4, 2]})
-    obs = sorted(observations, key=lambda o: o.seq)
+    obs = sorted(map(observation_sample, observations), key=lambda o: o.seq)
     if obs:
         t = np.array([o.frame_time - t0 for o in obs])
-        nodes = np.stack([o.nodes for o in obs])
-        for node, name, style in ((5, "pos20", "-"), (7, "obj", "--")):
+        nodes = np.stack([o.plotted for o in obs])  # (frames, PLOTTED_NODES, x/y)
+        for node, name, style in ((0, "pos20", "-"), (1, "obj", "--")):
             axes[0].plot(t, nodes[:, node, 0], style, label=f"$x_{{{name}}}$", lw=1)
             axes[0].plot(t, nodes[:, node, 1], style, label=f"$y_{{{name}}}$", lw=1)
     axes[0].set_ylabel("normalised\ncoordinates")
     axes[0].legend(loc="upper right", ncol=4, fontsize=8)
     names = ["idle", *ACTION_CLASSES]
     ymap = {n: i for i, n in enumerate(names)}
-    recs = sorted(recognitions, key=lambda r: r.seq)
+    recs = sorted(map(recognition_sample, recognitions), key=lambda r: r.seq)
     if recs:
         axes[1].plot(
             [r.frame_time - t0 for r in recs],
@@ -276,7 +343,7 @@ def plot_timeline(
             label="recognised",
             color="tab:blue",
         )
-    sts = sorted(states, key=lambda s: s.time)
+    sts = sorted(map(state_sample, states), key=lambda s: s.time)
     if sts:
         axes[1].step(
             [s.time - t0 for s in sts],
@@ -317,10 +384,16 @@ __all__ = [
     "Segment",
     "Start",
     "IDLE_STOP_GRACE_S",
+    "ObservationSample",
+    "RecognitionSample",
+    "StateSample",
     "asdict",
     "mark_idle_overruns",
+    "observation_sample",
     "plot_timeline",
+    "recognition_sample",
     "robot_starts",
     "score",
     "segments_from_observations",
+    "state_sample",
 ]

@@ -343,7 +343,10 @@ def test_a_demo_piped_into_head_is_still_scored(tmp_path: Path) -> None:
 def test_a_keep_console_run_ended_by_max_duration_is_scored(tmp_path: Path) -> None:
     """--keep-console keeps the operator running after its script, so 'source done' showed only
     in its 2 Hz heartbeat, seen in a pass of the loop now and then: a --max-duration end read
-    as 'stopped before the operator's source ended' (ok false, exit 1) in 3 of 3 runs."""
+    as 'stopped before the operator's source ended' (ok false, exit 1) in 3 of 3 runs.
+
+    The recording then stops (the script and its --tail-s are scored): it kept every message
+    until --max-duration, ~19 MB a minute (tests/test_demo_recording.py)."""
     summary, out = demo.run_json(
         [
             "--keep-console",
@@ -360,6 +363,7 @@ def test_a_keep_console_run_ended_by_max_duration_is_scored(tmp_path: Path) -> N
     assert "error" not in summary, summary["error"]
     assert summary["ok"] is True and out.returncode == 0
     assert [s["executed"] for s in summary["segments"]] == [[], ["stab"], []]
+    assert out.stderr.count("the operator's script has ended and is recorded") == 1, out.stderr[-3000:]
 
 
 @pytest.mark.slow
