@@ -33,6 +33,7 @@ lint: $(STAMP)
 
 bench: $(STAMP)
 	$(PY) bench/transport.py
+	$(PY) bench/transport_stages.py
 	$(PY) bench/gnn.py
 	$(PY) bench/robot.py
 	$(PY) bench/perception.py
