@@ -13,7 +13,10 @@ and the environment variable that overrides it. Nothing here knows about a parti
 from __future__ import annotations
 
 import argparse
+import difflib
 import json
+import logging
+import os
 import re
 import tomllib
 import types
@@ -31,6 +34,8 @@ from pydantic_settings import (
 )
 
 from shared.keys import SESSION_PATTERN
+
+log = logging.getLogger(__name__)
 
 S = TypeVar("S", bound="TeleopSettings")
 
@@ -60,6 +65,20 @@ class SettingsError(ValueError):
     """A settings source (file, env, flag) held a value that does not validate."""
 
 
+class FieldError(ValueError):
+    """Raised by a model validator about one field: pydantic reports a model validator's error
+    with no location, so load_settings could name neither the field nor the layer that set it."""
+
+    def __init__(self, field: str, message: str) -> None:
+        super().__init__(message)
+        self.field = field
+
+
+#: Strings that give an optional field (help "default: none") its None back from env or a flag,
+#: which cannot otherwise express "unset" over a value from the TOML file.
+_NONE_TEXT = ("", "none")
+
+
 class TeleopSettings(BaseSettings):
     """Base for every service's settings: env prefix TELEOP_, unknown keys rejected."""
 
@@ -72,11 +91,16 @@ class TeleopSettings(BaseSettings):
     @model_validator(mode="before")
     @classmethod
     def _split_lists(cls, data: Any) -> Any:
-        """List fields from the environment or flags: 'a,b' or a JSON list '["a", "b"]'."""
+        """List fields from the environment or flags: 'a,b' or a JSON list '["a", "b"]'; an
+        optional field given "none" or "" is None."""
         if not isinstance(data, dict):
             return data
         for name, info in cls.model_fields.items():
             value = data.get(name)
+            if isinstance(value, str) and _is_optional(info.annotation):
+                if value.strip().lower() in _NONE_TEXT:
+                    data[name] = None
+                    continue
             if isinstance(value, str) and _is_list(info.annotation):
                 text = value.strip()
                 if text.startswith("["):
@@ -157,6 +181,16 @@ class NetworkSettings(TeleopSettings):
             parse_spec(spec)  # ImpairmentSpecError is a ValueError: pydantic reports it on this field
         return spec
 
+    @model_validator(mode="after")
+    def _client_has_a_router(self) -> NetworkSettings:
+        # `--connect ''` left a client retrying for ever against no endpoint at all ("-").
+        if self.mode == "client" and not self.connect:
+            raise FieldError(
+                "connect",
+                f"a client needs at least one endpoint to connect to, e.g. {DEFAULT_ROUTER_ENDPOINT}",
+            )
+        return self
+
 
 class RouterSettings(TeleopSettings):
     """The embedded Zenoh router (a zenoh-python session in router mode)."""
@@ -172,6 +206,11 @@ class RouterSettings(TeleopSettings):
     @field_validator("listen")
     @classmethod
     def _endpoints_are_well_formed(cls, endpoints: list[str]) -> list[str]:
+        # `--listen ''` printed "router ready on " and listened on nothing
+        if not endpoints:
+            raise ValueError(
+                f"the router needs at least one endpoint to listen on, e.g. {DEFAULT_ROUTER_ENDPOINT}"
+            )
         return check_endpoints(endpoints)
 
 
@@ -184,6 +223,12 @@ def _flag(name: str) -> str:
 
 def _is_list(annotation: Any) -> bool:
     return typing.get_origin(annotation) in (list, tuple)
+
+
+def _is_optional(annotation: Any) -> bool:
+    return typing.get_origin(annotation) in (typing.Union, types.UnionType) and type(None) in typing.get_args(
+        annotation
+    )
 
 
 def _is_bool(annotation: Any) -> bool:
@@ -216,7 +261,8 @@ def add_settings_arguments(parser: argparse.ArgumentParser, model: type[TeleopSe
     prefix = model.model_config.get("env_prefix", "TELEOP_")
     for name, info in model.model_fields.items():
         env = (prefix + name).upper()
-        helptext = f"{info.description or name} (default: {_default_text(info)}; env {env})"
+        unset = "; 'none' unsets it" if _is_optional(info.annotation) else ""
+        helptext = f"{info.description or name} (default: {_default_text(info)}{unset}; env {env})"
         helptext = helptext.replace("%", "%%")
         dest = f"{model.__name__}.{name}"
         if _is_bool(info.annotation):
@@ -282,25 +328,101 @@ def _read_toml(path: Path | None, table: str) -> dict[str, Any]:
     return section
 
 
+def _env_prefix(model: type[TeleopSettings]) -> str:
+    return str(model.model_config.get("env_prefix", "")).upper()
+
+
+def _env_var(model: type[TeleopSettings], name: str) -> str | None:
+    """The environment variable that sets field `name`, if one is set (pydantic-settings reads
+    them case-insensitively)."""
+    want = _env_prefix(model) + name.upper()
+    return next((k for k in os.environ if k.upper() == want), None)
+
+
+def _layer(
+    model: type[TeleopSettings], name: str, flags: set[str], toml: dict[str, Any], config_path: Path | None
+) -> str:
+    """Which layer set field `name`: the highest-precedence source that holds it, by source rather
+    than by comparing values (a list or a string split into one, NaN, a validator's whole-model
+    input never compared equal to what the file held)."""
+    if name in flags:
+        return f" (flag {_flag(name)})"
+    env = _env_var(model, name)
+    if env is not None:
+        return f" (env {env})"
+    if name in toml:
+        return f" (config file {config_path} [{model.toml_table}])"
+    return ""
+
+
+def _describe_errors(
+    model: type[TeleopSettings],
+    exc: ValidationError,
+    flags: set[str],
+    toml: dict[str, Any],
+    config_path: Path | None,
+) -> str:
+    problems = []
+    for e in exc.errors():
+        loc, value = tuple(e["loc"]), e.get("input")
+        cause = (e.get("ctx") or {}).get("error")
+        if not loc and isinstance(cause, FieldError):  # a model validator's, about one field
+            loc = (cause.field,)
+            value = value.get(cause.field) if isinstance(value, dict) else getattr(value, cause.field, value)
+        name = ".".join(map(str, loc)) or "?"
+        layer = _layer(model, str(loc[0]), flags, toml, config_path) if loc else ""
+        problems.append(f"{name}{layer}: {e['msg']} (got {value!r})")
+    return "; ".join(problems)
+
+
+#: The root of every settings model's env prefix: a model with just this prefix (the base class,
+#: a test's) cannot tell its typos from other services' and internal variables
+#: (services/cli.py's TELEOP_DIE_WITH_PARENT, shared/logs.py's TELEOP_LOG_NAME).
+_ENV_FAMILY = "TELEOP_"
+
+
+def _subclasses(cls: type) -> list[type]:
+    return [c for sub in cls.__subclasses__() for c in (sub, *_subclasses(sub))]
+
+
+def _warn_unknown_env(model: type[TeleopSettings]) -> None:
+    """Warn about TELEOP_<MODEL>_* variables that set nothing: a misspelt one (TELEOP_ROBOT_WATCHDOG)
+    was silently ignored while the same typo in the TOML file is refused. Only warned, not
+    refused: an environment is shared with other programs and versions of this one."""
+    prefix = _env_prefix(model)
+    if not prefix.startswith(_ENV_FAMILY) or prefix == _ENV_FAMILY:
+        return
+    known = {prefix + name.upper() for name in model.model_fields}
+    # another model's longer prefix (none today; e.g. TELEOP_ROBOT_ and a TELEOP_ROBOT_CAMERA_)
+    others = {_env_prefix(c) for c in _subclasses(TeleopSettings)}
+    others = {o for o in others if len(o) > len(prefix) and o.startswith(prefix)}
+    for key in sorted(os.environ):
+        upper = key.upper()
+        if not upper.startswith(prefix) or upper in known or any(upper.startswith(o) for o in others):
+            continue
+        closest = difflib.get_close_matches(upper, sorted(known), n=1, cutoff=0.0)
+        log.warning(
+            "environment variable %s sets no %s setting and is ignored (did you mean %s?)",
+            key,
+            model.__name__,
+            closest[0] if closest else "?",
+        )
+
+
 def load_settings(model: type[S], args: argparse.Namespace | None = None, **overrides: Any) -> S:
     """Build `model` from defaults, the TOML file named by --config, TELEOP_* env and CLI flags."""
     config_path = getattr(args, "config", None) if args is not None else None
     toml = _read_toml(config_path, model.toml_table)
     cli = _cli_overrides(model, args) if args is not None else {}
+    flags = set(cli)  # `overrides` come from code, not from a layer a user could fix
     cli.update(overrides)
+    flags -= set(overrides)
+    _warn_unknown_env(model)
     model._toml_data = toml
     try:
         return model(**cli)
     except ValidationError as exc:
-
-        def where(loc: tuple) -> str:
-            name = ".".join(map(str, loc)) or "?"
-            if loc and loc[0] in toml and loc[0] not in cli and toml[loc[0]] == bad_input.get(loc[0]):
-                return f"{name} (config file {config_path} [{model.toml_table}])"
-            return name
-
-        bad_input = {e["loc"][0]: e.get("input") for e in exc.errors() if e["loc"]}
-        problems = "; ".join(f"{where(e['loc'])}: {e['msg']} (got {e.get('input')!r})" for e in exc.errors())
+        problems = _describe_errors(model, exc, flags, toml, config_path)
         raise SettingsError(f"invalid {model.__name__}: {problems}") from None
     finally:
         model._toml_data = {}

@@ -16,7 +16,8 @@ skip the wake-up and take messages on that zenoh thread with `Transport.on_messa
 asyncio subscription has a bounded queue and an explicit overflow policy: `latest` keeps the newest
 `maxsize` messages and counts what it drops (frames, observations, state, camera); `fifo` keeps
 everything up to a large bound and logs every overflow loudly (commands). A payload that fails
-to decode is counted, logged (rate-limited) and dropped; the subscriber keeps running.
+to decode, or whose `session` is not the one in its key, is counted, logged (rate-limited) and
+dropped; the subscriber keeps running. A Request naming another session is answered ok=false.
 
 Sessions are always closed (`async with`), since a zenoh session left open with a callback
 subscriber hangs the interpreter at exit. Clients retry reaching the router with a log line
@@ -170,6 +171,8 @@ class _Receiver(Generic[M]):
         self._closed = False
         self._badlog = RateLimitedLog(log, 5.0)
         self.key = transport.key(stream) if not any_session else f"{keys.ROOT}/*/{stream}"
+        #: The session a message must name; None (any_session): the one in the sample's key.
+        self._session: str | None = None if any_session else transport.session_id
         origin = zenoh.Locality.REMOTE if remote_only else zenoh.Locality.ANY
         self._sub = transport.session.declare_subscriber(
             self.key, zenoh.handlers.Callback(self._on_sample, indirect=True), allowed_origin=origin
@@ -182,11 +185,22 @@ class _Receiver(Generic[M]):
         try:
             msg = decode(sample.payload.to_bytes(), self.msg_type)
         except CodecError as exc:
-            self.bad += 1
-            self.last_error = str(exc)
-            self._badlog.warning("dropped bad payload on %s (%d so far): %s", self.key, self.bad, exc)
+            self._drop(str(exc))
+            return
+        expected = self._session if self._session is not None else _session_of(str(sample.key_expr))
+        if msg.session != expected:
+            # A message naming another session was executed (an ActionCommand saying "other" on
+            # teleop/rev/robot/command): the key and the body must agree on whose it is.
+            self._drop(
+                f"wrong_session: message says session {msg.session!r}, its key is session {expected!r}"
+            )
             return
         self._deliver(msg)
+
+    def _drop(self, reason: str) -> None:
+        self.bad += 1
+        self.last_error = reason
+        self._badlog.warning("dropped bad payload on %s (%d so far): %s", self.key, self.bad, reason)
 
     def _deliver(self, msg: M) -> None:
         raise NotImplementedError
@@ -294,6 +308,12 @@ class Subscription(_Receiver[M], AsyncIterator[M]):
             self._waiter.set_result(None)
 
 
+def _session_of(key_expr: str) -> str:
+    """The session chunk of `teleop/<session>/<stream>`."""
+    parts = key_expr.split("/", 2)
+    return parts[1] if len(parts) > 2 and parts[0] == keys.ROOT else ""
+
+
 def _expire(waiter: asyncio.Future[None]) -> None:
     if not waiter.done():
         waiter.set_exception(TimeoutError())
@@ -362,6 +382,7 @@ class Transport:
         self.peers: set[str] = set()
         self._peer_listeners: list[Callable[[str, bool], None]] = []
         self.bad_requests = 0
+        self._badrequest = RateLimitedLog(log, 5.0)
         self._closed = False
 
     def key(self, stream: str) -> str:
@@ -417,8 +438,16 @@ class Transport:
             payload = query.payload.to_bytes() if query.payload is not None else b""
             try:
                 req = decode(payload, Request)
+                if req.session != self.session_id:  # was answered as if it were ours
+                    raise CodecError(
+                        "wrong_session",
+                        f"request says session {req.session!r}, this is session {self.session_id!r}",
+                    )
             except CodecError as exc:
                 self.bad_requests += 1
+                self._badrequest.warning(
+                    "refused a request on %s (%d so far): %s", key, self.bad_requests, exc
+                )
                 reply = Reply(session=self.session_id, ok=False, error=f"bad request: {exc}")
                 query.reply(key, encode(reply), encoding=MSGPACK)
                 query.drop()

@@ -53,7 +53,13 @@ class OperatorSettings(TeleopSettings):
     )
     wait_timeout_s: float = Field(60.0, gt=0, description="give up waiting for them after this long")
     linger_s: float = Field(1.0, ge=0, description="keep running this long after the source ends")
-    status_period_s: float = Field(1.0, gt=0, description="period of the live feedback log line")
+    # Bounded like heartbeat_hz: 1e-6 wrote 80,913 log lines (7.1 MB) in 8 s; inf/nan never log.
+    status_period_s: float = Field(
+        1.0,
+        ge=0.1,
+        allow_inf_nan=False,
+        description="period of the live feedback log line, s (at least 0.1)",
+    )
     console: bool = Field(False, description="serve the operator console web page")
     console_host: str = Field("127.0.0.1", description="console bind address")
     console_port: int = Field(8080, ge=0, le=65535, description="console port (0 = any free port)")

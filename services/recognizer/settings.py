@@ -8,7 +8,7 @@ from typing import ClassVar
 from pydantic import Field, field_validator, model_validator
 from pydantic_settings import SettingsConfigDict
 
-from shared.settings import TeleopSettings
+from shared.settings import FieldError, TeleopSettings
 
 
 class RecognizerSettings(TeleopSettings):
@@ -70,7 +70,10 @@ class RecognizerSettings(TeleopSettings):
     def _uncertain_hold_not_shorter_than_k(self) -> RecognizerSettings:
         # Shorter than K would hold the robot on uncertainty before K idle frames could.
         if self.uncertain_hold_frames is not None and self.uncertain_hold_frames < self.k:
-            raise ValueError(f"uncertain_hold_frames ({self.uncertain_hold_frames}) must be >= k ({self.k})")
+            raise FieldError(
+                "uncertain_hold_frames",
+                f"uncertain_hold_frames ({self.uncertain_hold_frames}) must be >= k ({self.k})",
+            )
         return self
 
     @property

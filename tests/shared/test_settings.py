@@ -141,3 +141,87 @@ def test_well_formed_endpoints_are_accepted() -> None:
     assert RouterSettings(listen=eps).listen == eps
     with pytest.raises(ValueError, match="listen"):
         RouterSettings(listen=["tcp/127.0.0.1"])
+
+
+def test_errors_name_the_layer_that_set_the_value(tmp_path, monkeypatch) -> None:
+    """By source, not by comparing values: an env value was never named, and a file's list item,
+    NaN or string split into a list lost its "(config file ...)"."""
+    monkeypatch.setenv("TELEOP_NET_HEARTBEAT_HZ", "abc")
+    with pytest.raises(SettingsError, match=r"heartbeat_hz \(env TELEOP_NET_HEARTBEAT_HZ\): .*\(got 'abc'\)"):
+        load_settings(NetworkSettings, _parser().parse_args([]))
+    with pytest.raises(SettingsError, match=r"heartbeat_hz \(flag --heartbeat-hz\): "):
+        load_settings(NetworkSettings, _parser().parse_args(["--heartbeat-hz", "-1"]))  # the flag wins
+    monkeypatch.delenv("TELEOP_NET_HEARTBEAT_HZ")
+    for body, field in (
+        ("connect = [1]", r"connect\.0"),
+        ("heartbeat_hz = nan", "heartbeat_hz"),
+        ("connect = 'tcp/localhost'", "connect"),  # a string, split into a list before validation
+    ):
+        cfg = tmp_path / "net.toml"
+        cfg.write_text(f"[network]\n{body}\n")
+        with pytest.raises(SettingsError, match=rf"{field} \(config file .*net.toml \[network\]\): "):
+            load_settings(NetworkSettings, _parser().parse_args(["--config", str(cfg)]))
+    with pytest.raises(SettingsError, match=r"invalid NetworkSettings: heartbeat_hz: "):
+        load_settings(NetworkSettings, heartbeat_hz=-1)  # from code: no layer to name
+
+
+def test_a_misspelt_env_variable_is_warned_about_not_ignored(monkeypatch, caplog) -> None:
+    """TELEOP_NET_HEARTBEAT=5 was silently ignored while the same typo in the file is refused."""
+    import logging
+
+    monkeypatch.setenv("TELEOP_NET_HEARTBEAT", "5")
+    monkeypatch.setenv("TELEOP_NET_CONNECT", "tcp/127.0.0.1:1")  # a field
+    monkeypatch.setenv("TELEOP_ROBOT_WATCHDOG", "5")  # another model's prefix: its business
+    monkeypatch.setenv("TELEOP_DIE_WITH_PARENT", "1")  # internal (services/cli.py)
+    with caplog.at_level(logging.WARNING, logger="shared.settings"):
+        s = load_settings(NetworkSettings, _parser().parse_args([]))
+    assert s.heartbeat_hz == 2.0  # warned, not refused
+    warned = [r.getMessage() for r in caplog.records if r.name == "shared.settings"]
+    assert len(warned) == 1, warned
+    assert "TELEOP_NET_HEARTBEAT " in warned[0] and "did you mean TELEOP_NET_HEARTBEAT_HZ?" in warned[0]
+
+
+def test_a_variable_of_a_model_with_a_longer_prefix_is_not_a_typo(monkeypatch, caplog) -> None:
+    import logging
+    from typing import ClassVar
+
+    from pydantic_settings import SettingsConfigDict
+
+    from shared.settings import TeleopSettings
+
+    class _Nested(TeleopSettings):  # e.g. a future TELEOP_NET_IMPAIR_ model beside NetworkSettings
+        model_config = SettingsConfigDict(env_prefix="TELEOP_NET_TESTNESTED_")
+        toml_table: ClassVar[str] = ""
+        rate: float = 1.0
+
+    monkeypatch.setenv("TELEOP_NET_TESTNESTED_RATE", "2")
+    with caplog.at_level(logging.WARNING, logger="shared.settings"):
+        load_settings(NetworkSettings, _parser().parse_args([]))
+        assert load_settings(_Nested).rate == 2.0
+    assert not [r for r in caplog.records if r.name == "shared.settings"]
+
+
+@pytest.mark.parametrize(
+    "argv, env", [(["--connect", ""], {}), (["--connect", " , "], {}), ([], {"TELEOP_NET_CONNECT": ""})]
+)
+def test_a_client_with_no_endpoint_is_refused(argv, env, monkeypatch) -> None:
+    """`--connect ''` retried for ever against "-"."""
+    for k, v in env.items():
+        monkeypatch.setenv(k, v)
+    with pytest.raises(
+        SettingsError, match=r"connect \((flag --connect|env TELEOP_NET_CONNECT)\): .*at least one endpoint"
+    ):
+        load_settings(NetworkSettings, _parser().parse_args(argv))
+    assert load_settings(NetworkSettings, _parser().parse_args([*argv, "--mode", "peer"])).connect == []
+
+
+def test_a_router_with_no_listen_endpoint_is_refused() -> None:
+    """`teleop router --listen ''` printed "router ready on " and listened on nothing."""
+    from shared.settings import RouterSettings
+
+    p = argparse.ArgumentParser()
+    add_settings_arguments(p, RouterSettings, "router")
+    with pytest.raises(
+        SettingsError, match=r"listen \(flag --listen\): .*at least one endpoint to listen on"
+    ):
+        load_settings(RouterSettings, p.parse_args(["--listen", ""]))

@@ -246,3 +246,56 @@ def test_router_reports_a_listen_endpoint_zenoh_rejects_without_a_traceback(capl
             signal.signal(sig, handler)
     assert rc == 2
     assert "foo" in caplog.text
+
+
+async def test_a_message_naming_another_session_is_dropped_as_bad(router: RouterProc) -> None:
+    """An ActionCommand saying session "other" on teleop/t/... was delivered (and executed)."""
+    net = NetworkSettings(connect=[router.endpoint], session_id="t")
+    async with open_transport(net, "rx", alive=False) as rx, open_transport(net, "tx", alive=False) as tx:
+        sub = rx.subscribe(STREAM, ActionCommand, policy="fifo")
+        pub = tx.publisher(STREAM, reliable=True)
+        await _routed(pub, _cmd(10_000), lambda: sub.received > 0)
+        sub.drain()
+        other = ActionCommand(session="other", command_id=1, action="cut", issued_time=time.time())
+        tx.session.put(keys.key("t", STREAM), encode(other))
+        pub.put(_cmd(2))
+        got = await sub.get(timeout=5.0)
+        assert got.command_id == 2 and got.session == "t"
+        assert await _until(lambda: sub.bad == 1)
+        assert "wrong_session" in sub.last_error and "'other'" in sub.last_error and "'t'" in sub.last_error
+        assert sub.get_nowait() is None
+
+
+async def test_any_session_checks_the_message_against_its_keys_session(router: RouterProc) -> None:
+    net = NetworkSettings(connect=[router.endpoint], session_id="t")
+    net_u = NetworkSettings(connect=[router.endpoint], session_id="u")
+    async with open_transport(net, "rx", alive=False) as rx, open_transport(net_u, "tx", alive=False) as tx:
+        got: list[ActionCommand] = []
+        sub = rx.on_message(STREAM, ActionCommand, got.append, any_session=True)
+        pub = tx.publisher(STREAM, reliable=True)
+        probe = ActionCommand(session="u", command_id=10_000, action="cut", issued_time=time.time())
+        await _routed(pub, probe, lambda: bool(got))  # session u's own message on u's key: delivered
+        liar = ActionCommand(session="v", command_id=1, action="cut", issued_time=time.time())
+        tx.session.put(keys.key("u", STREAM), encode(liar))
+        assert await _until(lambda: sub.bad == 1)
+        assert "'v'" in sub.last_error and "'u'" in sub.last_error
+        assert all(m.session == "u" for m in got)
+
+
+async def test_a_request_naming_another_session_is_refused_naming_both(router: RouterProc) -> None:
+    """A Request saying session "someone-else" on teleop/t/... was answered ok."""
+    from shared.schemas import Reply, Request
+
+    net = NetworkSettings(connect=[router.endpoint], session_id="t")
+    async with open_transport(net, "srv", alive=False) as srv, open_transport(net, "cli", alive=False) as cli:
+        calls: list[str] = []
+
+        def handler(req: Request) -> Reply:
+            calls.append(req.method)
+            return Reply(session="t", ok=True, result=1)
+
+        srv.queryable("test/api", handler)
+        assert (await cli.request("test/api", Request(session="t", method="own"), timeout=3.0)).ok
+        reply = await cli.request("test/api", Request(session="someone-else", method="theirs"), timeout=3.0)
+        assert not reply.ok and "'someone-else'" in reply.error and "'t'" in reply.error
+        assert calls == ["own"] and srv.bad_requests == 1
