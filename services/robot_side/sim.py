@@ -438,6 +438,22 @@ class SawyerSim:
             pb.resetBasePositionAndOrientation(self.sponge, pos, quat, physicsClientId=self.client)
             pb.resetBaseVelocity(self.sponge, [0, 0, 0], [0, 0, 0], physicsClientId=self.client)
 
+    def sponge_on_board(self, tolerance: float = 0.005) -> bool:
+        """Whether the sponge rests on the cutting board: its centre over the board and its lowest
+        corner within `tolerance` of the board's top (on any face: a flip may turn it over).
+
+        False once it has slid over an edge, tipped on one or fallen to the table. The presets then
+        reach for it wherever it lies, or swing through empty air; `reset_sponge()` puts it back."""
+        pos, quat = self.sponge_pose()
+        rot = quat_to_matrix(quat)
+        sc = self.scene
+        half_height = float(np.abs(rot[2]) @ np.asarray(sc.sponge_size)) / 2
+        over = (
+            abs(pos[0] - sc.board_center[0]) <= sc.board_size[0] / 2
+            and abs(pos[1] - sc.board_center[1]) <= sc.board_size[1] / 2
+        )
+        return bool(over and abs(pos[2] - half_height - sc.board_top_z) <= tolerance)
+
     def surface_below(self, x: float, y: float) -> float:
         """Height of the fixed scene's top surface under (x, y): the board, the table, or -inf."""
         sc = self.scene

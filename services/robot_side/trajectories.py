@@ -12,7 +12,11 @@ FK (tip error < 5 mm), and caches the result per sponge pose (5 mm / 5 degree gr
 - flip: fork tilted 30 degrees below horizontal, blade flat; in front of the sponge's edge at board
         level, slide 2 cm under it, turn the wrist 70 degrees while lifting, back out.
 - push: down beside the sponge, push it 10 cm along its short axis (towards the board's centre, so
-        repeated pushes keep it on the board), back off, up.
+        repeated pushes keep it on the board), back off, up. When the sponge lies more than 3 cm
+        off the centre along its long axis, and further than along its short one, the push goes
+        along the long axis instead, back to the centre: each flip shoves the sponge ~2 cm away from the robot, and nothing else brings it
+        back (a flip from the far side is out of the arm's reach). A push stops short of leaving
+        the sponge within 1 cm of the board's edge.
 """
 
 from __future__ import annotations
@@ -33,6 +37,9 @@ LINE_STEP = 0.02  # m between samples on straight strokes
 POSITION_GRID = 0.005
 YAW_GRID = math.radians(5)
 SAFE_HEIGHT = 0.08  # m above the sponge's top: every preset starts and ends this high
+PUSH_DISTANCE = 0.10  # m a push shoves the sponge along its short axis
+LONG_AXIS_SLACK = 0.03  # m off the board's centre along the sponge's long axis before a push corrects it
+EDGE_MARGIN = 0.01  # m: a push shoves the sponge's footprint no closer than this to the board's edge
 
 
 class PresetUnreachable(ValueError):
@@ -45,6 +52,7 @@ class SpongeFrame:
     yaw: float  # of S's x axis, folded into [-pi/2, pi/2)
     size: tuple[float, float, float]  # extent along S x, y, z
     board_center: tuple[float, float]
+    board_size: tuple[float, float]  # along base x, y
 
     @property
     def rotation(self) -> np.ndarray:
@@ -85,6 +93,7 @@ def sponge_frame(sim: SawyerSim) -> SpongeFrame:
         yaw,
         (dims[horiz[0]], dims[horiz[1]], dims[up]),
         sim.scene.board_center,
+        sim.scene.board_size[:2],
     )
 
 
@@ -129,6 +138,77 @@ def _line(frame: SpongeFrame, a, b, rot, speed: float, label: str) -> list[Targe
     ]
 
 
+def _towards_center(frame: SpongeFrame, axis: int) -> tuple[float, float]:
+    """(sign, distance): which way along S's `axis` (0: x, 1: y) the board's centre lies from the
+    sponge (+1 when level with it), and how far."""
+    to_center = np.array([*frame.board_center, 0.0]) - np.array([frame.origin[0], frame.origin[1], 0.0])
+    along = float(np.dot(to_center, frame.rotation[:, axis]))
+    return (1.0 if along >= 0 else -1.0), abs(along)
+
+
+def _room(frame: SpongeFrame, direction: np.ndarray) -> float:
+    """How far (m) the sponge may be shoved along the horizontal unit `direction` (base frame)
+    before its footprint comes within EDGE_MARGIN of one of the board's edges (0 if it is already)."""
+    r = frame.rotation
+    length, width = frame.size[0], frame.size[1]
+    extent = np.abs(r[:2, 0]) * length / 2 + np.abs(r[:2, 1]) * width / 2  # footprint's half size in x, y
+    limit = np.asarray(frame.board_size) / 2 - extent - EDGE_MARGIN
+    offset = frame.origin[:2] - np.asarray(frame.board_center)
+    room = math.inf
+    for d, lim, off in zip(direction[:2], limit, offset, strict=True):
+        if abs(d) > 1e-9:
+            room = min(room, (lim - off * math.copysign(1.0, d)) / abs(d))
+    return max(0.0, room)
+
+
+def _push_axis(frame: SpongeFrame) -> tuple[int, float, float]:
+    """(S axis, sign, shove distance) of the next push.
+
+    Normally S y, 10 cm towards the centre. When the sponge lies more than LONG_AXIS_SLACK off the
+    centre along S x, and further than along S y, the push goes along S x instead, back to the
+    centre line (pushes along S y then alternate with these as before): the flip's wedge
+    shoves it ~2 cm along S x, which is folded to point away from the robot, and the flip cannot
+    come in from the other side (out of the arm's reach). Without this the demo script walked the
+    sponge off the board's far edge within ~15 loops (+1.2 cm/min in a soak).
+
+    Either way the shove stops short of the board's edges (`_room`): on a sponge turned far from
+    the board's axes, a 10 cm push along S y also carries it up to 10 cm along base x, where the
+    board is only 30 cm long."""
+    u, off = _towards_center(frame, 0)
+    v, off_short = _towards_center(frame, 1)
+    if off > LONG_AXIS_SLACK and off >= off_short:
+        axis, distance = 0, min(off, PUSH_DISTANCE)
+    else:
+        axis, u, distance = 1, v, PUSH_DISTANCE
+    return axis, u, min(distance, _room(frame, u * frame.rotation[:, axis]))
+
+
+def _push(frame: SpongeFrame) -> list[Target]:
+    """Down beside the sponge, shove it along an S axis towards the board's centre, back off, up.
+    The blade's faces are its pushing surfaces, so the blade lies across the push."""
+    axis, u, distance = _push_axis(frame)
+    L, W, H = frame.size
+    e = np.eye(3)[axis]
+    side = (L, W)[axis] / 2
+    if axis == 1:
+        yaw = min((frame.yaw + math.pi / 2, frame.yaw - math.pi / 2), key=abs)
+    else:
+        yaw = frame.yaw
+    rot = _down(yaw)
+    low = np.array([0.0, 0.0, -H + 0.012])
+    start = low - u * (side + 0.05) * e
+    end = low + u * (distance - side) * e
+    back = low + u * (distance - side - 0.02) * e
+    out = [
+        Target(frame.to_base(start + [0, 0, SAFE_HEIGHT - low[2]]), rot, 0.8, "above"),
+        Target(frame.to_base(start), rot, 0.5, "down"),
+    ]
+    out += _line(frame, start, end, rot, 0.3, "push")
+    out.append(Target(frame.to_base(back), rot, 0.4, "back"))
+    out.append(Target(frame.to_base(back + [0, 0, SAFE_HEIGHT - low[2]]), rot, 0.8, "lift"))
+    return out
+
+
 def preset_targets(action: str, frame: SpongeFrame) -> list[Target]:
     L, W, H = frame.size
     if action == "cut":
@@ -165,25 +245,7 @@ def preset_targets(action: str, frame: SpongeFrame) -> list[Target]:
             Target(frame.to_base([-L / 2 - 0.07, 0, SAFE_HEIGHT]), flat, 0.8, "exit"),
         ]
     if action == "push":
-        # Push along S y, towards the board's centre; the blade's faces are its pushing surfaces.
-        sy = frame.rotation[:, 1]
-        to_center = np.array([*frame.board_center, 0.0]) - np.array([frame.origin[0], frame.origin[1], 0.0])
-        u = 1.0 if float(np.dot(to_center, sy)) >= 0 else -1.0
-        yaw = min((frame.yaw + math.pi / 2, frame.yaw - math.pi / 2), key=abs)
-        rot = _down(yaw)
-        side = W / 2
-        low = -H + 0.012
-        start = [0, -u * (side + 0.05), low]
-        end = [0, u * (0.10 - side), low]
-        out = [
-            Target(frame.to_base([0, -u * (side + 0.05), SAFE_HEIGHT]), rot, 0.8, "above"),
-            Target(frame.to_base(start), rot, 0.5, "down"),
-        ]
-        out += _line(frame, start, end, rot, 0.3, "push")
-        back = [0, u * (0.10 - side - 0.02), low]
-        out.append(Target(frame.to_base(back), rot, 0.4, "back"))
-        out.append(Target(frame.to_base([back[0], back[1], SAFE_HEIGHT]), rot, 0.8, "lift"))
-        return out
+        return _push(frame)
     raise ValueError(f"unknown action {action!r}; actions are {ACTIONS}")
 
 

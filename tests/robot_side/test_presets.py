@@ -126,3 +126,42 @@ def test_sponge_out_of_reach_is_reported(sim) -> None:
     sim.reset_sponge([1.3, 0.1, 0.2])
     with pytest.raises(PresetUnreachable):
         PresetLibrary(sim.kin).for_sim("cut", sim)
+
+
+@pytest.mark.parametrize("dx", [0.06, -0.06])
+def test_a_push_brings_a_sponge_off_centre_along_its_long_axis_back(sim, dx) -> None:
+    # flips shove the sponge ~2 cm away from the robot each; a push along S x corrects it
+    sim.reset_sponge(np.array(sim.scene.sponge_home) + [dx, 0.0, 0.0])
+    sim.run_for(0.2)
+    preset = PresetLibrary(sim.kin).for_sim("push", sim)
+    k = sim.kin
+    tr, _, _, moved = _run(sim, preset)
+    assert sim.path_clearance(tr, 0.02) > 0.0
+    assert all(k.within_limits(q) for q in preset.joints)
+    assert moved[0] * dx < 0 and abs(moved[0]) >= 0.04 and abs(moved[1]) < 0.01
+    assert abs(moved[2]) < 0.005  # slid, not lifted or tipped
+    assert abs(sim.sponge_pose()[0][0] - sim.scene.board_center[0]) < 0.025
+
+
+def _footprint_to_edge(sim) -> float:
+    """The smallest distance (m) from a corner of the sponge's footprint to the board's edge."""
+    f = sponge_frame(sim)
+    sc = sim.scene
+    corners = [
+        f.to_base([sx * f.size[0] / 2, sy * f.size[1] / 2, 0.0])[:2] for sx in (-1, 1) for sy in (-1, 1)
+    ]
+    off = np.abs(np.array(corners) - sc.board_center)
+    return float(np.min(np.asarray(sc.board_size[:2]) / 2 - off))
+
+
+def test_a_push_stops_short_of_the_board_s_edge(sim) -> None:
+    # turned 57 degrees, 2.5 cm off the centre along its long axis (within the slack): a full 10 cm
+    # push along its short axis would carry it to 3.5 mm from the board's far edge
+    yaw = -1.0
+    sx = np.array([np.cos(yaw), np.sin(yaw), 0.0])
+    sy = np.array([-np.sin(yaw), np.cos(yaw), 0.0])
+    sim.reset_sponge(np.array(sim.scene.sponge_home) + 0.025 * sx - 0.001 * sy, yaw=yaw)
+    sim.run_for(0.2)
+    _, _, _, moved = _run(sim, PresetLibrary(sim.kin).for_sim("push", sim))
+    assert np.linalg.norm(moved[:2]) >= 0.05
+    assert _footprint_to_edge(sim) > 0.007  # the edge margin is 1 cm
