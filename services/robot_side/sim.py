@@ -21,6 +21,7 @@ of stepping (see `wait_until`). Every PyBullet call goes through `self.lock`.
 from __future__ import annotations
 
 import contextlib
+import logging
 import math
 import os
 import tempfile
@@ -32,6 +33,8 @@ from pathlib import Path
 
 import numpy as np
 import pybullet as pb
+
+from shared.logs import RateLimitedLog
 
 from .interp import JointTrajectory, hold_trajectory
 from .kinematics import JOINT_NAMES, NEUTRAL, URDF_PATH, default_kinematics, quat_to_matrix, transform
@@ -156,6 +159,8 @@ class SawyerSim:
         self._released = False  # a driver thread stepped this sim and has left driving()
         self._steps = 0
         self._wall_origin: float | None = None
+        self.behind_resets = 0  # times the realtime pacing fell > 0.25 s behind and re-anchored
+        self._behind_log = RateLimitedLog(logging.getLogger(__name__), 30.0)
         self._step_hooks: list[Callable[[], None]] = []
         self._closed = False
 
@@ -300,6 +305,16 @@ class SawyerSim:
             time.sleep(ahead)
         elif ahead < -0.25:  # fell far behind (a stall): re-anchor instead of racing to catch up
             self._wall_origin = now - self.sim_time
+            self.behind_resets += 1
+            # Silent, a camera too costly for the machine ran every motion in slow motion
+            # (1920x1080 at 60 Hz: 0.04x real time) while the log still said "real time".
+            self._behind_log.warning(
+                "the simulation fell %.2f s behind real time (%d times so far): motions run slower "
+                "than real time; the step hooks (the robot camera: --camera-hz, --camera-width, "
+                "--camera-render-scale) or the machine are too slow",
+                -ahead,
+                self.behind_resets,
+            )
 
     def run_for(self, seconds: float) -> None:
         self.step(max(0, int(round(seconds / self.dt))))

@@ -28,3 +28,25 @@ def test_the_hand_counts_as_a_ball_not_a_point(sim) -> None:
     tip = h @ FORK_TOOL
     assert abs(h[2, 3] - target[2]) < 2e-3 and tip[2, 3] - sc.table_top_z > 0.02  # tip alone: clear
     assert sim.clearance(q) < 0
+
+
+def test_a_realtime_sim_that_falls_behind_says_so(caplog) -> None:
+    """A camera too costly for the machine (1920x1080 at 60 Hz) ran the realtime sim at 0.04x
+    real time, every motion in slow motion, and nothing said so."""
+    import logging
+    import time
+
+    from services.robot_side.sim import SawyerSim
+
+    sim = SawyerSim(realtime=True)
+    try:
+        sim.step(2)
+        assert sim.behind_resets == 0
+        sim.add_step_hook(lambda: time.sleep(0.3))  # a step that costs 0.3 s of wall time
+        with caplog.at_level(logging.WARNING, logger="services.robot_side.sim"):
+            sim.step(3)
+        assert sim.behind_resets >= 2
+        warned = [r.getMessage() for r in caplog.records if "behind real time" in r.getMessage()]
+        assert len(warned) == 1 and "--camera-hz" in warned[0], warned  # rate-limited: once
+    finally:
+        sim.close()
