@@ -8,11 +8,13 @@ sim, read `RobotState`s from `state()`. `service.py` wires it to Zenoh.
     for _ in range(240): ex.tick()
 
 Rules:
-- Commands repeat the desired action with monotonic ids per recognizer run (`epoch`). A repeated id
-  is a duplicate and a lower one out of order: both are ignored. A higher epoch restarts the id
-  count (a new recognizer run); a lower epoch is ignored while the run followed is alive, and
-  followed once that run is lost (watchdog or liveliness). A command older than its ttl_s is refused
-  as stale. Each verdict is counted in `counters`.
+- Commands repeat the desired action with monotonic ids per run (`epoch`) of each origin. A
+  repeated id is a duplicate and a lower one out of order: both are ignored. A higher epoch
+  restarts the id count (a new run); a lower epoch is ignored while the run followed is alive, and
+  followed once that run is lost (none of its commands applied for watchdog_s; for the recognizer
+  also the watchdog or its liveliness; never for the operator's console). A command older than its
+  ttl_s is refused as stale, one stamped more than ttl_s ahead of the robot's clock as future.
+  Each verdict is counted in `counters`, and each refusal logged (at most every 5 s per kind).
 - The commanded action's preset runs and repeats while that action stays commanded (re-solved
   relative to the sponge's pose at each repeat). A different action preempts at once: the new plan
   starts from the controller's current setpoint and velocity (no jump), lifts the fork to a safe
@@ -53,12 +55,25 @@ COUNTER_NAMES = (
     "out_of_order",
     "old_epoch",
     "stale",
+    "future",
     "preempted",
     "cycles",
     "watchdog",
     "unreachable",
     "control",
 )
+
+
+REFUSALS = ("duplicate", "out_of_order", "old_epoch", "stale", "future")  # counted verdicts
+
+
+@dataclass
+class _Track:
+    """What the executor follows of one origin's commands."""
+
+    epoch: int = -1
+    last_id: int = -1
+    applied_at: float | None = None  # executor clock of its last applied command
 
 
 @dataclass
@@ -93,7 +108,7 @@ class Executor:
         self.epoch = -1
         self.last_id = -1
         self.last_origin = ""
-        self._tracks: dict[str, list[int]] = {}
+        self._tracks: dict[str, _Track] = {}
         self.operator_stopped = False
         self.armed = False
         self.tripped = False
@@ -104,57 +119,123 @@ class Executor:
         self.plan: _Plan | None = None
         self._unreachable_at: tuple[str, float] | None = None
         self._warn = RateLimitedLog(log, 5.0)
+        # one limiter per verdict, so a burst of one kind does not hide the first of another
+        self._verdict_log = {v: RateLimitedLog(log, 5.0) for v in REFUSALS}
 
     # ---------------------------------------------------------------- inputs
 
     def _judge(self, cmd: ActionCommand, now: float) -> str:
-        """Dedup / ordering / TTL verdict for one command, per origin (recognizer, operator)."""
-        track = self._tracks.setdefault(cmd.origin, [-1, -1])  # [epoch, last id]
+        """Dedup / ordering / TTL verdict for one command, per origin (recognizer, operator, client).
+
+        The origin's track (epoch, last id) changes only when the command is applied: a stale
+        command of a lower epoch must not switch the robot over to that epoch's run.
+        """
+        track = self._tracks.setdefault(cmd.origin, _Track())
         if cmd.origin == "operator" and cmd.action == "stop":
-            # An operator stop is obeyed whatever its epoch, id or age: a second console (or one
-            # restarted after a clock step back) made the first one's STOP an "old_epoch" no-op.
-            # Stops are idempotent, so a duplicate is harmless.
+            # An operator stop is obeyed whatever its epoch, id or age (or clock skew): a second
+            # console (or one restarted after a clock step back) made the first one's STOP an
+            # "old_epoch" no-op. Stops are idempotent, so a duplicate is harmless.
             # (still tracked, so a resume sent before this stop cannot release it)
-            if cmd.epoch > track[0]:
-                track[0], track[1] = cmd.epoch, cmd.command_id
-            elif cmd.epoch == track[0]:
-                track[1] = max(track[1], cmd.command_id)
+            if cmd.epoch > track.epoch:
+                track.epoch, track.last_id = cmd.epoch, cmd.command_id
+            elif cmd.epoch == track.epoch:
+                track.last_id = max(track.last_id, cmd.command_id)
             self.last_id, self.last_origin = cmd.command_id, cmd.origin
             return "applied"
-        if cmd.epoch > track[0]:
-            if track[0] >= 0:
-                log.info("new %s epoch %d (was %d): ids restart", cmd.origin, cmd.epoch, track[0])
-            track[0], track[1] = cmd.epoch, -1
-        elif cmd.epoch < track[0]:
-            if not (cmd.origin == "recognizer" and (self.tripped or self.peer_alive is False)):
-                return self._count("old_epoch")
-            # The recognizer run we followed is lost and a new one counts from a lower epoch (its
-            # clock is behind, or stepped back): follow it, or the robot held until the wall
-            # clock passed the old epoch.
-            log.info(
-                "new recognizer run with a lower epoch %d (was %d) after the old was lost",
+        last_id, lost = track.last_id, ""
+        if cmd.epoch > track.epoch:
+            last_id = -1  # a new run: its ids restart
+        elif cmd.epoch < track.epoch:
+            lost = self._run_lost(cmd.origin, track, now)
+            if not lost:
+                return self._refuse(
+                    "old_epoch",
+                    "%s command %d (%s) of epoch %d ignored: the %s run of epoch %d is alive "
+                    "(a lower epoch is followed once that run is lost)",
+                    cmd.origin,
+                    cmd.command_id,
+                    cmd.action,
+                    cmd.epoch,
+                    cmd.origin,
+                    track.epoch,
+                )
+            last_id = -1  # the lost run is replaced: see _run_lost
+        if cmd.command_id <= last_id:
+            verdict = "duplicate" if cmd.command_id == last_id else "out_of_order"
+            return self._refuse(
+                verdict,
+                "%s command %d (%s) of epoch %d ignored as %s: ids must grow within an epoch "
+                "(last applied %d)",
+                cmd.origin,
+                cmd.command_id,
+                cmd.action,
                 cmd.epoch,
-                track[0],
+                verdict,
+                last_id,
+                quiet=cmd.origin == "operator" and verdict == "duplicate",  # the console repeats each
             )
-            track[0], track[1] = cmd.epoch, -1
-        if cmd.command_id == track[1]:
-            return self._count("duplicate")
-        if cmd.command_id < track[1]:
-            return self._count("out_of_order")
-        if now - cmd.issued_time > cmd.ttl_s:  # (an operator stop returned above: never too old)
-            self._warn.warning(
+        age = now - cmd.issued_time  # (an operator stop returned above: never too old)
+        if age > cmd.ttl_s:
+            return self._refuse(
+                "stale",
                 "stale command %d (%s): %.3f s old, ttl %.3f s",
                 cmd.command_id,
                 cmd.action,
-                now - cmd.issued_time,
+                age,
                 cmd.ttl_s,
             )
-            return self._count("stale")
-        track[1] = cmd.command_id
+        if -age > cmd.ttl_s:
+            # Stamped further ahead of this clock than its ttl: a skewed clock (or a made-up
+            # time) would otherwise keep a command fresh for ever.
+            return self._refuse(
+                "future",
+                "command %d (%s) issued %.3f s in the future (more than its ttl %.3f s): "
+                "the sender's clock is ahead of the robot's",
+                cmd.command_id,
+                cmd.action,
+                -age,
+                cmd.ttl_s,
+            )
+        if cmd.epoch != track.epoch and track.epoch >= 0:
+            why = f" after the old was lost ({lost})" if lost else ""
+            log.info("new %s epoch %d (was %d)%s: ids restart", cmd.origin, cmd.epoch, track.epoch, why)
+        track.epoch, track.last_id, track.applied_at = cmd.epoch, cmd.command_id, now
         # acknowledged together: RobotState pairs last_command_id with last_command_origin (an
         # operator stop paired the recognizer's last id with origin "operator")
         self.last_id, self.last_origin = cmd.command_id, cmd.origin
         return "applied"
+
+    def _run_lost(self, origin: str, track: _Track, now: float) -> str:
+        """Why the run of `origin` the robot follows counts as lost ('' while it is alive).
+
+        A new run of that origin may then count from a lower epoch (a clock behind, or stepped
+        back, or a client whose epoch is not a time): the robot follows it instead of ignoring
+        it until the old epoch is passed, which for a client that came back with epoch 0 after
+        one of time-in-ms was never. A run is lost when none of its commands has been applied
+        for more than watchdog_s (what trips the watchdog while the robot follows it); the
+        recognizer's also when the watchdog tripped or its liveliness token went away. A run
+        that is alive re-sends at its rate, so a stale duplicate of an older epoch is still
+        refused. The operator's console is never "lost": its resume releases a latched stop,
+        and an older console's must not (its stop gets through whatever its epoch).
+        """
+        if origin == "operator":
+            return ""
+        if origin == "recognizer" and self.tripped:
+            return "watchdog tripped"
+        if origin == "recognizer" and self.peer_alive is False:
+            return "liveliness lost"
+        w = self.config.watchdog_s
+        if track.applied_at is None or now - track.applied_at > w:
+            return f"no command of it applied for more than {w:g} s"
+        return ""
+
+    def _refuse(self, verdict: str, msg: str, *args: object, quiet: bool = False) -> str:
+        """Count a refused command under `verdict` and log why (rate-limited per verdict)."""
+        if quiet:
+            log.debug(msg, *args)
+        else:
+            self._verdict_log[verdict].warning(msg, *args)
+        return self._count(verdict)
 
     def on_command(self, cmd: ActionCommand, now: float | None = None) -> str:
         """Judge one recognizer command; returns its verdict ("applied" or the counter it went to)."""

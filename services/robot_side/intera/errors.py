@@ -5,6 +5,8 @@ from __future__ import annotations
 import math
 from typing import Any
 
+import numpy as np
+
 
 class CommandRefused(ValueError):
     """A command the robot will not carry out; nothing was sent to the controller."""
@@ -24,7 +26,13 @@ class InvalidValueError(CommandRefused):
 
 
 def finite_number(value: Any, what: str) -> float:
-    """`value` as a finite float, or InvalidValueError naming `what`."""
+    """`value` as a finite float, or InvalidValueError naming `what`.
+
+    A bool or a str is refused although float() takes it: True moved a joint to 1 rad and
+    "0.25" to 0.25 rad, where a mistyped request must be refused (as the wire types are strict).
+    """
+    if isinstance(value, bool | np.bool_ | str | bytes):
+        raise InvalidValueError(f"{what} must be a number, got {value!r}")
     try:
         v = float(value)
     except (TypeError, ValueError):
@@ -52,3 +60,29 @@ class PlannedCollisionError(CommandRefused):
 
 class UnknownEndpointError(CommandRefused):
     error_id = "ENDPOINT_DOES_NOT_EXIST"
+
+
+def positive_number(value: Any, what: str) -> float:
+    """`value` as a finite float > 0, or InvalidValueError naming `what`."""
+    v = finite_number(value, what)
+    if v <= 0:
+        raise InvalidValueError(f"{what} must be > 0, got {v}")
+    return v
+
+
+def wait_timeout(value: Any, what: str = "timeout", allow_zero: bool = False) -> float | None:
+    """A wait's timeout in seconds: None (no limit) or a finite number > 0 (>= 0: a poll, where
+    `allow_zero`).
+
+    Checked before a motion starts: a str failed only in the wait, after the arm had moved, and
+    NaN waited for ever. Negative and infinite timeouts are refused rather than given the SDK's
+    meaning (no limit), which a caller rarely means and cannot see.
+    """
+    if value is None:
+        return None
+    try:
+        if allow_zero and finite_number(value, what) == 0:
+            return 0.0
+        return positive_number(value, what)
+    except InvalidValueError as exc:
+        raise InvalidValueError(f"{exc} (None waits without a limit)") from None

@@ -30,6 +30,7 @@ from .errors import (
     UnknownEndpointError,
     UnknownJointError,
     finite_number,
+    positive_number,
 )
 from .msgs import FKResponse, Header, Point, Pose, PoseStamped, Quaternion, pose_arrays
 
@@ -273,9 +274,9 @@ class Limb:
 
         Returns True when it arrived and False on timeout (sim seconds), collision, `test()`
         returning True, or its motion being stopped or replaced — the SDK returns None in every case.
+        A timeout or threshold that is not a finite number > 0 is refused before anything moves.
         """
-        timeout = finite_number(timeout, "timeout")
-        threshold = finite_number(threshold, "threshold")
+        timeout, threshold = self._wait_limits(timeout, threshold)
         target = self.target_vector(positions)
         names = list(positions) if isinstance(positions, Mapping) else self._joint_names
         idx = [self._index(n) for n in names]
@@ -305,7 +306,21 @@ class Limb:
             log.warning("move_to_joint_positions ended without arriving: %s", outcome["why"])
         return outcome["why"] == "arrived"
 
+    @staticmethod
+    def _wait_limits(timeout: Any, threshold: Any) -> tuple[float, float]:
+        """move_to_joint_positions' timeout and threshold, both finite and > 0, or a refusal.
+
+        A threshold <= 0 can never be met (the call waited out its whole timeout and said False)
+        and a timeout <= 0 returned False at once while the arm moved on. The SDK reads a
+        negative or infinite timeout as "no limit"; here it is refused, as a wait that may never
+        end (an unreachable threshold) would hold the caller for good: give a long timeout.
+        """
+        return positive_number(timeout, "timeout"), positive_number(threshold, "threshold")
+
     def move_to_neutral(self, timeout: float = 15.0, speed: float = 0.3) -> bool:
+        # every argument checked first: a refused call set the (persistent) speed ratio anyway
+        finite_number(speed, "speed ratio")
+        self._wait_limits(timeout, JOINT_ANGLE_TOLERANCE)
         self.set_joint_position_speed(speed)
         return self.move_to_joint_positions(dict(zip(self._joint_names, NEUTRAL, strict=True)), timeout)
 

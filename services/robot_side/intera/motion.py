@@ -24,10 +24,11 @@ errorId and a message before anything moves.
 from __future__ import annotations
 
 import copy
+import inspect
 import logging
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from typing import Any
 
 import numpy as np
@@ -39,6 +40,7 @@ from .errors import (
     UnknownEndpointError,
     UnreachablePoseError,
     finite_number,
+    wait_timeout,
 )
 from .limb import API_TAG, Limb
 from .msgs import (
@@ -74,12 +76,16 @@ def get_speed_ratio_preset(name: str) -> float:
 
 def _angles(joint_angles) -> list[float] | dict[str, float]:
     """Joint angles as given: a {name: rad} mapping stays one (list() made it its names), any
-    other sequence (list, tuple, numpy array) becomes a list; None is none."""
+    other sequence (list, tuple, numpy array) becomes a list; None is none. A bool is left as it
+    is (float() made True 1.0 rad) for the limb to refuse."""
     if joint_angles is None:
         return []
     if isinstance(joint_angles, Mapping):
         return dict(joint_angles)
-    return [float(a) if isinstance(a, int | float | np.number) else a for a in joint_angles]
+    return [
+        float(a) if isinstance(a, int | float | np.number) and not isinstance(a, bool) else a
+        for a in joint_angles
+    ]
 
 
 class MotionWaypointOptions:
@@ -177,8 +183,10 @@ class MotionWaypointOptions:
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> MotionWaypointOptions:
-        known = {k: d[k] for k in cls().to_dict() if k in d}
-        return cls(**known)
+        """From `to_dict`'s keys (and n_dim); an unknown key is refused: a misspelt option
+        (max_joint_speed for max_joint_speed_ratio) was dropped and the segment ran at the default."""
+        _refuse_unknown_keys(d, OPTION_KEYS, "waypoint options")
+        return cls(**d)
 
 
 class MotionWaypoint:
@@ -262,6 +270,8 @@ class MotionWaypoint:
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any], limb: Limb | None = None) -> MotionWaypoint:
+        """From the dict `to_dict` makes; an unknown key (a misspelt "option") is refused."""
+        _refuse_unknown_keys(d, WAYPOINT_KEYS, "a waypoint")
         wp = cls(
             joint_angles=d.get("joint_angles") or [],
             active_endpoint=d.get("active_endpoint"),
@@ -278,6 +288,24 @@ class TrajectoryOptions:
     interpolation_type: str = "JOINT"  # or "CARTESIAN"
     end_time: float = 0.0
     goal_joint_tolerance: list[float] = field(default_factory=list)
+
+
+# The keys each part of a trajectory dict may have (what the to_dict methods write, and the
+# constructors' arguments).
+OPTION_KEYS = frozenset(inspect.signature(MotionWaypointOptions).parameters)
+WAYPOINT_KEYS = frozenset({"joint_angles", "active_endpoint", "options", "pose"})
+TRAJECTORY_KEYS = frozenset({"label", "joint_names", "trajectory_options", "waypoints"})
+TRAJECTORY_OPTION_KEYS = frozenset(f.name for f in fields(TrajectoryOptions))
+
+
+def _refuse_unknown_keys(d: Mapping[str, Any], known: frozenset[str], what: str) -> None:
+    """CommandRefused naming the keys of `d` that are not in `known` (a typo must not be ignored)."""
+    unknown = [k for k in d if k not in known]
+    if unknown:
+        keys = ", ".join(repr(k) for k in unknown)
+        raise CommandRefused(
+            f"unknown key{'s' if len(unknown) > 1 else ''} {keys} in {what}; known: {sorted(known)}"
+        )
 
 
 class MotionTrajectory:
@@ -346,6 +374,7 @@ class MotionTrajectory:
         refused naming the field."""
         if not isinstance(d, Mapping):
             raise CommandRefused(f"a trajectory must be a map, got {type(d).__name__}")
+        _refuse_unknown_keys(d, TRAJECTORY_KEYS, "a trajectory")
         topts = d.get("trajectory_options") or {}
         waypoints = d.get("waypoints") or []
         if not isinstance(topts, Mapping):
@@ -359,14 +388,19 @@ class MotionTrajectory:
                 )
             if not isinstance(w.get("options") or {}, Mapping):
                 raise CommandRefused(f"waypoints[{i}].options must be a map")
+        _refuse_unknown_keys(topts, TRAJECTORY_OPTION_KEYS, "trajectory_options")
         t = cls(
             label=d.get("label"),
             joint_names=d.get("joint_names"),
             limb=limb,
             trajectory_options=TrajectoryOptions(**topts),
         )
-        for w in waypoints:
-            t.append_waypoint(MotionWaypoint.from_dict(w, limb))
+        for i, w in enumerate(waypoints):
+            try:
+                wp = MotionWaypoint.from_dict(w, limb)
+            except CommandRefused as exc:
+                raise type(exc)(f"waypoints[{i}]: {exc}") from None
+            t.append_waypoint(wp)
         return t
 
     # ---------------------------------------------------------------- solving
@@ -400,6 +434,9 @@ class MotionTrajectory:
         unknown = [n for n in self.joint_names if n not in self.limb.joint_names()]
         if unknown:
             raise CommandRefused(f"unknown joint names {unknown}")
+        repeated = sorted({n for n in self.joint_names if self.joint_names.count(n) > 1})
+        if repeated:  # zipped into a dict, the last angle given for a name silently won
+            raise CommandRefused(f"joint_names repeats {repeated}")
         if not self.waypoints:
             raise CommandRefused("trajectory has no waypoints")
         cartesian = self.trajectory_options.interpolation_type.upper() == "CARTESIAN"
@@ -464,9 +501,12 @@ class MotionTrajectory:
         """Validate, plan and start the motion; with wait, block (sim seconds) and return its result.
 
         Without wait it returns True once started. A refusal returns a failed result (falsy)
-        whose errorId and message say why; the arm has not moved.
+        whose errorId and message say why; the arm has not moved. `timeout` is None (no limit)
+        or a finite number > 0, checked before anything moves (a str failed only in the wait,
+        after the arm had moved, and NaN waited for ever).
         """
         try:
+            timeout = wait_timeout(timeout)
             targets, opts, blend, labels, min_times = self.resolve()
         except UnknownEndpointError as exc:
             return self._refuse(exc.error_id, str(exc))
@@ -505,6 +545,9 @@ class MotionTrajectory:
         return max(-1, sum(1 for i in self._user_index if i < seg) - 1)
 
     def wait_for_result(self, timeout: float | None = None) -> MotionCommandResult:
+        """The motion's result, waiting up to `timeout` sim seconds (None: no limit; 0: asks at
+        once) for it to end."""
+        timeout = wait_timeout(timeout, allow_zero=True)
         if self._motion is None:
             return self._result or MotionCommandResult(
                 False, INVALID_TRAJECTORY_MESSAGE, -1, "nothing was sent"
