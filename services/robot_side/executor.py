@@ -60,6 +60,7 @@ COUNTER_NAMES = (
     "cycles",
     "watchdog",
     "unreachable",
+    "off_board",
     "control",
 )
 
@@ -396,6 +397,17 @@ class Executor:
             self._halt(now, "hold")
             return
         self._unreachable_at = None
+        if not self.sim.sponge_on_board():
+            # The preset still reaches for the sponge where it lies (it may be pushed back), but
+            # an arm swinging through air for minutes with nothing in any log was the soak's find.
+            self._count("off_board")
+            pos = self.sim.sponge_pose()[0]
+            self._warn.warning(
+                "the sponge is off the cutting board (at %.2f, %.2f, %.2f): %s reaches for it where "
+                "it lies; put it back with the API's reset_sponge",
+                *pos[:3],
+                action,
+            )
         kin = self.sim.kin
         with self.sim.lock:
             q0, v0 = self.sim.setpoint()

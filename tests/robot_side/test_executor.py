@@ -504,3 +504,21 @@ def test_heartbeats_before_the_first_command_do_not_trip_the_watchdog(script) ->
 def test_hold_as_the_first_command_reports_hold(script) -> None:
     script.run(0.3, "hold")
     assert script.ex.state().mode == "hold"
+
+
+def test_an_action_on_a_sponge_off_the_board_is_counted_and_logged(script, caplog) -> None:
+    """Over a long soak the sponge walked over the board's edge and push and flip swung through
+    empty air for minutes with no counter and no log line."""
+    import logging
+
+    sc = script.sim.scene
+    beside = sc.board_center[1] + sc.board_size[1] / 2 + 0.05  # beside the board, on the table
+    script.run(0.5, "stab")
+    assert script.ex.counters["off_board"] == 0  # on the board: nothing said
+    script.sim.reset_sponge([sc.board_center[0], beside, sc.table_top_z + sc.sponge_size[2] / 2])
+    script.sim.run_for(0.5)
+    assert not script.sim.sponge_on_board()
+    with caplog.at_level(logging.WARNING):
+        script.run(0.5, "push")
+    assert script.ex.counters["off_board"] >= 1
+    assert any("off the cutting board" in r.getMessage() for r in caplog.records)
