@@ -19,22 +19,7 @@ from services.robot_side.intera import (
 )
 from services.robot_side.intera.errors import finite_number
 from services.robot_side.kinematics import NEUTRAL
-
-
-@pytest.fixture
-def limb(sim) -> Limb:
-    return Limb(sim)
-
-
-def _snapshot(sim):
-    q, qd = sim.setpoint()
-    return q.copy(), qd.copy(), sim.motion, sim.sim_time
-
-
-def _unchanged(sim, snap) -> bool:
-    q, qd, motion, t = snap
-    q2, qd2 = sim.setpoint()
-    return np.array_equal(q, q2) and np.array_equal(qd, qd2) and sim.motion is motion and sim.sim_time == t
+from tests.robot_side.conftest import snapshot, unchanged
 
 
 def _trajectory(limb: Limb, angles=None, **traj) -> MotionTrajectory:
@@ -50,11 +35,11 @@ def _trajectory(limb: Limb, angles=None, **traj) -> MotionTrajectory:
 def test_a_bad_trajectory_timeout_is_refused_before_the_arm_moves(limb, sim, timeout) -> None:
     """A str timeout raised TypeError in the wait, after the arm had started (j0 0 -> 0.8), and
     NaN was accepted and waited for ever."""
-    snap = _snapshot(sim)
+    snap = snapshot(sim)
     result = _trajectory(limb).send_trajectory(timeout=timeout)
     assert not result and result.errorId == "INVALID_TRAJECTORY_MESSAGE"
     assert "timeout" in result.message
-    assert _unchanged(sim, snap)
+    assert unchanged(sim, snap)
 
 
 def test_a_good_trajectory_timeout_still_works(limb) -> None:
@@ -77,13 +62,13 @@ def test_a_str_timeout_over_the_api_replies_a_refusal_and_nothing_moves(sim) -> 
     from shared.schemas import Request
 
     api = RobotApi(RobotRuntime(RobotSettings(realtime=False, camera_hz=0), "t", sim=sim))
-    snap = _snapshot(sim)
+    snap = snapshot(sim)
     traj = {"waypoints": [{"joint_angles": {"right_j0": 0.8}}]}
     req = Request(session="t", method="send_trajectory", args={"trajectory": traj, "timeout": "5"})
     reply = asyncio.run(api.handle(req))
     assert reply.ok and reply.result["result"] is False, reply
     assert reply.result["errorId"] == "INVALID_TRAJECTORY_MESSAGE" and "timeout" in reply.result["message"]
-    assert _unchanged(sim, snap)
+    assert unchanged(sim, snap)
 
 
 # ------------------------------------------------------------------ unknown keys in a trajectory dict
@@ -131,12 +116,12 @@ def test_a_trajectory_dict_round_trips_through_to_dict(limb) -> None:
 
 def test_repeated_joint_names_are_refused(limb, sim) -> None:
     """["right_j0"] * 7 with [0.5, 0, ...] collapsed into one name: j0 went to the last angle, 0.0."""
-    snap = _snapshot(sim)
+    snap = snapshot(sim)
     t = _trajectory(limb, [0.5, 0, 0, 0, 0, 0, 0.0], joint_names=["right_j0"] * 7)
     result = t.send_trajectory(timeout=5)
     assert not result and result.errorId == "INVALID_TRAJECTORY_MESSAGE"
     assert "repeats ['right_j0']" in result.message
-    assert _unchanged(sim, snap)
+    assert unchanged(sim, snap)
 
 
 # ------------------------------------------------------------------ bools and strings as numbers
@@ -156,7 +141,7 @@ def test_numbers_of_every_kind_still_pass() -> None:
 @pytest.mark.parametrize("value", [True, "0.25"])
 def test_a_bool_or_a_str_joint_angle_moves_nothing(limb, sim, value) -> None:
     """{"right_j0": True} moved j0 to 0.996 rad and "0.25" to 0.25 rad."""
-    snap = _snapshot(sim)
+    snap = snapshot(sim)
     with pytest.raises(InvalidValueError):
         limb.move_to_joint_positions({"right_j0": value}, timeout=2)
     with pytest.raises(InvalidValueError):
@@ -168,7 +153,7 @@ def test_a_bool_or_a_str_joint_angle_moves_nothing(limb, sim, value) -> None:
         limb.set_joint_position_speed(value)
     with pytest.raises(InvalidValueError):
         MotionWaypointOptions(max_joint_speed_ratio=value)
-    assert _unchanged(sim, snap) and limb.speed_ratio == 0.3
+    assert unchanged(sim, snap) and limb.speed_ratio == 0.3
 
 
 # ------------------------------------------------------------------ move_to_joint_positions / neutral
@@ -188,10 +173,10 @@ def test_a_bool_or_a_str_joint_angle_moves_nothing(limb, sim, value) -> None:
 def test_move_to_joint_positions_refuses_a_timeout_or_threshold_that_cannot_work(limb, sim, kw) -> None:
     """threshold -1 waited out its whole timeout and said False; timeout -1 said False at once
     while the arm went on to its target."""
-    snap = _snapshot(sim)
+    snap = snapshot(sim)
     with pytest.raises(InvalidValueError, match="timeout|threshold"):
         limb.move_to_joint_positions({"right_j0": 0.4}, **kw)
-    assert _unchanged(sim, snap)
+    assert unchanged(sim, snap)
 
 
 @pytest.mark.parametrize(
@@ -201,7 +186,7 @@ def test_a_refused_move_to_neutral_leaves_the_speed_ratio(limb, sim, kw) -> None
     """move_to_neutral(timeout='soon', speed=1.0) was refused but had already set the persistent
     speed ratio to 1.0: the next plain move ran 4x faster than the 0.3 set before."""
     limb.set_joint_position_speed(0.3)
-    snap = _snapshot(sim)
+    snap = snapshot(sim)
     with pytest.raises(InvalidValueError):
         limb.move_to_neutral(**kw)
-    assert limb.speed_ratio == 0.3 and _unchanged(sim, snap)
+    assert limb.speed_ratio == 0.3 and unchanged(sim, snap)

@@ -21,22 +21,7 @@ from services.robot_side.intera import (
     UnknownJointError,
 )
 from services.robot_side.kinematics import MOTION_DEFAULT, NEUTRAL
-
-
-@pytest.fixture
-def limb(sim) -> Limb:
-    return Limb(sim)
-
-
-def _snapshot(sim):
-    q, qd = sim.setpoint()
-    return q, qd, sim.motion, sim.sim_time
-
-
-def _unchanged(sim, snap) -> bool:
-    q, qd, motion, t = snap
-    q2, qd2 = sim.setpoint()
-    return np.array_equal(q, q2) and np.array_equal(qd, qd2) and sim.motion is motion and sim.sim_time == t
+from tests.robot_side.conftest import snapshot, unchanged
 
 
 def test_getters_have_intera_names_and_shapes(limb) -> None:
@@ -105,22 +90,22 @@ def test_velocity_limit_times_speed_ratio_is_respected(limb, sim) -> None:
 )
 def test_refusals_leave_the_state_unchanged(limb, sim, bad, err) -> None:
     sim.run_for(0.1)
-    snap = _snapshot(sim)
+    snap = snapshot(sim)
     with pytest.raises(err):
         limb.set_joint_positions(bad)
     with pytest.raises(err):
         limb.move_to_joint_positions(bad, timeout=1)
-    assert _unchanged(sim, snap)
+    assert unchanged(sim, snap)
     traj = MotionTrajectory(limb=limb)
     wp = MotionWaypoint(joint_angles={**limb.joint_angles(), **bad}, limb=limb)
     traj.append_waypoint(wp)
     result = traj.send_trajectory(timeout=5)
     assert not result and result.errorId == "INVALID_TRAJECTORY_MESSAGE" and result.message
-    assert _unchanged(sim, snap)
+    assert unchanged(sim, snap)
 
 
 def test_unreachable_cartesian_pose_is_refused_before_moving(limb, sim) -> None:
-    snap = _snapshot(sim)
+    snap = snapshot(sim)
     wp = MotionWaypoint(limb=limb)
     wp.set_cartesian_pose({"position": [1.6, 0.0, 0.2], "orientation": [1, 0, 0, 0]})
     traj = MotionTrajectory(limb=limb)
@@ -128,7 +113,7 @@ def test_unreachable_cartesian_pose_is_refused_before_moving(limb, sim) -> None:
     result = traj.send_trajectory()
     assert not result and result.errorId == "CARTESIAN_INTERPOLATION_FAILED"
     assert "unreachable" in result.message
-    assert _unchanged(sim, snap)
+    assert unchanged(sim, snap)
     assert limb.ik_request({"position": [1.6, 0.0, 0.2], "orientation": [1, 0, 0, 0]}) is False
 
 
@@ -234,7 +219,7 @@ def test_a_cartesian_waypoints_joint_bias_may_be_a_mapping(limb, sim) -> None:
 
 def test_an_all_zero_quaternion_is_refused_not_a_crash(limb, sim) -> None:
     """(0, 0, 0, 0), a default geometry_msgs Quaternion, made IK raise LinAlgError."""
-    snap = _snapshot(sim)
+    snap = snapshot(sim)
     pose = {"position": limb.endpoint_pose()["position"], "orientation": (0.0, 0.0, 0.0, 0.0)}
     assert limb.ik_request(pose) is False
     wp = MotionWaypoint(limb=limb)
@@ -243,7 +228,7 @@ def test_an_all_zero_quaternion_is_refused_not_a_crash(limb, sim) -> None:
     t.append_waypoint(wp)
     r = t.send_trajectory(timeout=5)
     assert not r and "all zero" in r.message
-    assert _unchanged(sim, snap)
+    assert unchanged(sim, snap)
 
 
 def test_the_clients_speed_and_accel_survive_a_waypoints_own_options() -> None:
@@ -275,14 +260,14 @@ def test_a_target_inside_the_table_is_refused_before_moving(limb, sim) -> None:
     assert isinstance(sol, dict)
     assert limb.fk_request(sol).inCollision == [True]
     assert limb.fk_request(limb.joint_angles()).inCollision == [False]
-    snap = _snapshot(sim)
+    snap = snapshot(sim)
     with pytest.raises(PlannedCollisionError, match="into the table or board"):
         limb.move_to_joint_positions(sol, timeout=2.0)
     traj = MotionTrajectory(limb=limb)
     traj.append_waypoint(MotionWaypoint(joint_angles=[sol[n] for n in limb.joint_names()], limb=limb))
     result = traj.send_trajectory(timeout=2.0)
     assert not result and result.errorId == "PLANNED_MOTION_COLLISION"
-    assert _unchanged(sim, snap) and not limb.has_collided()
+    assert unchanged(sim, snap) and not limb.has_collided()
     # the presets themselves keep clear of the table and the board
     assert limb.move_to_joint_positions(
         dict(zip(limb.joint_names(), MOTION_DEFAULT, strict=True)), timeout=10.0
