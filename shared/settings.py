@@ -225,20 +225,20 @@ def _is_list(annotation: Any) -> bool:
     return typing.get_origin(annotation) in (list, tuple)
 
 
+def _union_parts(annotation: Any) -> tuple[list[Any], bool]:
+    """The types of an annotation other than None, and whether None is one of them."""
+    if typing.get_origin(annotation) in (typing.Union, types.UnionType):
+        args = typing.get_args(annotation)
+        return [a for a in args if a is not type(None)], type(None) in args
+    return [annotation], False
+
+
 def _is_optional(annotation: Any) -> bool:
-    return typing.get_origin(annotation) in (typing.Union, types.UnionType) and type(None) in typing.get_args(
-        annotation
-    )
+    return _union_parts(annotation)[1]
 
 
 def _is_bool(annotation: Any) -> bool:
-    if annotation is bool:
-        return True
-    origin = typing.get_origin(annotation)
-    if origin in (typing.Union, types.UnionType):
-        args = [a for a in typing.get_args(annotation) if a is not type(None)]
-        return args == [bool]
-    return False
+    return _union_parts(annotation)[0] == [bool]
 
 
 def _default_text(info: FieldInfo) -> str:
