@@ -110,3 +110,34 @@ def stop_proc(proc: subprocess.Popen, timeout: float = 5.0) -> int:
             proc.kill()
             proc.wait()
     return proc.returncode
+
+
+def second_instance_refusal(
+    cmd: list[str],
+    ready: str,
+    refusal: str,
+    other_cmd: list[str],
+    refusal_timeout: float = 30.0,
+    exit_timeout: float = 10.0,
+) -> tuple[str, str]:
+    """Start `cmd` until `ready`, the same command again until its `refusal` line, and check what
+    every "refuse" policy promises: the second exits 2, the first runs on, and `other_cmd` (the
+    same on another session) starts. Returns the refusal line and the second's output."""
+    first = spawn(cmd)
+    second = None
+    try:
+        wait_for_line(first, ready, timeout=30)
+        second = spawn(cmd)
+        line = wait_for_line(second, refusal, timeout=refusal_timeout)
+        assert second.wait(exit_timeout) == 2
+        assert first.poll() is None  # the one running goes on
+        other = spawn(other_cmd)
+        try:
+            wait_for_line(other, ready, timeout=30)  # another session is no duplicate
+        finally:
+            stop_proc(other)
+        return line, output_of(second)
+    finally:
+        stop_proc(first)
+        if second is not None:
+            stop_proc(second)

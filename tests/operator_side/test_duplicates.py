@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from tests.conftest import RouterProc, output_of, spawn, stop_proc, wait_for_line
+from tests.conftest import RouterProc, second_instance_refusal
 
 
 @pytest.mark.slow
@@ -13,22 +13,11 @@ def test_a_second_operator_on_a_session_is_refused(router: RouterProc) -> None:
     interleaved two operators' frames, and neither operator said a word."""
     args = ["-m", "services.operator_side", "--connect", router.endpoint, "--source", "synthetic", "--loop"]
     args += ["--wait-for", "", "--fps", "5"]
-    first = spawn([*args, "--session-id", "dupop"])
-    second = None
-    try:
-        wait_for_line(first, "operator ready", timeout=30)
-        second = spawn([*args, "--session-id", "dupop"])
-        line = wait_for_line(second, "another operator is already alive on session 'dupop'", timeout=30)
-        assert "two operators' frames" in line and "--session-id" in line
-        assert second.wait(10) == 2
-        assert "Traceback" not in output_of(second)
-        assert first.poll() is None  # the one streaming goes on
-        other = spawn([*args, "--session-id", "dupop2"])
-        try:
-            wait_for_line(other, "operator ready", timeout=30)  # another session is no duplicate
-        finally:
-            stop_proc(other)
-    finally:
-        stop_proc(first)
-        if second is not None:
-            stop_proc(second)
+    line, text = second_instance_refusal(
+        [*args, "--session-id", "dupop"],
+        "operator ready",
+        "another operator is already alive on session 'dupop'",
+        [*args, "--session-id", "dupop2"],
+    )
+    assert "two operators' frames" in line and "--session-id" in line
+    assert "Traceback" not in text

@@ -17,7 +17,17 @@ from shared.schemas import Heartbeat
 from shared.service import AlreadyRunning, ServiceContext, _watch_duplicates, print_line
 from shared.settings import NetworkSettings
 from shared.transport import open_transport
-from tests.conftest import PY, ROOT, RouterProc, free_port, output_of, spawn, stop_proc, wait_for_line
+from tests.conftest import (
+    PY,
+    ROOT,
+    RouterProc,
+    free_port,
+    output_of,
+    second_instance_refusal,
+    spawn,
+    stop_proc,
+    wait_for_line,
+)
 
 PEER = "tests/shared/peer.py"
 
@@ -93,26 +103,16 @@ def test_a_second_instance_is_refused_with_exit_2_naming_the_session(router: Rou
     """Two robots on one session both executed every command (both arms moved) and their
     states interleaved on robot/state, and neither said a word."""
     args = [PEER, "idle", "--connect", router.endpoint, "--session-id", "dup", "--name", "robot"]
-    first = spawn([*args, "--duplicates", "refuse"])
-    second = None
-    try:
-        wait_for_line(first, "READY", timeout=30)
-        second = spawn([*args, "--duplicates", "refuse"])
-        line = wait_for_line(second, "another robot is already alive on session 'dup'", timeout=20)
-        assert "--session-id" in line
-        assert second.wait(5) == 2
-        text = output_of(second)
-        assert "READY" not in text  # refused before its body ran
-        assert first.poll() is None  # the one running goes on
-        other = spawn([*args[:4], "--session-id", "dup2", "--name", "robot", "--duplicates", "refuse"])
-        try:
-            wait_for_line(other, "READY", timeout=30)  # another session is no duplicate
-        finally:
-            stop_proc(other)
-    finally:
-        stop_proc(first)
-        if second is not None:
-            stop_proc(second)
+    line, text = second_instance_refusal(
+        [*args, "--duplicates", "refuse"],
+        "READY",
+        "another robot is already alive on session 'dup'",
+        [*args[:4], "--session-id", "dup2", "--name", "robot", "--duplicates", "refuse"],
+        refusal_timeout=20,
+        exit_timeout=5,
+    )
+    assert "--session-id" in line
+    assert "READY" not in text  # refused before its body ran
 
 
 @pytest.mark.slow
