@@ -60,6 +60,7 @@ COUNTER_NAMES = (
     "cycles",
     "watchdog",
     "unreachable",
+    "collision",
     "off_board",
     "control",
 )
@@ -443,7 +444,17 @@ class Executor:
                 lead = len(stop.segments) + traj.lead
                 traj = interp.concat(stop, traj)
                 traj.lead = lead
-            motion = self.sim.execute(traj, tag=(PRESET_TAG, action))
+            # The same kinematic check the API's motions pass: a preset solved for a sponge in an
+            # unusual pose (a corner of the board, turned ~1 rad) could bow the arm into the board.
+            collision = self.sim.path_collision(traj, q0)
+            if collision is None:
+                motion = self.sim.execute(traj, tag=(PRESET_TAG, action))
+        if collision is not None:
+            self._unreachable_at = (action, now)
+            self._count("collision")
+            self._warn.warning("%s refused for the sponge where it is: %s", action, collision)
+            self._halt(now, "hold")
+            return
         self.plan = _Plan(action, motion, now, PRESET_TAG)
         self.mode = "executing"
 

@@ -505,6 +505,20 @@ class SawyerSim:
             self.clearance(trajectory.sample(min(i * dt, trajectory.duration))[0]) for i in range(n + 1)
         )
 
+    def path_collision(self, trajectory, start=None) -> str | None:
+        """Why the planned `trajectory` must not run (it dips into the table or the board), or None.
+
+        From a start already that low (`start`, default the trajectory's own), any path that goes
+        no lower than it starts passes: the way out of a low pose must stay allowed."""
+        q0 = trajectory.sample(0.0)[0] if start is None else start
+        floor = min(0.0, self.clearance(q0)) - 1e-3
+        low = self.path_clearance(trajectory)
+        if low >= floor:
+            return None
+        if low < 0:
+            return f"the planned path takes the arm {-low * 1000:.0f} mm into the table or board"
+        return "the planned path goes lower into the table or board than the arm already is"
+
     def fork_on_fixed_scene(self) -> bool:
         """Whether the fork touches the table or the board (not the sponge, which it works on)."""
         with self.lock:

@@ -34,6 +34,7 @@ from .sim import FORK_TOOL, SawyerSim
 ACTIONS = ("cut", "stab", "flip", "push")
 FK_TOLERANCE = 0.005  # m, tip error allowed at every waypoint
 LINE_STEP = 0.02  # m between samples on straight strokes
+ROLL_STEP = math.radians(10)  # between samples of a sweep that turns the fork
 POSITION_GRID = 0.005
 YAW_GRID = math.radians(5)
 SAFE_HEIGHT = 0.08  # m above the sponge's top: every preset starts and ends this high
@@ -138,6 +139,26 @@ def _line(frame: SpongeFrame, a, b, rot, speed: float, label: str) -> list[Targe
     ]
 
 
+def _sweep(
+    frame: SpongeFrame, a, b, pitch: float, roll_a: float, roll_b: float, speed: float, label: str
+) -> list[Target]:
+    """A tilted fork's straight move a -> b (S offsets) while its roll turns roll_a -> roll_b,
+    sampled every LINE_STEP and ROLL_STEP, passing through the samples: near the board the joint
+    path between two far-apart waypoints is not the straight line between them."""
+    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    n = max(1, int(math.ceil(max(np.linalg.norm(b - a) / LINE_STEP, abs(roll_b - roll_a) / ROLL_STEP))))
+    return [
+        Target(
+            frame.to_base(a + (b - a) * k / n),
+            _tilted(frame, pitch, roll_a + (roll_b - roll_a) * k / n),
+            speed,
+            label,
+            blend=k < n,
+        )
+        for k in range(1, n + 1)
+    ]
+
+
 def _towards_center(frame: SpongeFrame, axis: int) -> tuple[float, float]:
     """(sign, distance): which way along S's `axis` (0: x, 1: y) the board's centre lies from the
     sponge (+1 when level with it), and how far."""
@@ -191,7 +212,10 @@ def _push(frame: SpongeFrame) -> list[Target]:
     e = np.eye(3)[axis]
     side = (L, W)[axis] / 2
     if axis == 1:
-        yaw = min((frame.yaw + math.pi / 2, frame.yaw - math.pi / 2), key=abs)
+        # Always the same one of the blade's two faces: choosing the hand yaw nearer zero flipped
+        # the hand half a turn as the sponge's yaw crossed 0 (its home), and the wrist's turn then
+        # made a push from a flip's end pose take longer than the recognizer holds it.
+        yaw = frame.yaw + math.pi / 2
     else:
         yaw = frame.yaw
     rot = _down(yaw)
@@ -232,16 +256,23 @@ def preset_targets(action: str, frame: SpongeFrame) -> list[Target]:
         ]
     if action == "flip":
         pitch = math.radians(30)
+        turn = -math.radians(70)
         flat = _tilted(frame, pitch, 0.0)
-        turned = _tilted(frame, pitch, -math.radians(70))
         board = -H
+        approach = [-L / 2 - 0.07, 0, board + 0.06]
+        edge = [-L / 2 - 0.025, 0, board + 0.006]
+        under = [-L / 2 + 0.02, 0, board + 0.005]
+        turned = [-L / 2 + 0.02, 0, board + 0.035]
+        # Every move near the board is a sampled sweep: one joint-space quintic from the approach
+        # to the edge, or from edge to under, bowed the tip up to 23 mm into the board at some
+        # sponge poses (a corner of the board, turned 0.5-1 rad).
         return [
             Target(frame.to_base([-L / 2 - 0.07, 0, SAFE_HEIGHT]), flat, 0.8, "entry"),
-            Target(frame.to_base([-L / 2 - 0.07, 0, board + 0.06]), flat, 0.6, "approach"),
-            Target(frame.to_base([-L / 2 - 0.025, 0, board + 0.006]), flat, 0.4, "edge"),
-            Target(frame.to_base([-L / 2 + 0.02, 0, board + 0.005]), flat, 0.25, "under"),
-            Target(frame.to_base([-L / 2 + 0.02, 0, board + 0.035]), turned, 0.5, "turn"),
-            Target(frame.to_base([-L / 2 - 0.07, 0, board + 0.06]), flat, 0.6, "retract"),
+            Target(frame.to_base(approach), flat, 0.6, "approach"),
+            *_sweep(frame, approach, edge, pitch, 0.0, 0.0, 0.4, "edge"),
+            *_sweep(frame, edge, under, pitch, 0.0, 0.0, 0.25, "under"),
+            *_sweep(frame, under, turned, pitch, 0.0, turn, 0.5, "turn"),
+            *_sweep(frame, turned, approach, pitch, turn, 0.0, 0.6, "retract"),
             Target(frame.to_base([-L / 2 - 0.07, 0, SAFE_HEIGHT]), flat, 0.8, "exit"),
         ]
     if action == "push":

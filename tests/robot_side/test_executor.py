@@ -522,3 +522,24 @@ def test_an_action_on_a_sponge_off_the_board_is_counted_and_logged(script, caplo
         script.run(0.5, "push")
     assert script.ex.counters["off_board"] >= 1
     assert any("off the cutting board" in r.getMessage() for r in caplog.records)
+
+
+def test_a_preset_whose_path_dips_into_the_board_is_refused_before_it_moves(script, caplog) -> None:
+    """The executor ran presets without the kinematic check the API's motions pass: at this pose
+    (the board's near corner, turned 1 rad) the flip's IK changes branch under the sponge and
+    the planned path goes 5 mm into the board."""
+    import logging
+
+    home = np.array(script.sim.scene.sponge_home)
+    script.sim.reset_sponge(home + [0.08, -0.17, 0.0], yaw=-1.0)
+    script.sim.run_for(0.2)
+    q0 = script.sim.setpoint()[0].copy()
+    with caplog.at_level(logging.WARNING):
+        script.run(1.5, "flip")
+    assert script.ex.counters["collision"] >= 1
+    assert script.ex.state().mode == "hold" and script.ex.state().executing is None
+    assert np.allclose(script.sim.setpoint()[0], q0, atol=1e-6)  # nothing moved
+    assert any("into the table or board" in r.getMessage() for r in caplog.records)
+    # the same sponge pose still takes a stab: the refusal is the flip's, not the robot's
+    script.run(1.0, "stab")
+    assert script.ex.state().executing == "stab"

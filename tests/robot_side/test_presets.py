@@ -165,3 +165,25 @@ def test_a_push_stops_short_of_the_board_s_edge(sim) -> None:
     _, _, _, moved = _run(sim, PresetLibrary(sim.kin).for_sim("push", sim))
     assert np.linalg.norm(moved[:2]) >= 0.05
     assert _footprint_to_edge(sim) > 0.007  # the edge margin is 1 cm
+
+
+@pytest.mark.parametrize(("dx", "dy", "yaw"), [(0.14, 0.17, -0.5), (0.14, -0.085, -1.0)])
+def test_a_flip_at_a_corner_of_the_board_stays_above_it(sim, dx, dy, yaw) -> None:
+    """One joint-space quintic from the flip's edge point to under the sponge bowed the tip 23 mm
+    (13 mm) into the board at these poses; the moves near the board are now sampled sweeps."""
+    home = np.array(sim.scene.sponge_home)
+    sim.reset_sponge(home + [dx, dy, 0.0], yaw=yaw)
+    sim.run_for(0.2)
+    preset = PresetLibrary(sim.kin).for_sim("flip", sim)
+    k = sim.kin
+    tr = interp.plan(
+        preset.joints[0],
+        preset.joints[1:],
+        [k.velocity * s for s in preset.speeds[1:]],
+        k.accel,
+        blend=preset.blend[1:],
+        lower=k.lower,
+        upper=k.upper,
+    )
+    assert sim.path_clearance(tr, 0.01) > 0.0
+    assert "under" in preset.labels and preset.labels.count("turn") > 1  # the turn is sampled too

@@ -246,14 +246,9 @@ class Limb:
             )
             # Refused before anything moves if the path dips into the table or the board (or,
             # from a start already that low, any lower than it starts).
-            floor = min(0.0, self.sim.clearance(q0)) - 1e-3
-            low = self.sim.path_clearance(traj)
-            if low < floor:
-                raise PlannedCollisionError(
-                    f"the planned path takes the arm {-low * 1000:.0f} mm into the table or board"
-                    if low < 0
-                    else "the planned path goes lower into the table or board than the arm already is"
-                )
+            collision = self.sim.path_collision(traj, q0)
+            if collision is not None:
+                raise PlannedCollisionError(collision)
             return self.sim.execute(traj, on_done=on_done, tag=tag)
 
     def stop(self, tag: object = (API_TAG, "stop")):
