@@ -71,6 +71,8 @@ class Feedback:
     Each stream's arrival time is kept: a recognizer or robot that died must not go on being
     reported as "executing push" with a latency that grows by a second a line."""
 
+    STREAMS = ("recognition", "state", "camera")
+
     def __init__(self, clock: Callable[[], float] = time.monotonic) -> None:
         self.clock = clock
         self.recognition: Recognition | None = None
@@ -78,6 +80,12 @@ class Feedback:
         self.camera: CameraFrame | None = None
         self.camera_frames = 0
         self.received: dict[str, float] = {}  # attribute -> clock() at arrival
+        self._listeners: dict[str, list[Callable[[Any], None]]] = {a: [] for a in self.STREAMS}
+
+    def listen(self, attr: str, handle: Callable[[Any], None]) -> None:
+        """Also hand each message of `attr` to `handle` (the console): one subscription and one
+        decode per stream in the operator process, however many readers it has."""
+        self._listeners[attr].append(handle)
 
     def take(self, attr: str, msg: Any) -> None:
         """A message arrived: attr is "recognition", "state" or "camera"."""
@@ -85,6 +93,11 @@ class Feedback:
         self.received[attr] = self.clock()
         if attr == "camera":
             self.camera_frames += 1
+        for handle in self._listeners[attr]:
+            try:
+                handle(msg)
+            except Exception:  # one odd message must not stop the status line or the other readers
+                log.exception("a reader of the %s stream could not take a message", attr)
 
     def silent_s(self, attr: str) -> float | None:
         """How long the stream has been silent, when longer than FEEDBACK_STALE_S (else None)."""

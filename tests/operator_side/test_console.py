@@ -293,6 +293,39 @@ def test_old_recognition_robot_and_camera_data_is_marked_stale() -> None:
     assert STALE_S == FEEDBACK_STALE_S == m.hello("s")["stale_s"]  # one threshold: page and status line
 
 
+async def test_with_the_operator_s_feedback_the_console_reads_its_streams_and_does_not_subscribe_again(
+    router,
+) -> None:
+    """The console subscribed to recognition, robot state and camera beside the operator's own
+    status line: every message arrived and was decoded twice in the operator process."""
+    from services.operator_side.console import Console
+    from services.operator_side.service import Feedback
+    from services.operator_side.settings import OperatorSettings
+    from shared.schemas import CameraFrame
+    from shared.service import ServiceContext
+
+    net = NetworkSettings(connect=[router.endpoint], session_id="s")
+    async with open_transport(net, "operator", alive=False) as t:
+        ctx = ServiceContext(name="operator", transport=t, stop=asyncio.Event())
+        feedback = Feedback()
+        console = Console(ctx, OperatorSettings(console_port=0), feedback)
+        await console.start()
+        try:
+            streams = [sub.stream for sub in t._subs]
+            for stream in (keys.RECOGNITION, keys.STATE, keys.CAMERA):
+                assert stream not in streams, streams
+            assert keys.OBSERVATION in streams and keys.FRAME in streams  # the console's own
+            r = rec(fsm_state="executing", fsm_action="stab")
+            st = state(mode="executing", executing="stab")
+            cam = CameraFrame(session="s", seq=3, time=1000.0, width=2, height=2, data=b"jpeg")
+            for attr, msg in (("recognition", r), ("state", st), ("camera", cam)):
+                feedback.take(attr, msg)
+            assert console.model.recognition is r and console.model.state is st
+            assert console.model.camera_seq == 3 and feedback.camera_frames == 1
+        finally:
+            await console.stop()
+
+
 # ------------------------------------------------------------------------------------ browser
 
 

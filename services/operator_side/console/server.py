@@ -34,7 +34,7 @@ import logging
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from aiohttp import WSMsgType, web
 
@@ -55,6 +55,9 @@ from shared.schemas import (
 )
 from shared.service import ServiceContext
 from shared.transport import TransportError
+
+if TYPE_CHECKING:
+    from services.operator_side.service import Feedback
 
 log = logging.getLogger("teleop.console")
 
@@ -132,10 +135,14 @@ def _parse_json(raw: bytes | str) -> dict:
 class Console:
     """The console of one operator service: start() serves it, stop() closes pages and server."""
 
-    def __init__(self, ctx: ServiceContext, settings: OperatorSettings, feedback: object = None) -> None:
+    def __init__(
+        self, ctx: ServiceContext, settings: OperatorSettings, feedback: Feedback | None = None
+    ) -> None:
         self.ctx = ctx
         self.settings = settings
-        self.feedback = feedback  # the operator's status-line feedback; the console keeps its own
+        # The operator's status-line Feedback: when given, the console reads recognition, robot
+        # state and camera from its subscriptions instead of subscribing (and decoding) again.
+        self.feedback = feedback
         self.model = ConsoleModel(node_names=FRAME_LAYOUT.nodes, edges=FRAME_LAYOUT.edges)
         self.url = ""
         self._runner: web.AppRunner | None = None
@@ -155,11 +162,19 @@ class Console:
         for name in t.peers:
             self.model.on_peer(name, True)
         t.watch_peers(self.model.on_peer)
-        self._tasks = [
+        shared = {
+            "recognition": (keys.RECOGNITION, Recognition, self.model.on_recognition),
+            "state": (keys.STATE, RobotState, self.model.on_state),
+            "camera": (keys.CAMERA, CameraFrame, self._on_camera),
+        }
+        self._tasks = []
+        for attr, (stream, msg_type, handle) in shared.items():
+            if self.feedback is not None:
+                self.feedback.listen(attr, handle)
+            else:
+                self._tasks.append(self._follow(stream, msg_type, handle))
+        self._tasks += [
             self._follow(keys.OBSERVATION, Observation, self.model.on_observation),
-            self._follow(keys.RECOGNITION, Recognition, self.model.on_recognition),
-            self._follow(keys.STATE, RobotState, self.model.on_state),
-            self._follow(keys.CAMERA, CameraFrame, self._on_camera),
             self._follow(keys.FRAME, Frame, self._on_frame),
             self._follow(keys.HEARTBEAT.format(service="*"), Heartbeat, self.model.on_heartbeat, maxsize=16),
             asyncio.create_task(self._ping_robot(), name="console-ping"),
