@@ -6,7 +6,9 @@
 Served by the operator-side service on 127.0.0.1 by default (aiohttp, no build step: the page is
 static/index.html + console.js + console.css). The server subscribes to what the page shows
 (observations, the operator's frames when the source is a video, recognitions, robot state and
-camera, heartbeats, liveliness) and feeds a `ConsoleModel`; each connected page gets:
+camera, heartbeats, liveliness) and feeds a `ConsoleModel`; recognitions, robot state and camera
+it takes from the operator's own subscriptions (`Feedback.listen`), so each is decoded once in
+the process. Each connected page gets:
 
 - one `hello` JSON message with the graph layout (nodes, edges) to draw the skeleton with;
 - a `state` JSON snapshot at `UI_HZ` (see model.py for its fields);
