@@ -40,7 +40,7 @@ MAX_LOST_TIMEOUT_S = 10.0  # longest hold-on-lost-operator delay a setting may a
 @dataclass(frozen=True)
 class FSMConfig:
     k: int = 5
-    confidence_floor: float = 0.8  # RecognizerSettings.confidence_floor, the service default
+    confidence_floor: float = 0.85  # RecognizerSettings.confidence_floor, the service default
     lost_timeout_s: float = 1.0
     uncertain_hold: int = 20
 

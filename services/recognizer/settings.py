@@ -20,7 +20,7 @@ class RecognizerSettings(TeleopSettings):
         5, ge=1, le=100, description="FSM: consecutive identical recognitions needed to act or switch"
     )
     confidence_floor: float = Field(
-        0.8,
+        0.85,
         ge=0.0,
         le=1.0,
         description="FSM: an action below this probability counts as no confident action",
