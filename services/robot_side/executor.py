@@ -446,7 +446,7 @@ class Executor:
                 traj.lead = lead
             # The same kinematic check the API's motions pass: a preset solved for a sponge in an
             # unusual pose (a corner of the board, turned ~1 rad) could bow the arm into the board.
-            collision = self.sim.path_collision(traj, q0)
+            collision = self.sim.path_collision(traj)  # from where the arm is, the stop included
             if collision is None:
                 motion = self.sim.execute(traj, tag=(PRESET_TAG, action))
         if collision is not None:
