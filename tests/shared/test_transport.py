@@ -4,18 +4,20 @@
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import os
 import threading
 import time
+from collections.abc import AsyncIterator
 
 import msgpack
 import pytest
 
 from shared import keys
 from shared.codec import _is_flat, decode, encode
-from shared.schemas import ALL_MESSAGES, ActionCommand, Frame, Heartbeat, Observation
+from shared.schemas import ALL_MESSAGES, ActionCommand, Frame, Heartbeat, Observation, Request
 from shared.settings import NetworkSettings
-from shared.transport import CallbackSubscription, open_transport
+from shared.transport import CallbackSubscription, Transport, open_transport
 from tests.conftest import RouterProc
 
 STREAM = "test/cb"
@@ -166,21 +168,33 @@ def test_flat_messages_encode_exactly_like_model_dump() -> None:
                 assert "ndarray" not in str(field.annotation) and "dict" not in str(field.annotation), name
 
 
-async def test_a_reply_that_cannot_be_encoded_is_answered_once_as_an_error(router: RouterProc) -> None:
-    """Unanswered, the caller would take silence for 'no queryable yet' and run the request again."""
-    import numpy as np
-
-    from shared.schemas import Reply, Request
-
+@contextlib.asynccontextmanager
+async def _served_api(
+    router: RouterProc, answer: object
+) -> AsyncIterator[tuple[Transport, Transport, list[str]]]:
+    """A server whose handler returns `answer` for every request on test/api (it may be what a
+    buggy handler returns: no Reply, or one that cannot be encoded), a client on the same session
+    "t", and the methods the handler ran, in order."""
     net = NetworkSettings(connect=[router.endpoint], session_id="t")
     async with open_transport(net, "srv", alive=False) as srv, open_transport(net, "cli", alive=False) as cli:
         calls: list[str] = []
 
-        def handler(req: Request) -> Reply:
+        def handler(req: Request) -> object:
             calls.append(req.method)
-            return Reply(session="t", ok=True, result={"n": np.int64(1)})  # msgpack cannot pack it
+            return answer
 
         srv.queryable("test/api", handler)
+        yield srv, cli, calls
+
+
+async def test_a_reply_that_cannot_be_encoded_is_answered_once_as_an_error(router: RouterProc) -> None:
+    """Unanswered, the caller would take silence for 'no queryable yet' and run the request again."""
+    import numpy as np
+
+    from shared.schemas import Reply
+
+    unencodable = Reply(session="t", ok=True, result={"n": np.int64(1)})  # msgpack cannot pack it
+    async with _served_api(router, unencodable) as (_, cli, calls):
         reply = await cli.request("test/api", Request(session="t", method="count"), timeout=3.0)
         assert not reply.ok and "unencodable" in reply.error
         await asyncio.sleep(0.3)
@@ -190,17 +204,7 @@ async def test_a_reply_that_cannot_be_encoded_is_answered_once_as_an_error(route
 async def test_a_handler_that_returns_no_reply_is_answered_once_as_an_error(router: RouterProc) -> None:
     """A handler bug (a dict, None) used to raise in encode outside the codec's error and leave
     the query unanswered: the caller asked again every ~50 ms, running the handler 21 times."""
-    from shared.schemas import Request
-
-    net = NetworkSettings(connect=[router.endpoint], session_id="t")
-    async with open_transport(net, "srv", alive=False) as srv, open_transport(net, "cli", alive=False) as cli:
-        calls: list[str] = []
-
-        def handler(req: Request) -> object:
-            calls.append(req.method)
-            return {"moved": True}
-
-        srv.queryable("test/api", handler)
+    async with _served_api(router, {"moved": True}) as (_, cli, calls):
         reply = await cli.request("test/api", Request(session="t", method="move"), timeout=3.0)
         assert not reply.ok and "returned dict, not a Reply" in reply.error
         await asyncio.sleep(0.3)
@@ -284,17 +288,9 @@ async def test_any_session_checks_the_message_against_its_keys_session(router: R
 
 async def test_a_request_naming_another_session_is_refused_naming_both(router: RouterProc) -> None:
     """A Request saying session "someone-else" on teleop/t/... was answered ok."""
-    from shared.schemas import Reply, Request
+    from shared.schemas import Reply
 
-    net = NetworkSettings(connect=[router.endpoint], session_id="t")
-    async with open_transport(net, "srv", alive=False) as srv, open_transport(net, "cli", alive=False) as cli:
-        calls: list[str] = []
-
-        def handler(req: Request) -> Reply:
-            calls.append(req.method)
-            return Reply(session="t", ok=True, result=1)
-
-        srv.queryable("test/api", handler)
+    async with _served_api(router, Reply(session="t", ok=True, result=1)) as (srv, cli, calls):
         assert (await cli.request("test/api", Request(session="t", method="own"), timeout=3.0)).ok
         reply = await cli.request("test/api", Request(session="someone-else", method="theirs"), timeout=3.0)
         assert not reply.ok and "'someone-else'" in reply.error and "'t'" in reply.error
