@@ -33,6 +33,7 @@ COMMAND_MODULES = (
     "services.recognizer.cli",
     "services.robot_side.cli",
     "services.demo",
+    "services.certs",
 )
 
 

@@ -40,6 +40,7 @@ log = logging.getLogger(__name__)
 S = TypeVar("S", bound="TeleopSettings")
 
 DEFAULT_ROUTER_ENDPOINT = "tcp/127.0.0.1:7447"
+DEFAULT_TLS_ENDPOINT = "tls/127.0.0.1:7447"
 
 #: A zenoh endpoint `<proto>/<host>:<port>` (host a name, IPv4 or [IPv6]), optionally followed by
 #: zenoh's `?metadata` / `#config`; or a unix socket `unixsock-stream/<path>`.
@@ -59,6 +60,19 @@ def check_endpoints(endpoints: list[str]) -> list[str]:
                 f"endpoint {ep!r} is not of the form <proto>/<host>:<port>, e.g. {DEFAULT_ROUTER_ENDPOINT}"
             )
     return endpoints
+
+
+def check_tls_endpoints(tls_dir: Path | None, field: str, endpoints: list[str]) -> None:
+    """Secure mode speaks tls/ only: a tcp/ endpoint would be an unauthenticated way in (or out)."""
+    if tls_dir is None:
+        return
+    plain = [ep for ep in endpoints if not ep.startswith("tls/")]
+    if plain:
+        raise FieldError(field, f"with tls_dir set every endpoint must be tls/<host>:<port>, got {plain}")
+    if not Path(tls_dir).is_dir():
+        raise FieldError(
+            "tls_dir", f"TLS folder {tls_dir} does not exist; make one with `teleop certs --out {tls_dir}`"
+        )
 
 
 class SettingsError(ValueError):
@@ -165,6 +179,16 @@ class NetworkSettings(TeleopSettings):
         " (see docs/protocol.md)",
     )
     impair_seed: int = Field(0, description="seed of the impairment's random draws")
+    tls_dir: Path | None = Field(
+        None,
+        description="secure mode: folder made by `teleop certs` (mutual TLS, tls/ endpoints, the router's ACL);"
+        " the default endpoint becomes " + DEFAULT_TLS_ENDPOINT,
+    )
+    tls_identity: str | None = Field(
+        None,
+        pattern=r"^[A-Za-z0-9_-]+$",
+        description="secure mode: which certificate of --tls-dir to present (default: the service's name)",
+    )
 
     @field_validator("connect", "listen")
     @classmethod
@@ -180,6 +204,14 @@ class NetworkSettings(TeleopSettings):
 
             parse_spec(spec)  # ImpairmentSpecError is a ValueError: pydantic reports it on this field
         return spec
+
+    @model_validator(mode="after")
+    def _secure_endpoints(self) -> NetworkSettings:
+        if self.tls_dir is not None and "connect" not in self.model_fields_set:
+            self.connect = [DEFAULT_TLS_ENDPOINT]
+        check_tls_endpoints(self.tls_dir, "connect", self.connect)
+        check_tls_endpoints(self.tls_dir, "listen", self.listen)
+        return self
 
     @model_validator(mode="after")
     def _client_has_a_router(self) -> NetworkSettings:
@@ -202,6 +234,19 @@ class RouterSettings(TeleopSettings):
         default_factory=lambda: [DEFAULT_ROUTER_ENDPOINT], description="endpoints the router listens on"
     )
     multicast_scouting: bool = Field(False, description="enable UDP multicast scouting")
+    tls_dir: Path | None = Field(
+        None,
+        description="secure mode: folder made by `teleop certs`; listen on tls/ only, require client"
+        " certificates and enforce the ACL (docs/protocol.md, Security); default endpoint "
+        + DEFAULT_TLS_ENDPOINT,
+    )
+
+    @model_validator(mode="after")
+    def _secure_endpoints(self) -> RouterSettings:
+        if self.tls_dir is not None and "listen" not in self.model_fields_set:
+            self.listen = [DEFAULT_TLS_ENDPOINT]
+        check_tls_endpoints(self.tls_dir, "listen", self.listen)
+        return self
 
     @field_validator("listen")
     @classmethod
@@ -305,6 +350,8 @@ TOML_TABLES = (
     "operator",
     "detector_synth",
     "detector_train",
+    "recorder",
+    "replay",
 )
 
 

@@ -62,7 +62,11 @@ def zenoh_config(
     connect: list[str] = (),  # type: ignore[assignment]
     listen: list[str] = (),  # type: ignore[assignment]
     multicast: bool = False,
+    tls: dict[str, object] | None = None,
+    access_control: dict[str, object] | None = None,
 ) -> zenoh.Config:
+    """`tls`: zenoh's transport/link/tls block (shared/tls.py), which also limits the links to
+    tls/; `access_control`: the router's ACL (shared/acl.py)."""
     cfg = zenoh.Config()
     cfg.insert_json5("mode", json.dumps(mode))
     cfg.insert_json5("scouting/multicast/enabled", json.dumps(multicast))
@@ -71,22 +75,47 @@ def zenoh_config(
     cfg.insert_json5("connect/endpoints", json.dumps(list(connect)))
     # Reconnect quickly after a router restart (defaults start at 1 s and back off to 4 s).
     cfg.insert_json5("connect/retry", json.dumps(RECONNECT))
+    if tls is not None:
+        cfg.insert_json5("transport/link/protocols", json.dumps(["tls"]))
+        cfg.insert_json5("transport/link/tls", json.dumps(tls))
+    if access_control is not None:
+        cfg.insert_json5("access_control", json.dumps(access_control))
     return cfg
 
 
-def open_session(settings: NetworkSettings, stop: threading.Event | None = None) -> zenoh.Session | None:
+def secure_block(settings: NetworkSettings, service: str) -> dict[str, object] | None:
+    """The TLS block for a service's session, or None outside secure mode. The certificate is
+    `--tls-identity`, else the service's name (TlsError when the folder lacks it)."""
+    if settings.tls_dir is None:
+        return None
+    from shared.tls import tls_config
+
+    return tls_config(settings.tls_dir, settings.tls_identity or service, listen=False)
+
+
+def open_session(
+    settings: NetworkSettings, stop: threading.Event | None = None, service: str = "client"
+) -> zenoh.Session | None:
     """Open a session, retrying while the router is unreachable; None if `stop` is set first.
 
     The config is built once, before the loop: zenoh refuses a malformed endpoint with the same
     ZError as an unreachable router, which the loop would retry forever. Raises SettingsError then.
+    In secure mode (`settings.tls_dir`) the session presents the certificate of `service` (or of
+    `settings.tls_identity`); a router that refuses it looks unreachable, so the retry log says
+    which certificate was presented.
     """
+    from shared.tls import TlsError
+
     try:
         cfg = zenoh_config(
             settings.mode,
             connect=settings.connect,
             listen=settings.listen,
             multicast=settings.multicast_scouting,
+            tls=secure_block(settings, service),
         )
+    except TlsError as exc:
+        raise SettingsError(str(exc)) from None
     except zenoh.ZError as exc:
         raise SettingsError(
             f"zenoh refused the network settings (connect {settings.connect}, listen {settings.listen}): {exc}"
@@ -101,10 +130,14 @@ def open_session(settings: NetworkSettings, stop: threading.Event | None = None)
         except zenoh.ZError as exc:
             if attempt == 0 or attempt % 20 == 0:
                 log.warning(
-                    "zenoh router at %s not reachable (%s); retrying every %.1f s",
+                    "zenoh router at %s not reachable (%s); retrying every %.1f s%s",
                     ",".join(settings.connect),
                     str(exc).splitlines()[0][:120],
                     settings.connect_retry_s,
+                    ""
+                    if settings.tls_dir is None
+                    else f" (TLS identity {settings.tls_identity or service!r} from {settings.tls_dir};"
+                    " a router with another CA, or an expired certificate, refuses the session)",
                 )
             attempt += 1
             if stop is not None:
@@ -614,7 +647,7 @@ async def open_transport(
 ) -> AsyncIterator[Transport]:
     """Open (retrying), declare the liveliness token, and always close."""
     loop = asyncio.get_running_loop()
-    session = await asyncio.to_thread(open_session, settings, stop)
+    session = await asyncio.to_thread(open_session, settings, stop, service)
     if session is None:
         raise asyncio.CancelledError("stopped before the router was reached")
     try:

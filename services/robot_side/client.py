@@ -23,7 +23,7 @@ from shared import keys
 from shared.codec import decode, encode
 from shared.schemas import Reply, Request
 from shared.settings import DEFAULT_ROUTER_ENDPOINT, NetworkSettings
-from shared.transport import MSGPACK, zenoh_config
+from shared.transport import MSGPACK, secure_block, zenoh_config
 
 from .intera.msgs import MotionCommandResult, Point, Quaternion
 
@@ -59,7 +59,9 @@ class RobotClient:
             session_id, connect, mode = settings.session_id, settings.connect, settings.mode
         self.session_id = keys.check_session(session_id)
         endpoints = [connect] if isinstance(connect, str) else list(connect)
-        cfg = zenoh_config(mode, connect=endpoints)
+        # secure mode (settings.tls_dir): the `client` certificate, which the router's ACL lets query robot/api
+        tls = secure_block(settings, "client") if settings is not None else None
+        cfg = zenoh_config(mode, connect=endpoints, tls=tls)
         if mode == "client":
             cfg.insert_json5("connect/timeout_ms", json.dumps(int(timeout_s * 1000)))
         self._session = zenoh.open(cfg)
