@@ -68,6 +68,12 @@ class OperatorSettings(TeleopSettings):
         description="host names the console answers to besides loopback and console_host (e.g. this "
         "machine's LAN name when bound to 0.0.0.0); any other Host or cross-site Origin is refused",
     )
+    console_token: str | None = Field(
+        None,
+        min_length=16,
+        description="token the console requires (page ?token=, cookie or 'Authorization: Bearer'); bound"
+        " off loopback one is made and printed at start when none is set; on loopback none is needed",
+    )
 
     @field_validator("wait_for")
     @classmethod

@@ -123,6 +123,51 @@ def request_guard(allowed_hosts: frozenset[str]) -> Callable:
     return guard
 
 
+TOKEN_COOKIE = "teleop_console_token"
+
+
+def console_token(settings: OperatorSettings) -> str | None:
+    """The token the console requires: the configured one, else a fresh one when bound off
+    loopback (anyone on that network could otherwise watch the operator and stop or resume the
+    robot), else None (loopback: unchanged, only this machine reaches it)."""
+    if settings.console_token is not None:
+        return settings.console_token
+    if settings.console_host.lower() in LOOPBACK_NAMES:
+        return None
+    import secrets
+
+    return secrets.token_urlsafe(24)
+
+
+def token_guard(token: str) -> Callable:
+    """Middleware: every request (page, static files, websocket, /api/*) must carry the token,
+    as `?token=` (the URL printed at start; the page's answer then sets a same-site cookie, which
+    the page's websocket and controls carry), the cookie, or `Authorization: Bearer <token>`;
+    401 otherwise. Compared in constant time."""
+    import hmac
+
+    want = token.encode()
+
+    @web.middleware
+    async def guard(request: web.Request, handler: Callable) -> web.StreamResponse:
+        auth = request.headers.get("Authorization", "")
+        given = [
+            request.query.get("token", ""),
+            request.cookies.get(TOKEN_COOKIE, ""),
+            auth[7:] if auth.startswith("Bearer ") else "",
+        ]
+        if not any(g and hmac.compare_digest(g.encode(), want) for g in given):
+            return web.json_response(
+                {"error": "console token required (see the operator's start-up log)"}, status=401
+            )
+        response = await handler(request)
+        if request.query.get("token") and isinstance(response, web.Response | web.FileResponse):
+            response.set_cookie(TOKEN_COOKIE, token, httponly=True, samesite="Strict", path="/")
+        return response
+
+    return guard
+
+
 def _parse_json(raw: bytes | str) -> dict:
     """A JSON object from a page or a client, or ValueError (a 400, never a 500 or a dropped socket)."""
     try:
@@ -147,6 +192,7 @@ class Console:
         self.feedback = feedback
         self.model = ConsoleModel(node_names=FRAME_LAYOUT.nodes, edges=FRAME_LAYOUT.edges)
         self.url = ""
+        self.token: str | None = None  # set by start(): see console_token
         self._runner: web.AppRunner | None = None
         self._tasks: list[asyncio.Task] = []
         self._pages: set[web.WebSocketResponse] = set()
@@ -187,7 +233,11 @@ class Console:
             | {self.settings.console_host.lower()}
             | {h.lower() for h in self.settings.console_allowed_hosts}
         )
-        app = web.Application(middlewares=[request_guard(frozenset(allowed))])
+        self.token = console_token(self.settings)
+        middlewares = [request_guard(frozenset(allowed))]
+        if self.token is not None:
+            middlewares.append(token_guard(self.token))
+        app = web.Application(middlewares=middlewares)
         app.on_response_prepare.append(_no_cache)
         app.router.add_get("/", self._index)
         app.router.add_get("/ws", self._websocket)
@@ -206,7 +256,9 @@ class Console:
             ) from None
         port = self._runner.addresses[0][1] if self._runner.addresses else self.settings.console_port
         self.url = f"http://{self.settings.console_host}:{port}/"
-        log.info("operator console: %s", self.url)
+        if self.token is not None:
+            self.url += f"?token={self.token}"
+        log.info("operator console: %s%s", self.url, "" if self.token is None else " (token required)")
 
     async def stop(self) -> None:
         tasks = [*self._tasks, *([self._repeats] if self._repeats is not None else [])]
