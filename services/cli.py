@@ -30,7 +30,7 @@ COMMAND_MODULES = (
     "services.router",
     "services.operator_side.cli",
     "services.recognizer.service_cli",
-    "services.recognizer.cli",
+    "services.recognizer.training.cli",
     "services.robot_side.cli",
     "services.demo",
     "services.certs",

@@ -8,9 +8,9 @@ from dataclasses import fields
 from pathlib import Path
 
 from services.cli import build_parser
-from services.recognizer.perception.detector.train import TrainConfig as DetectorTrainConfig
-from services.recognizer.perception.settings import TrainSettings
-from services.recognizer.train_config import TrainConfig
+from services.recognizer.perception.training.settings import TrainSettings
+from services.recognizer.perception.training.train import TrainConfig as DetectorTrainConfig
+from services.recognizer.training.train_config import TrainConfig
 
 REPO = Path(__file__).resolve().parents[1]
 

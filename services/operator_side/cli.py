@@ -1,11 +1,16 @@
-"""`teleop operator`: the operator-side service."""
+"""`teleop operator`: the operator-side service; `teleop synth`: its synthetic operator's sessions.
+
+teleop synth --out runs/data/train --idle-sessions 70 --scripted-sessions 32
+"""
 
 from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 
 from services.operator_side.settings import OperatorSettings
+from shared.argtypes import positive_float, positive_int
 from shared.settings import NetworkSettings, add_settings_command, load_settings
 
 
@@ -32,6 +37,31 @@ def _cmd(args: argparse.Namespace) -> int:
         source.close()  # also when the service stopped before its body ran
 
 
+def _synth(args: argparse.Namespace) -> int:
+    from services.operator_side.synthetic import generate_dataset
+
+    try:
+        paths = generate_dataset(
+            args.out,
+            sessions=args.sessions,
+            frames=args.frames,
+            fps=args.fps,
+            idle_sessions=args.idle_sessions,
+            scripted_sessions=args.scripted_sessions,
+            seed=args.seed,
+        )
+        print(f"wrote {len(paths)} sessions to {args.out}")
+        if args.plot:
+            from services.operator_side.plots import plot_sessions
+
+            plot_sessions(paths, args.plot)
+            print(f"plot: {args.plot}")
+    except (FileNotFoundError, ValueError) as exc:  # bad input: the message names the file or value
+        print(f"teleop {args.command}: {exc}", file=sys.stderr)
+        return 2
+    return 0
+
+
 def register(sub: argparse._SubParsersAction) -> None:
     from services.operator_side import service
 
@@ -43,3 +73,30 @@ def register(sub: argparse._SubParsersAction) -> None:
         [(OperatorSettings, "operator settings"), (NetworkSettings, "network settings")],
         _cmd,
     )
+
+    p = sub.add_parser(
+        "synth",
+        help="write synthetic operator keypoint sessions",
+        description="Synthetic operator: single-action clips (the paper's dataset shape by default), "
+        "idle clips and scripted sessions, as .npz keypoint sessions.",
+    )
+    p.add_argument("--out", type=Path, required=True, help="output directory")
+    p.add_argument(
+        "--sessions", type=int, default=280, help="single-action clips, classes balanced (default 280)"
+    )
+    p.add_argument(
+        "--frames", type=positive_int, default=150, help="frames per clip (default 150 = 7.5 s at 20 fps)"
+    )
+    p.add_argument("--fps", type=positive_float, default=20.0, help="frame rate (default 20)")
+    p.add_argument(
+        "--idle-sessions", type=int, default=0, help="idle-only clips of the same length (default 0)"
+    )
+    p.add_argument(
+        "--scripted-sessions",
+        type=int,
+        default=0,
+        help="scripted sessions: several actions with idle stretches and transitions (default 0)",
+    )
+    p.add_argument("--seed", type=int, default=0, help="seed (default 0)")
+    p.add_argument("--plot", type=Path, default=None, help="also write a PNG of a few generated sessions")
+    p.set_defaults(func=_synth)

@@ -34,7 +34,7 @@ with warnings.catch_warnings():
     warnings.filterwarnings("ignore", message=r"`torch\.jit\.script` is deprecated", category=FutureWarning)
     from torch_geometric.nn import GCNConv, global_mean_pool
 
-from services.recognizer.train_config import POOLS
+from services.recognizer.pooling import POOLS
 from shared.schemas import N_NODES
 
 

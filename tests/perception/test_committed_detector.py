@@ -12,9 +12,9 @@ import json
 import pytest
 
 from services.recognizer.perception.detector.backends import OnnxYolo, make_detector
-from services.recognizer.perception.detector.evaluate import evaluate, synthetic_samples
 from services.recognizer.perception.photo_stream import operator_frame
 from services.recognizer.perception.settings import DEFAULT_WEIGHTS
+from services.recognizer.perception.training.evaluate import evaluate, synthetic_samples
 
 METRICS = DEFAULT_WEIGHTS.with_suffix(".json")
 TARGET_MAP50_95 = 0.90  # the target on the synthetic test split

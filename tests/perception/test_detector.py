@@ -15,10 +15,10 @@ from services.recognizer.perception.detector.backends import (
     make_detector,
     run_shape,
 )
-from services.recognizer.perception.detector.dataset import render, split_counts, split_plan, synthesize
-from services.recognizer.perception.detector.evaluate import average_precision, evaluate, read_yolo_label
 from services.recognizer.perception.detector.sponge import draw_sponge, mask_box
 from services.recognizer.perception.photo_stream import operator_frame
+from services.recognizer.perception.training.dataset import render, split_counts, split_plan, synthesize
+from services.recognizer.perception.training.evaluate import average_precision, evaluate, read_yolo_label
 
 
 def test_drawn_sponge_mask_and_box() -> None:
@@ -66,7 +66,7 @@ def test_dataset_layout_split_and_reproducibility(tmp_path: Path) -> None:
 def test_data_yaml_quotes_its_path(tmp_path: Path) -> None:
     import yaml
 
-    from services.recognizer.perception.detector.dataset import write_data_yaml
+    from services.recognizer.perception.training.dataset import write_data_yaml
 
     root = tmp_path / "my sponges #2: kitchen"
     root.mkdir()
@@ -84,7 +84,7 @@ def test_the_onnx_export_follows_imgsz(tmp_path: Path) -> None:
     """It was a fixed 256x320 whatever --imgsz the model was trained at."""
     import json
 
-    from services.recognizer.perception.detector.train import export_shape
+    from services.recognizer.perception.training.train import export_shape
 
     data = tmp_path / "data.yaml"
     assert export_shape(data, 320) == (256, 320)  # no manifest: a 640x480 camera
@@ -208,7 +208,7 @@ def test_evaluator_reads_a_roboflow_export(tmp_path: Path) -> None:
     (export / "data.yaml").write_text(
         "train: ../train/images\nval: ../valid/images\ntest: ../test/images\nnc: 1\nnames: ['sponge']\n"
     )
-    from services.recognizer.perception.detector.evaluate import dataset_samples, split_items
+    from services.recognizer.perception.training.evaluate import dataset_samples, split_items
 
     items = split_items(export / "data.yaml", "val")
     assert len(items) == 2 and all(label.parent == export / "valid" / "labels" for _, label in items)
@@ -239,7 +239,7 @@ def test_color_score_ranks_the_boxes_as_the_backend_orders_them() -> None:
 def test_scenes_of_a_wide_low_frame() -> None:
     """640x100: the sponge's length follows the width, and half of it exceeded half the height
     (rng.uniform(high < low) raised ValueError from `teleop detector synth --height 100`)."""
-    from services.recognizer.perception.detector.scene import make_scene
+    from services.recognizer.perception.training.scene import make_scene
 
     for seed in range(12):
         scene = make_scene(np.random.default_rng(seed), 640, 100)

@@ -9,8 +9,8 @@ import cv2
 import numpy as np
 import pytest
 
-from services.recognizer.perception.cli import main as perception_main
 from services.recognizer.perception.photo_stream import operator_frame
+from services.recognizer.perception.training.cli import main as perception_main
 from shared.sessions import load_session
 
 N_FRAMES = 14

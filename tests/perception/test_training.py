@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 import yaml
 
-from services.recognizer.perception.cli import main as perception_main
+from services.recognizer.perception.training.cli import main as perception_main
 
 
 @pytest.fixture
@@ -187,7 +187,7 @@ def test_install_refuses_a_run_without_an_onnx_export(
 def test_a_model_ultralytics_would_download_is_refused(
     tmp_path: Path, no_network: list[str], capsys: pytest.CaptureFixture[str]
 ) -> None:
-    from services.recognizer.perception.detector.train import DetectorJobError, check_model
+    from services.recognizer.perception.training.train import DetectorJobError, check_model
 
     data = tmp_path / "data.yaml"
     data.write_text("train: images\n")

@@ -11,7 +11,7 @@ import torch
 from services.operator_side.synthetic import Segment, generate_dataset, synthesize
 from services.recognizer.model import SSTGCN, ModelConfig
 from services.recognizer.preprocess import PreprocessConfig
-from services.recognizer.train_config import TrainConfig
+from services.recognizer.training.train_config import TrainConfig
 from shared.schemas import ACTION_CLASSES
 
 

@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 
 from services.operator_side.synthetic import Segment, synthesize
-from services.recognizer.augment import resample_tempo, tempo_copies
-from services.recognizer.dataset import Session, split_sessions
-from services.recognizer.robustness import tempo
-from services.recognizer.train import TrainConfig, train_on_sessions
+from services.recognizer.training.augment import resample_tempo, tempo_copies
+from services.recognizer.training.dataset import Session, split_sessions
+from services.recognizer.training.robustness import tempo
+from services.recognizer.training.train import TrainConfig, train_on_sessions
 from shared.schemas import ACTION_CLASSES
 from shared.sessions import SessionData
 

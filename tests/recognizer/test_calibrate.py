@@ -6,10 +6,10 @@ from pathlib import Path
 
 import torch
 
-from services.recognizer.calibrate import recalibrate_batchnorm
-from services.recognizer.dataset import WindowSet, class_names, load_sessions
 from services.recognizer.model import forward_windows
 from services.recognizer.preprocess import preprocess_windows
+from services.recognizer.training.calibrate import recalibrate_batchnorm
+from services.recognizer.training.dataset import WindowSet, class_names, load_sessions
 from tests.recognizer.conftest import random_model
 
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from services.recognizer.dataset import window_labels
+from services.recognizer.training.dataset import window_labels
 
 IDLE_INDEX = 4
 

@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from services.recognizer import evaluate
-from services.recognizer.dataset import Session
-from services.recognizer.evaluate import f1_from_counts, segment_counts, segmental_f1
 from services.recognizer.preprocess import PreprocessConfig
+from services.recognizer.training import evaluate
+from services.recognizer.training.dataset import Session
+from services.recognizer.training.evaluate import f1_from_counts, segment_counts, segmental_f1
 from shared.schemas import ACTION_CLASSES
 from shared.sessions import SessionData
 

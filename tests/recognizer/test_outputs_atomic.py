@@ -21,12 +21,12 @@ import torch
 
 from services.operator_side import synthetic
 from services.operator_side.synthetic import Segment, generate_dataset, synthesize
-from services.recognizer import train as train_mod
 from services.recognizer.checkpoint import Checkpoint, load_checkpoint, save_checkpoint
-from services.recognizer.dataset import Session
 from services.recognizer.layout import FRAME_LAYOUT
 from services.recognizer.preprocess import PreprocessConfig
-from services.recognizer.train import TrainConfig, train_on_sessions
+from services.recognizer.training import train as train_mod
+from services.recognizer.training.dataset import Session
+from services.recognizer.training.train import TrainConfig, train_on_sessions
 from shared.schemas import ACTION_CLASSES
 from shared.sessions import SessionData, load_session, save_session
 from tests.recognizer.conftest import random_model, tiny_train_config
@@ -197,7 +197,10 @@ def test_an_interrupted_run_leaves_one_runs_outputs_and_says_what_it_kept(
     _earlier_run(out)
     _interrupt_on_call(monkeypatch, name, on_call)
     cfg = _config(out)  # no time limit, and early stopping (12 epochs) cannot end 3 epochs
-    with caplog.at_level(logging.INFO, logger="services.recognizer.train"), pytest.raises(KeyboardInterrupt):
+    with (
+        caplog.at_level(logging.INFO, logger="services.recognizer.training.train"),
+        pytest.raises(KeyboardInterrupt),
+    ):
         train_on_sessions(cfg, _sessions(), np.random.default_rng(0))
     ck = load_checkpoint(out / "checkpoint.pt")
     assert ck.window_size == 10 and ck.metrics["best_epoch"] >= 1  # this run's, whole

@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 
 from services.operator_side.synthetic import generate_dataset
-from services.recognizer.ablate import run_ablation
-from services.recognizer.dataset import load_sessions
-from services.recognizer.robustness import (
+from services.recognizer.training.ablate import run_ablation
+from services.recognizer.training.dataset import load_sessions
+from services.recognizer.training.robustness import (
     PERTURBATIONS,
     landmark_dropout,
     object_bursts,

@@ -7,10 +7,10 @@ import pytest
 import torch
 
 from services.operator_side.synthetic import DEMO_SCRIPT, OperatorProfile, synthesize
-from services.recognizer.dataset import class_names
 from services.recognizer.model import forward_windows
 from services.recognizer.preprocess import REASON_CENTER_MISSING, preprocess_windows
 from services.recognizer.streaming import REASON_FILLING, StreamingRecognizer
+from services.recognizer.training.dataset import class_names
 from tests.recognizer.conftest import random_model
 
 

@@ -8,10 +8,10 @@ import pytest
 import torch
 
 from services.operator_side.synthetic import DEMO_SCRIPT, OperatorProfile, synthesize
-from services.recognizer.dataset import class_names
 from services.recognizer.model import SSTGCN, ModelConfig
 from services.recognizer.preprocess import PreprocessConfig
 from services.recognizer.streaming import REASON_NONFINITE, StreamingRecognizer
+from services.recognizer.training.dataset import class_names
 from tests.recognizer.conftest import random_model
 
 

@@ -11,8 +11,8 @@ import pytest
 
 from services.cli import main
 from services.operator_side.synthetic import Segment, synthesize
-from services.recognizer.dataset import Session
-from services.recognizer.train import train_on_sessions
+from services.recognizer.training.dataset import Session
+from services.recognizer.training.train import train_on_sessions
 from shared.schemas import ACTION_CLASSES
 from tests.recognizer.conftest import tiny_train_config
 
@@ -76,7 +76,7 @@ def test_fine_tune_a_mean_pool_checkpoint_into_the_position_pool(
     from services.recognizer.checkpoint import load_checkpoint
 
     out, _ = trained
-    with caplog.at_level(logging.INFO, logger="services.recognizer.train"):
+    with caplog.at_level(logging.INFO, logger="services.recognizer.training.train"):
         tuned = _fine_tune(out / "checkpoint.pt", tmp_path, "position")
     assert "was a mean pool: frame weights start uniform" in caplog.text  # the weights were loaded
     ck = load_checkpoint(tmp_path / "checkpoint.pt")
@@ -108,8 +108,8 @@ def test_calibrate_splits_as_training_did_and_training_is_seeded(tmp_path: Path)
     import torch
 
     from services.recognizer.checkpoint import load_checkpoint
-    from services.recognizer.dataset import load_sessions
-    from services.recognizer.train import finish_checkpoint
+    from services.recognizer.training.dataset import load_sessions
+    from services.recognizer.training.train import finish_checkpoint
     from shared.sessions import save_session
 
     data = tmp_path / "data"
@@ -136,7 +136,7 @@ def test_calibrate_splits_as_training_did_and_training_is_seeded(tmp_path: Path)
 def test_a_missed_action_does_not_take_the_next_ones_detection(monkeypatch) -> None:
     """The onset search ran 2 N_w frames past a segment's end, into the next cut: a cut never
     recognised got the next cut's detection (3.0 s) instead of counting as missed."""
-    import services.recognizer.evaluate as ev
+    import services.recognizer.training.evaluate as ev
     from shared.sessions import SessionData
 
     lab = np.full(160, -1, np.int16)
@@ -153,7 +153,7 @@ def test_a_missed_action_does_not_take_the_next_ones_detection(monkeypatch) -> N
 
 def test_results_are_strict_json() -> None:
     """A class without windows made `teleop eval --json` print a bare NaN, which is not JSON."""
-    from services.recognizer import json_out
+    from services.recognizer.training import json_out
 
     text = json_out.dumps({"per_class": {"stab": float("nan"), "cut": np.float32(0.5)}, "n": np.int64(3)})
     assert json.loads(text, parse_constant=lambda c: pytest.fail(f"non-JSON constant {c}")) == {

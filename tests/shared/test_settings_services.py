@@ -8,7 +8,7 @@ import argparse
 import pytest
 
 from services.operator_side.settings import OperatorSettings
-from services.recognizer.perception.settings import TrainSettings
+from services.recognizer.perception.training.settings import TrainSettings
 from services.recognizer.settings import RecognizerSettings
 from services.robot_side.settings import RobotSettings
 from shared.settings import (

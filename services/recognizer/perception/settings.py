@@ -1,8 +1,7 @@
-"""Settings of perception (pose + object detector) and of the detector's dataset and training jobs.
+"""Settings of perception (pose + object detector), what the recognizer service runs with.
 
-`PerceptionSettings` is what the recognizer service runs with ([perception] table, env
-TELEOP_PERCEPTION_*). The detector jobs have their own tables ([detector_synth], env
-TELEOP_DETECTOR_SYNTH_*; [detector_train], env TELEOP_DETECTOR_TRAIN_*)
+`PerceptionSettings` is the [perception] table, env TELEOP_PERCEPTION_*. The detector's dataset
+and training jobs have their own tables and models in the lab (`perception/training/settings.py`)
 so a config file's run-time settings never collide with training options of the same name.
 """
 
@@ -14,7 +13,6 @@ from typing import ClassVar, Literal
 from pydantic import Field, ValidationInfo, field_validator
 from pydantic_settings import SettingsConfigDict
 
-from services.recognizer.perception.detector.train import TrainConfig
 from shared.settings import TeleopSettings
 
 WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
@@ -80,6 +78,32 @@ class PerceptionSettings(TeleopSettings):
     color_min_area: float = Field(
         0.0006, ge=0.0, le=1.0, description="colour backend: smallest blob, fraction of image"
     )
+    box_select: Literal["track", "score"] = Field(
+        "track",
+        description="which box is the object node: track (the rules in perception/selection.py) "
+        "or score (the most confident box)",
+    )
+    select_rules: list[Literal["size", "table", "track", "hand", "jump"]] = Field(
+        default_factory=lambda: ["size", "table", "track", "hand", "jump"],
+        description="box-selection rules that are on (bench/box_selection.py measures each)",
+    )
+    select_max_area: float = Field(
+        0.2, gt=0.0, le=1.0, description="size rule: largest plausible box, fraction of the image"
+    )
+    select_above_shoulders: float = Field(
+        0.25,
+        ge=0.0,
+        description="table rule: a box centred this many shoulder widths above the shoulders is dropped",
+    )
+    select_max_speed: float = Field(
+        1.5, gt=0.0, description="how fast the object can move, image widths per second (the jump gate)"
+    )
+    select_confirm: int = Field(
+        2, ge=1, le=30, description="jump rule: detections a new place needs before it is the node"
+    )
+    select_coast_s: float = Field(
+        0.25, ge=0.0, description="a track unseen this long is dropped (its last box stands in until then), s"
+    )
 
     @field_validator("color_low", "color_high")
     @classmethod
@@ -113,51 +137,3 @@ class PerceptionSettings(TeleopSettings):
                 f"color_high {v} is below color_low {low}: the colour backend would find nothing"
             )
         return v
-
-
-class SynthSettings(TeleopSettings):
-    """`teleop detector synth`: the synthetic sponge dataset."""
-
-    model_config = SettingsConfigDict(env_prefix="TELEOP_DETECTOR_SYNTH_")
-    toml_table: ClassVar[str] = "detector_synth"
-
-    out: Path = Field(Path("runs/detector/synth"), description="dataset folder (data.yaml goes there)")
-    count: int = Field(500, ge=3, description="number of images, split 70/20/10 train/val/test")
-    seed: int = Field(0, ge=0, description="seed of the generator and of the split")
-    width: int = Field(640, ge=32, le=4096, description="image width, px (the camera's)")
-    height: int = Field(480, ge=32, le=4096, description="image height, px")
-
-
-# the training job's defaults are the trainer's (torch-free to import): one place for them
-_TRAIN = TrainConfig(data=Path("runs/detector/synth/data.yaml"))
-
-
-class TrainSettings(TeleopSettings):
-    """`teleop detector train`: ultralytics training of YOLO11n (defaults: the paper's settings)."""
-
-    model_config = SettingsConfigDict(env_prefix="TELEOP_DETECTOR_TRAIN_")
-    toml_table: ClassVar[str] = "detector_train"
-
-    data: Path = Field(_TRAIN.data, description="YOLO dataset yaml")
-    model: str = Field(
-        _TRAIN.model, description="start from: yolo11n.yaml (untrained) or a .pt on disk to fine-tune"
-    )
-    out: Path = Field(_TRAIN.out, description="training folder")
-    epochs: int = Field(_TRAIN.epochs, ge=1, description="epochs (paper: 100)")
-    lr0: float = Field(_TRAIN.lr0, gt=0, description="initial learning rate (paper: 0.001)")
-    batch: int = Field(_TRAIN.batch, ge=1, description="batch size (paper: 16)")
-    optimizer: str = Field(_TRAIN.optimizer, description="optimizer (paper: AdamW)")
-    imgsz: int = Field(_TRAIN.imgsz, ge=32, le=1280, description="training input size: the run-time one")
-    seed: int = Field(_TRAIN.seed, description="training seed")
-    workers: int = Field(_TRAIN.workers, ge=0, description="dataloader worker processes")
-    patience: int = Field(_TRAIN.patience, ge=1, description="early-stopping patience, epochs")
-    time_hours: float | None = Field(
-        _TRAIN.time_hours, gt=0, description="wall-clock budget in hours; overrides epochs"
-    )
-    warmup_epochs: float = Field(
-        _TRAIN.warmup_epochs,
-        ge=0,
-        description="LR warm-up epochs (ultralytics' default 3; 0 when fine-tuning a trained model)",
-    )
-    export_onnx: bool = Field(_TRAIN.export_onnx, description="export a static ONNX model after training")
-    install: bool = Field(False, description="copy the detector into the package's weights/ folder")

@@ -23,11 +23,11 @@ from typing import Any
 
 import numpy as np
 
-from services.recognizer import json_out
-from services.recognizer.augment import resample_tempo
 from services.recognizer.checkpoint import load_checkpoint
-from services.recognizer.dataset import Session, WindowSet, load_sessions
-from services.recognizer.evaluate import predict_windows, window_metrics
+from services.recognizer.training import json_out
+from services.recognizer.training.augment import resample_tempo
+from services.recognizer.training.dataset import Session, WindowSet, load_sessions
+from services.recognizer.training.evaluate import predict_windows, window_metrics
 from shared.sessions import SessionData
 
 log = logging.getLogger(__name__)

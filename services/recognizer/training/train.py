@@ -25,16 +25,28 @@ from typing import Any
 import numpy as np
 import torch
 
-from services.recognizer import json_out
-from services.recognizer.augment import tempo_copies
-from services.recognizer.calibrate import recalibrate_batchnorm
 from services.recognizer.checkpoint import Checkpoint, load_checkpoint, save_checkpoint
-from services.recognizer.dataset import Session, WindowSet, class_names, load_sessions, split_sessions
-from services.recognizer.evaluate import plot_confusion, predict_windows, scripted_metrics, window_metrics
 from services.recognizer.layout import FRAME_LAYOUT
 from services.recognizer.model import SSTGCN, ModelConfig, forward_windows
+from services.recognizer.pooling import DEFAULT_POOL
 from services.recognizer.preprocess import PreprocessConfig
-from services.recognizer.train_config import DEFAULT_POOL, TrainConfig
+from services.recognizer.training import json_out
+from services.recognizer.training.augment import tempo_copies
+from services.recognizer.training.calibrate import recalibrate_batchnorm
+from services.recognizer.training.dataset import (
+    Session,
+    WindowSet,
+    class_names,
+    load_sessions,
+    split_sessions,
+)
+from services.recognizer.training.evaluate import (
+    plot_confusion,
+    predict_windows,
+    scripted_metrics,
+    window_metrics,
+)
+from services.recognizer.training.train_config import TrainConfig
 from shared.files import atomic_write_text, save_figure
 
 log = logging.getLogger(__name__)

@@ -6,8 +6,8 @@
     teleop detector eval --split test                       # the shipped detector on that split
     teleop extract clip.mp4 --out runs/data/mine --label cut --preview clip-graph.mp4
 
-`register(sub)` is called by `services/recognizer/cli.py`; this module can also be run on its
-own (`python -m services.recognizer.perception.cli ...`) with the same arguments. Heavy imports
+`register(sub)` is called by `services/recognizer/training/cli.py`; this module can also be run on its
+own (`python -m services.recognizer.perception.training.cli ...`) with the same arguments. Heavy imports
 (MediaPipe, ultralytics, onnxruntime) happen inside the handlers so `teleop --help` stays fast.
 """
 
@@ -19,12 +19,8 @@ import logging
 import sys
 from pathlib import Path
 
-from services.recognizer.perception.settings import (
-    WEIGHTS_DIR,
-    PerceptionSettings,
-    SynthSettings,
-    TrainSettings,
-)
+from services.recognizer.perception.settings import WEIGHTS_DIR, PerceptionSettings
+from services.recognizer.perception.training.settings import SynthSettings, TrainSettings
 from shared.settings import SettingsError, add_config_argument, add_settings_arguments, load_settings
 
 log = logging.getLogger(__name__)
@@ -57,7 +53,7 @@ def _fraction(text: str) -> float:
 
 
 def _synth(args: argparse.Namespace) -> int:
-    from services.recognizer.perception.detector.dataset import synthesize
+    from services.recognizer.perception.training.dataset import synthesize
 
     s = load_settings(SynthSettings, args)
     try:
@@ -70,7 +66,7 @@ def _synth(args: argparse.Namespace) -> int:
 
 
 def _train(args: argparse.Namespace) -> int:
-    from services.recognizer.perception.detector.train import DetectorJobError, TrainConfig, install, train
+    from services.recognizer.perception.training.train import DetectorJobError, TrainConfig, install, train
 
     s = load_settings(TrainSettings, args)
     cfg = TrainConfig(
@@ -108,7 +104,7 @@ def _train(args: argparse.Namespace) -> int:
 
 
 def _install(args: argparse.Namespace) -> int:
-    from services.recognizer.perception.detector.train import DetectorJobError, install, load_result
+    from services.recognizer.perception.training.train import DetectorJobError, install, load_result
 
     try:
         print(f"installed {install(load_result(args.run), args.target)}")
@@ -120,7 +116,7 @@ def _install(args: argparse.Namespace) -> int:
 
 def _eval(args: argparse.Namespace) -> int:
     from services.recognizer.perception.detector.backends import make_detector
-    from services.recognizer.perception.detector.evaluate import (
+    from services.recognizer.perception.training.evaluate import (
         dataset_samples,
         evaluate,
         split_items,
@@ -157,7 +153,7 @@ def _eval(args: argparse.Namespace) -> int:
 
 
 def _extract(args: argparse.Namespace) -> int:
-    from services.recognizer.perception.extract import ExtractError, extract
+    from services.recognizer.perception.training.extract import ExtractError, extract
 
     s = load_settings(PerceptionSettings, args)
     if "detect_every" not in s.model_fields_set:

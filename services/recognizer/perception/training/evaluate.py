@@ -208,7 +208,7 @@ def dataset_samples(data_yaml: Path, split: str, target_class: int = 0):
 
 def synthetic_samples(count: int, seed: int, split: str = "test"):
     """The images of one split of `teleop detector synth --count COUNT --seed SEED`, made in memory."""
-    from services.recognizer.perception.detector.dataset import render, split_plan
+    from services.recognizer.perception.training.dataset import render, split_plan
 
     for index, s in enumerate(split_plan(count, seed)):
         if s != split:

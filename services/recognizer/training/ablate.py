@@ -15,9 +15,9 @@ from typing import Any
 
 import numpy as np
 
-from services.recognizer import json_out
-from services.recognizer.dataset import load_sessions
-from services.recognizer.train import TrainConfig, train_on_sessions
+from services.recognizer.training import json_out
+from services.recognizer.training.dataset import load_sessions
+from services.recognizer.training.train import TrainConfig, train_on_sessions
 from shared.files import save_figure
 from shared.schemas import ACTION_CLASSES, IDLE
 

@@ -10,10 +10,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-# how the S-ST-GCN pools a window's frames (model.py); here so the CLI can list them without torch
-POOLS = ("mean", "position")
-DEFAULT_POOL = "position"  # a new model's; a fine-tune keeps its checkpoint's
-
 
 @dataclass
 class TrainConfig:

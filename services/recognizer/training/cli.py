@@ -1,6 +1,5 @@
-"""Recognizer commands of `teleop`: synth, train, calibrate, eval, ablate, robustness (model side), plus perception's.
+"""Recognizer lab commands of `teleop`: train, calibrate, eval, ablate, robustness (model side), plus perception's.
 
-    teleop synth --out runs/data/train --idle-sessions 70 --scripted-sessions 32
     teleop train --data runs/data/train --out runs/train/w40
     teleop calibrate --checkpoint runs/train/w40/checkpoint.pt --data runs/data/train
     teleop eval --data runs/data/test --json
@@ -19,8 +18,10 @@ import sys
 from collections.abc import Callable
 from pathlib import Path
 
-from services.recognizer import json_out
-from services.recognizer.train_config import DEFAULT_POOL, POOLS, TrainConfig
+from services.recognizer.pooling import DEFAULT_POOL, POOLS
+from services.recognizer.training import json_out
+from services.recognizer.training.train_config import TrainConfig
+from shared.argtypes import positive_int
 
 log = logging.getLogger(__name__)
 
@@ -44,27 +45,6 @@ def _guarded(handler: Callable[[argparse.Namespace], int]) -> Callable[[argparse
     return run
 
 
-def _synth(args: argparse.Namespace) -> int:
-    from services.operator_side.synthetic import generate_dataset
-
-    paths = generate_dataset(
-        args.out,
-        sessions=args.sessions,
-        frames=args.frames,
-        fps=args.fps,
-        idle_sessions=args.idle_sessions,
-        scripted_sessions=args.scripted_sessions,
-        seed=args.seed,
-    )
-    print(f"wrote {len(paths)} sessions to {args.out}")
-    if args.plot:
-        from services.operator_side.plots import plot_sessions
-
-        plot_sessions(paths, args.plot)
-        print(f"plot: {args.plot}")
-    return 0
-
-
 def _tempo_range(text: str) -> tuple[float, float]:
     try:
         low, high = (float(v) for v in text.split(","))
@@ -75,20 +55,9 @@ def _tempo_range(text: str) -> tuple[float, float]:
     return low, high
 
 
-def _positive_float(text: str) -> float:
-    """argparse type: a finite number > 0 (--fps 0 divided by zero, a negative one crashed)."""
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not 0 < value < math.inf:
-        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text!r}")
-    return value
-
-
 def _train(args: argparse.Namespace) -> int:
-    from services.recognizer.report import print_train_summary
-    from services.recognizer.train import train
+    from services.recognizer.training.report import print_train_summary
+    from services.recognizer.training.train import train
 
     cfg = TrainConfig(
         data=args.data,
@@ -117,8 +86,8 @@ def _train(args: argparse.Namespace) -> int:
 
 
 def _calibrate(args: argparse.Namespace) -> int:
-    from services.recognizer.report import print_train_summary
-    from services.recognizer.train import finish_checkpoint
+    from services.recognizer.training.report import print_train_summary
+    from services.recognizer.training.train import finish_checkpoint
 
     out = args.out or args.checkpoint.parent
     metrics = finish_checkpoint(args.checkpoint, args.data, out)
@@ -127,8 +96,8 @@ def _calibrate(args: argparse.Namespace) -> int:
 
 
 def _eval(args: argparse.Namespace) -> int:
-    from services.recognizer.evaluate import evaluate_checkpoint
-    from services.recognizer.report import print_eval
+    from services.recognizer.training.evaluate import evaluate_checkpoint
+    from services.recognizer.training.report import print_eval
 
     result = evaluate_checkpoint(args.checkpoint, args.data, threads=args.threads, stride=args.stride)
     if args.json:
@@ -138,27 +107,16 @@ def _eval(args: argparse.Namespace) -> int:
     return 0
 
 
-def _positive_int(text: str) -> int:
-    """argparse type: an integer >= 1 (a stride of 0 divided by zero, a negative one was taken as 1)."""
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
-    return value
-
-
 def _window_list(text: str) -> list[int]:
     """argparse type: comma-separated window sizes, each >= 1, at least one."""
-    sizes = [_positive_int(w.strip()) for w in text.split(",") if w.strip()]
+    sizes = [positive_int(w.strip()) for w in text.split(",") if w.strip()]
     if not sizes:
         raise argparse.ArgumentTypeError("needs at least one window size, e.g. 1,2,5,10,20,40")
     return sizes
 
 
 def _ablate(args: argparse.Namespace) -> int:
-    from services.recognizer.ablate import run_ablation
+    from services.recognizer.training.ablate import run_ablation
 
     run_ablation(
         args.data,
@@ -174,7 +132,7 @@ def _ablate(args: argparse.Namespace) -> int:
 
 
 def _robustness(args: argparse.Namespace) -> int:
-    from services.recognizer.robustness import run_robustness
+    from services.recognizer.training.robustness import run_robustness
 
     run_robustness(args.checkpoint, args.data, args.out, seed=args.seed, stride=args.stride)
     return 0
@@ -186,11 +144,11 @@ _TRAIN = TrainConfig(data=Path(), out=Path())
 
 def _add_train_args(p: argparse.ArgumentParser) -> None:
     p.add_argument(
-        "--epochs", type=_positive_int, default=_TRAIN.epochs, help="maximum epochs (default %(default)s)"
+        "--epochs", type=positive_int, default=_TRAIN.epochs, help="maximum epochs (default %(default)s)"
     )
     p.add_argument(
         "--batch-size",
-        type=_positive_int,
+        type=positive_int,
         default=_TRAIN.batch_size,
         help="windows per batch (default %(default)s)",
     )
@@ -207,13 +165,13 @@ def _add_train_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=_TRAIN.seed, help="seed of split, init and sampling")
     p.add_argument(
         "--train-stride",
-        type=_positive_int,
+        type=positive_int,
         default=_TRAIN.train_stride,
         help="an epoch visits one window in this many per session (default %(default)s)",
     )
     p.add_argument(
         "--eval-stride",
-        type=_positive_int,
+        type=positive_int,
         default=_TRAIN.eval_stride,
         help="validation uses every k-th window (default %(default)s)",
     )
@@ -233,33 +191,6 @@ def _add_train_args(p: argparse.ArgumentParser) -> None:
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
-        "synth",
-        help="write synthetic operator keypoint sessions",
-        description="Synthetic operator: single-action clips (the paper's dataset shape by default), "
-        "idle clips and scripted sessions, as .npz keypoint sessions.",
-    )
-    p.add_argument("--out", type=Path, required=True, help="output directory")
-    p.add_argument(
-        "--sessions", type=int, default=280, help="single-action clips, classes balanced (default 280)"
-    )
-    p.add_argument(
-        "--frames", type=_positive_int, default=150, help="frames per clip (default 150 = 7.5 s at 20 fps)"
-    )
-    p.add_argument("--fps", type=_positive_float, default=20.0, help="frame rate (default 20)")
-    p.add_argument(
-        "--idle-sessions", type=int, default=0, help="idle-only clips of the same length (default 0)"
-    )
-    p.add_argument(
-        "--scripted-sessions",
-        type=int,
-        default=0,
-        help="scripted sessions: several actions with idle stretches and transitions (default 0)",
-    )
-    p.add_argument("--seed", type=int, default=0, help="seed (default 0)")
-    p.add_argument("--plot", type=Path, default=None, help="also write a PNG of a few generated sessions")
-    p.set_defaults(func=_guarded(_synth))
-
-    p = sub.add_parser(
         "train",
         help="train the S-ST-GCN on keypoint sessions",
         description="Train with the paper's recipe (AdamW, ReduceLROnPlateau, cross-entropy).",
@@ -269,7 +200,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--out", type=Path, required=True, help="output directory (checkpoint, metrics.json, PNGs)"
     )
     p.add_argument(
-        "--window", type=_positive_int, default=_TRAIN.window, help="N_w, frames per window (paper: 40)"
+        "--window", type=positive_int, default=_TRAIN.window, help="N_w, frames per window (paper: 40)"
     )
     p.add_argument(
         "--idle",
@@ -330,7 +261,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--data", type=Path, required=True, help="directory of .npz sessions, or one file")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     p.add_argument(
-        "--stride", type=_positive_int, default=1, help="evaluate every k-th window (default 1 = all)"
+        "--stride", type=positive_int, default=1, help="evaluate every k-th window (default 1 = all)"
     )
     p.add_argument("--threads", type=int, default=1, help="torch threads (0 = torch's default)")
     p.set_defaults(func=_guarded(_eval))
@@ -349,7 +280,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="comma-separated window sizes (default 1,2,5,10,20,40,60,80,150)",
     )
     p.add_argument(
-        "--epochs", type=_positive_int, default=15, help="maximum epochs per window size (default 15)"
+        "--epochs", type=positive_int, default=15, help="maximum epochs per window size (default 15)"
     )
     p.add_argument(
         "--idle",
@@ -359,7 +290,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--seed", type=int, default=0, help="seed")
     p.add_argument(
-        "--train-stride", type=_positive_int, default=8, help="an epoch visits one window in this many"
+        "--train-stride", type=positive_int, default=8, help="an epoch visits one window in this many"
     )
     p.add_argument("--max-minutes", type=float, default=0.0, help="time limit per window size (0 = none)")
     p.set_defaults(func=_guarded(_ablate))
@@ -373,12 +304,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--data", type=Path, required=True, help="directory of .npz single-action sessions")
     p.add_argument("--out", type=Path, default=Path("runs/robustness"), help="output directory")
     p.add_argument("--seed", type=int, default=0, help="seed of the perturbations")
-    p.add_argument("--stride", type=_positive_int, default=4, help="evaluate every k-th window (default 4)")
+    p.add_argument("--stride", type=positive_int, default=4, help="evaluate every k-th window (default 4)")
     p.set_defaults(func=_guarded(_robustness))
 
     # perception commands
     try:
-        from services.recognizer.perception import cli as perception_cli
+        from services.recognizer.perception.training import cli as perception_cli
     except ModuleNotFoundError as exc:
         if not (exc.name or "").startswith("services.recognizer.perception"):
             raise

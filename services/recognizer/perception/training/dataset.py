@@ -22,7 +22,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from services.recognizer.perception.detector.scene import make_scene
+from services.recognizer.perception.training.scene import make_scene
 from shared.files import atomic_write_text
 
 log = logging.getLogger(__name__)
@@ -123,7 +123,7 @@ def synthesize(
         (out / "labels" / split / f"{stem}.txt").write_text(yolo_label(box, width, height))
         empty += box is None
     manifest = {
-        "generator": "services.recognizer.perception.detector.scene.make_scene",
+        "generator": "services.recognizer.perception.training.scene.make_scene",
         "seed": seed,
         "count": count,
         "splits": {"train": counts.train, "val": counts.val, "test": counts.test},

@@ -22,9 +22,9 @@ from typing import Any
 import numpy as np
 import torch
 
-from services.recognizer.dataset import Session, WindowSet
 from services.recognizer.model import SSTGCN, forward_windows
 from services.recognizer.preprocess import PreprocessConfig, preprocess_windows
+from services.recognizer.training.dataset import Session, WindowSet
 from shared.files import save_figure
 from shared.schemas import ACTION_CLASSES, IDLE
 
@@ -240,7 +240,7 @@ def plot_confusion(conf: Sequence[Sequence[int]], classes: Sequence[str], path: 
 def evaluate_checkpoint(checkpoint: Any, data: Any, threads: int = 1, stride: int = 1) -> dict[str, Any]:
     """Everything `teleop eval` reports, as one JSON-ready dict."""
     from services.recognizer.checkpoint import load_checkpoint
-    from services.recognizer.dataset import load_sessions
+    from services.recognizer.training.dataset import load_sessions
 
     if threads > 0:
         torch.set_num_threads(threads)

@@ -276,7 +276,7 @@ def install(result: TrainResult, target_dir: Path, stem: str = "sponge_yolo11n")
     test measured through the run-time path (`evaluate.py`), next to ultralytics' own.
     """
     from services.recognizer.perception.detector.backends import make_detector
-    from services.recognizer.perception.detector.evaluate import dataset_samples, evaluate
+    from services.recognizer.perception.training.evaluate import dataset_samples, evaluate
 
     if result.onnx is None:
         raise DetectorJobError(

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from services.recognizer.dataset import Session
+from services.recognizer.training.dataset import Session
 from shared.sessions import SessionData
 
 

@@ -16,9 +16,9 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from services.recognizer.dataset import WindowSet
 from services.recognizer.model import SSTGCN, forward_windows
 from services.recognizer.preprocess import preprocess_windows
+from services.recognizer.training.dataset import WindowSet
 
 CALIBRATION_WINDOWS = 4096
 
