@@ -41,9 +41,10 @@ from shared.logs import RateLimitedLog
 from shared.schemas import ActionCommand, RobotState
 
 from . import interp
+from .backend import RobotBackend
 from .intera.limb import API_TAG
 from .kinematics import IKError, matrix_to_quat
-from .sim import FORK_TOOL, SawyerSim
+from .sim import FORK_TOOL
 from .trajectories import ACTIONS, SAFE_HEIGHT, PresetLibrary, PresetUnreachable, sponge_frame
 
 log = logging.getLogger(__name__)
@@ -98,7 +99,7 @@ class _Plan:
 
 @dataclass
 class Executor:
-    sim: SawyerSim
+    sim: RobotBackend  # the arm: SawyerSim here, a real Intera backend on a robot (docs/robot.md)
     config: ExecutorConfig = field(default_factory=ExecutorConfig)
     clock: Callable[[], float] = time.time
 

@@ -32,6 +32,8 @@ from shared.logs import RateLimitedLog
 from shared.schemas import ActionCommand, CameraFrame, Heartbeat, Reply, Request, RobotState
 from shared.service import ServiceContext, print_line
 
+from . import api_models as am
+from .backend import RobotBackend
 from .executor import Executor, ExecutorConfig
 from .intera import CommandRefused, Limb, MotionCommandResult, MotionTrajectory
 from .intera.errors import UnknownEndpointError
@@ -54,7 +56,7 @@ class RobotRuntime:
         publish_state: Callable[[RobotState], None] | None = None,
         publish_camera: Callable[[CameraFrame], None] | None = None,
         clock: Callable[[], float] = time.time,
-        sim: SawyerSim | None = None,
+        sim: RobotBackend | None = None,
     ) -> None:
         self.settings = settings
         self.session = session
@@ -181,6 +183,18 @@ class RobotApi:
     """
 
     MOTIONS = {"set_joint_positions", "move_to_joint_positions", "move_to_neutral", "send_trajectory"}
+    # Each method's arguments, as a strict pydantic model (api_models.py); a method not listed
+    # takes none. Checked before the method runs: a refusal has moved nothing.
+    ARGS: dict[str, type[am.Strict]] = {
+        "set_joint_position_speed": am.SpeedArgs,
+        "set_joint_positions": am.PositionsArgs,
+        "move_to_joint_positions": am.MoveArgs,
+        "move_to_neutral": am.NeutralArgs,
+        "ik_request": am.IkArgs,
+        "fk_request": am.FkArgs,
+        "send_trajectory": am.SendTrajectoryArgs,
+        "reset_sponge": am.SpongeArgs,
+    }
 
     def __init__(self, runtime: RobotRuntime) -> None:
         self.rt = runtime
@@ -206,7 +220,10 @@ class RobotApi:
                 False, error=f"busy: executing {self.rt.executor.plan.action!r} (send hold first)"
             )
         try:
-            result = await asyncio.to_thread(functools.partial(fn, **req.args))
+            args = am.api_dump(
+                am.validate(self.ARGS.get(req.method, am.NoArgs), req.args, f"{req.method}'s arguments")
+            )
+            result = await asyncio.to_thread(functools.partial(fn, **args))
         except (CommandRefused, TypeError, ValueError) as exc:
             self.refused += 1
             return self._reply(False, error=f"{type(exc).__name__}: {exc}")

@@ -36,8 +36,16 @@ import pybullet as pb
 
 from shared.logs import RateLimitedLog
 
-from .interp import JointTrajectory, hold_trajectory
+from .backend import RobotBackend
+from .interp import JointTrajectory, hold_trajectory, plan_stop
 from .kinematics import JOINT_NAMES, NEUTRAL, URDF_PATH, default_kinematics, quat_to_matrix, transform
+
+#: Seconds without a velocity or torque command before the arm holds in position (intera_interface's
+#: Limb uses 0.2 s for its joint command timeout).
+DEFAULT_COMMAND_TIMEOUT = 0.2
+LIMIT_GUARD = 0.02  # rad from a joint limit where velocity and torque modes stop pushing outward
+HEAD_PAN_LIMITS = (-5.0952, 0.9064)  # rad, the head_pan joint of the URDF
+CONTROL_MODES = ("position", "velocity", "torque")
 
 FLOOR_Z = -0.93  # the base frame sits 0.93 m above the floor, on the pedestal (sawyer_world.launch)
 
@@ -134,8 +142,13 @@ class Motion:
             self.interrupted, self.interrupted_at = why, sim_time
 
 
-class SawyerSim:
-    """One PyBullet world (its own DIRECT client) with the Sawyer scene and a joint controller."""
+class SawyerSim(RobotBackend):
+    """One PyBullet world (its own DIRECT client) with the Sawyer scene and a joint controller.
+
+    The `RobotBackend` implementation of this project (see backend.py). Besides the planned
+    position motions it has the raw velocity and torque modes of intera_interface's Limb
+    (`set_joint_velocities`, `set_joint_torques`), guarded so that they cannot drive a joint
+    through its limit or the arm into the table (the arm then holds, with a warning)."""
 
     def __init__(
         self,
@@ -163,6 +176,13 @@ class SawyerSim:
         self._behind_log = RateLimitedLog(logging.getLogger(__name__), 30.0)
         self._step_hooks: list[Callable[[], None]] = []
         self._closed = False
+        self._mode = "position"
+        self._raw_command = np.zeros(7)  # rad/s (velocity mode) or Nm (torque mode)
+        self._raw_at = 0.0  # sim time of the last raw command
+        self._command_timeout = DEFAULT_COMMAND_TIMEOUT
+        self._raw_log = RateLimitedLog(logging.getLogger(__name__), 5.0)
+        self._head_target = 0.0
+        self._head_speed = 1.0  # rad/s
 
         self.client = pb.connect(pb.DIRECT)
         c = self.client
@@ -180,6 +200,12 @@ class SawyerSim:
             for i in range(pb.getNumJoints(self.robot, physicsClientId=c))
         }
         self.joint_index = [info[n] for n in JOINT_NAMES]
+        n_joints = pb.getNumJoints(self.robot, physicsClientId=c)
+        self._movable = [
+            i
+            for i in range(n_joints)
+            if pb.getJointInfo(self.robot, i, physicsClientId=c)[2] != pb.JOINT_FIXED
+        ]
         self.head_index = info["head_pan"]
         self.hand_link = links["right_hand"]
         self.tip_link = links["utensil_tip"]
@@ -347,6 +373,9 @@ class SawyerSim:
     # ---------------------------------------------------------------- joint control
 
     def _control(self) -> None:
+        if self._mode != "position":
+            self._control_raw()
+            return
         m = self._motion
         t = self.sim_time + self.dt - m.start  # the target for the end of this step
         q, qd = m.trajectory.sample(t)
@@ -360,6 +389,7 @@ class SawyerSim:
                 m.on_done()
 
     def _apply_setpoint(self) -> None:
+        self._apply_head()
         pb.setJointMotorControlArray(
             self.robot,
             self.joint_index,
@@ -371,20 +401,140 @@ class SawyerSim:
             velocityGains=self._kd,
             physicsClientId=self.client,
         )
+
+    def _apply_head(self) -> None:
         pb.setJointMotorControl2(
             self.robot,
             self.head_index,
             pb.POSITION_CONTROL,
-            targetPosition=0.0,
+            targetPosition=self._head_target,
+            maxVelocity=self._head_speed,
             force=8.0,
             physicsClientId=self.client,
         )
 
+    # ---------------------------------------------------------------- raw velocity / torque modes
+
+    @property
+    def control_mode(self) -> str:
+        return self._mode
+
+    def set_command_timeout(self, timeout: float) -> None:
+        t = float(timeout)
+        if not math.isfinite(t) or t <= 0:
+            raise ValueError(f"command timeout must be a finite number of seconds > 0, got {timeout!r}")
+        self._command_timeout = t
+
+    def _raw(self, mode: str, values: dict[int, float], limit: np.ndarray) -> None:
+        with self.lock:
+            if self._mode != mode:
+                if self._mode == "position":
+                    self._motion.interrupt("preempted", self.sim_time)
+                    done = Motion(hold_trajectory(self._state.positions), self.sim_time, tag=("raw", mode))
+                    done.done = True
+                    self._motion = done
+                self._raw_command = np.zeros(7)
+                self._mode = mode
+                if mode == "torque":  # free the motors: torque control drives the joints alone
+                    pb.setJointMotorControlArray(
+                        self.robot,
+                        self.joint_index,
+                        pb.VELOCITY_CONTROL,
+                        forces=[0.0] * 7,
+                        physicsClientId=self.client,
+                    )
+            for i, v in values.items():
+                self._raw_command[i] = float(np.clip(v, -limit[i], limit[i]))
+            self._raw_at = self.sim_time
+
+    def set_joint_velocities(self, velocities) -> None:
+        self._raw("velocity", dict(velocities), self.kin.velocity)
+
+    def set_joint_torques(self, torques) -> None:
+        self._raw("torque", dict(torques), self.kin.effort)
+
+    def exit_control_mode(self, why: str = "") -> None:
+        """Back to position mode: decelerate within the acceleration limits and hold."""
+        with self.lock:
+            if self._mode == "position":
+                return
+            if why:
+                self._raw_log.warning("leaving %s mode: %s", self._mode, why)
+            self._mode = "position"
+            s = self._state
+            self._setpoint_q = np.clip(s.positions, self.kin.lower, self.kin.upper)
+            self._setpoint_qd = np.zeros(7)
+            v = np.where(np.abs(s.velocities) > 1e-6, s.velocities, 0.0)
+            stop = plan_stop(self._setpoint_q, v, self.kin.accel, self.kin.lower, self.kin.upper)
+            self._setpoint_qd = stop.sample(0.0)[1]
+            self._motion = Motion(stop, self.sim_time, tag=("raw", "exit"))
+            self._apply_setpoint()
+
+    def _control_raw(self) -> None:
+        s = self._state
+        q = s.positions
+        self._setpoint_q, self._setpoint_qd = np.clip(q, self.kin.lower, self.kin.upper), np.zeros(7)
+        if self.sim_time - self._raw_at > self._command_timeout:
+            self.exit_control_mode(
+                f"no command for {self._command_timeout:g} s (set_command_timeout): holding"
+            )
+            return
+        if self._steps % 8 == 0 and self.clearance(q) < 0:
+            self.exit_control_mode("the arm reached the table or the board: holding")
+            return
+        cmd = self._raw_command.copy()
+        lo, hi = self.kin.lower + LIMIT_GUARD, self.kin.upper - LIMIT_GUARD
+        self._apply_head()
+        if self._mode == "velocity":
+            cmd = np.where(((q >= hi) & (cmd > 0)) | ((q <= lo) & (cmd < 0)), 0.0, cmd)
+            pb.setJointMotorControlArray(
+                self.robot,
+                self.joint_index,
+                pb.VELOCITY_CONTROL,
+                targetVelocities=list(cmd),
+                forces=self._forces,
+                physicsClientId=self.client,
+            )
+            return
+        # torque mode: the user's torques on top of gravity compensation (as the real arm's
+        # controller adds it); a joint past its guard band gets a damped push back instead
+        if np.any((q >= hi) | (q <= lo)):
+            self.exit_control_mode("a joint reached its limit in torque mode: holding")
+            return
+        states = pb.getJointStates(self.robot, self._movable, physicsClientId=self.client)
+        pos = [st[0] for st in states]
+        gravity = pb.calculateInverseDynamics(
+            self.robot, pos, [0.0] * len(pos), [0.0] * len(pos), physicsClientId=self.client
+        )
+        g = np.array([gravity[self._movable.index(j)] for j in self.joint_index])
+        tau = np.clip(g + cmd, -self.kin.effort * 4, self.kin.effort * 4)
+        pb.setJointMotorControlArray(
+            self.robot, self.joint_index, pb.TORQUE_CONTROL, forces=list(tau), physicsClientId=self.client
+        )
+
+    # ---------------------------------------------------------------- head
+
+    def head_pan(self) -> float:
+        with self.lock:
+            return float(pb.getJointState(self.robot, self.head_index, physicsClientId=self.client)[0])
+
+    def set_head_pan(self, angle: float, speed: float = 1.0) -> None:
+        """Turn the head to `angle` (rad, clipped to its limits) at `speed` rad/s."""
+        a, v = float(angle), float(speed)
+        if not (math.isfinite(a) and math.isfinite(v)) or v <= 0:
+            raise ValueError(f"head pan angle and speed must be finite (speed > 0), got {angle!r}, {speed!r}")
+        with self.lock:
+            self._head_target = min(HEAD_PAN_LIMITS[1], max(HEAD_PAN_LIMITS[0], a))
+            self._head_speed = v
+
     def execute(
         self, trajectory: JointTrajectory, on_done: Callable[[], None] | None = None, tag: object = None
     ) -> Motion:
-        """Replace the current motion by `trajectory`, starting now. It must start at the setpoint."""
+        """Replace the current motion by `trajectory`, starting now. It must start at the setpoint
+        (in a raw velocity or torque mode: where the arm is; the mode ends)."""
         with self.lock:
+            if self._mode != "position":
+                self._mode = "position"
             self._motion.interrupt("preempted", self.sim_time)
             motion = Motion(trajectory, self.sim_time, on_done, tag=tag)
             self._motion = motion

@@ -28,8 +28,9 @@ from dataclasses import dataclass
 import numpy as np
 import pybullet as pb
 
+from .backend import RobotBackend
 from .kinematics import NEUTRAL, IKError, SawyerKinematics, matrix_to_quat, rotation_vector
-from .sim import FORK_TOOL, SawyerSim
+from .sim import FORK_TOOL
 
 ACTIONS = ("cut", "stab", "flip", "push")
 FK_TOLERANCE = 0.005  # m, tip error allowed at every waypoint
@@ -77,7 +78,7 @@ def _fold(yaw: float) -> float:
     return (yaw + math.pi / 2) % math.pi - math.pi / 2
 
 
-def sponge_frame(sim: SawyerSim) -> SpongeFrame:
+def sponge_frame(sim: RobotBackend) -> SpongeFrame:
     """S from the sponge's current pose: the vertical box axis gives the height, the longer
     horizontal one S's x axis."""
     pos, quat = sim.sponge_pose()
@@ -354,5 +355,5 @@ class PresetLibrary:
             self._cache.popitem(last=False)
         return preset
 
-    def for_sim(self, action: str, sim: SawyerSim) -> Preset:
+    def for_sim(self, action: str, sim: RobotBackend) -> Preset:
         return self.get(action, sponge_frame(sim))

@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 
 from .. import interp
+from ..backend import RobotBackend
 from ..kinematics import NEUTRAL, SHIPPING, IKError
 from ..sim import FORK_TOOL, SawyerSim
 from .errors import (
@@ -46,7 +47,7 @@ LIMIT_SLACK = 1e-3  # rad a joint target may lie beyond its limit (clipped), as 
 class JointLimits:
     """The limb's joint limits (intera_interface.JointLimits), read from the URDF."""
 
-    def __init__(self, sim: SawyerSim) -> None:
+    def __init__(self, sim: RobotBackend) -> None:
         self._kin = sim.kin
         self._names = list(sim.joint_names)
 
@@ -105,13 +106,15 @@ class JointLimits:
 
 
 class Limb:
-    """intera_interface.Limb for the simulated right arm. `Limb(sim)`; `Limb()` makes its own sim."""
+    """intera_interface.Limb for the right arm of a `RobotBackend` (the simulated Sawyer).
+
+    `Limb(backend)`; `Limb()` makes its own sim."""
 
     Point = Point
     Quaternion = Quaternion
 
     def __init__(
-        self, sim: SawyerSim | str | None = None, limb: str = "right", synchronous_pub: bool = False
+        self, sim: RobotBackend | str | None = None, limb: str = "right", synchronous_pub: bool = False
     ) -> None:
         if isinstance(sim, str):  # Intera spelling: Limb("right")
             sim, limb = None, sim
@@ -280,7 +283,7 @@ class Limb:
         outcome = {"why": "timeout"}
 
         def finished() -> bool:
-            q = self.sim._state.positions  # read under the sim lock (wait_until holds it)
+            q = self.sim.joint_state().positions  # under the sim lock (wait_until holds it)
             if np.all(np.abs(q[idx] - target[idx]) < threshold):
                 outcome["why"] = "arrived"
                 return True

@@ -24,11 +24,10 @@ errorId and a message before anything moves.
 from __future__ import annotations
 
 import copy
-import inspect
 import logging
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -183,10 +182,12 @@ class MotionWaypointOptions:
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> MotionWaypointOptions:
-        """From `to_dict`'s keys (and n_dim); an unknown key is refused: a misspelt option
-        (max_joint_speed for max_joint_speed_ratio) was dropped and the segment ran at the default."""
-        _refuse_unknown_keys(d, OPTION_KEYS, "waypoint options")
-        return cls(**d)
+        """From `to_dict`'s keys (and n_dim), checked by the strict `api_models.OptionsModel`: an
+        unknown key is refused (a misspelt max_joint_speed for max_joint_speed_ratio was dropped
+        and the segment ran at the default), and so is a str or a bool for a number."""
+        from ..api_models import OptionsModel, validate
+
+        return cls(**validate(OptionsModel, d).model_dump(exclude_unset=True))
 
 
 class MotionWaypoint:
@@ -270,16 +271,23 @@ class MotionWaypoint:
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any], limb: Limb | None = None) -> MotionWaypoint:
-        """From the dict `to_dict` makes; an unknown key (a misspelt "option") is refused."""
-        _refuse_unknown_keys(d, WAYPOINT_KEYS, "a waypoint")
+        """From the dict `to_dict` makes, checked by the strict `api_models.WaypointModel` (an
+        unknown key, a misspelt "option", is refused)."""
+        from ..api_models import WaypointModel, validate
+
+        return cls._from_model(validate(WaypointModel, d), limb)
+
+    @classmethod
+    def _from_model(cls, m: Any, limb: Limb | None) -> MotionWaypoint:
+        options = m.options.model_dump(exclude_unset=True) if m.options is not None else {}
         wp = cls(
-            joint_angles=d.get("joint_angles") or [],
-            active_endpoint=d.get("active_endpoint"),
-            options=MotionWaypointOptions.from_dict(d.get("options") or {}),
+            joint_angles=m.joint_angles or [],
+            active_endpoint=m.active_endpoint,
+            options=MotionWaypointOptions(**options),
             limb=limb,
         )
-        if d.get("pose") is not None:
-            wp.set_cartesian_pose(d["pose"], d.get("active_endpoint"), d.get("joint_angles") or None)
+        if m.pose is not None:
+            wp.set_cartesian_pose(m.pose.model_dump(), m.active_endpoint, m.joint_angles or None)
         return wp
 
 
@@ -288,24 +296,6 @@ class TrajectoryOptions:
     interpolation_type: str = "JOINT"  # or "CARTESIAN"
     end_time: float = 0.0
     goal_joint_tolerance: list[float] = field(default_factory=list)
-
-
-# The keys each part of a trajectory dict may have (what the to_dict methods write, and the
-# constructors' arguments).
-OPTION_KEYS = frozenset(inspect.signature(MotionWaypointOptions).parameters)
-WAYPOINT_KEYS = frozenset({"joint_angles", "active_endpoint", "options", "pose"})
-TRAJECTORY_KEYS = frozenset({"label", "joint_names", "trajectory_options", "waypoints"})
-TRAJECTORY_OPTION_KEYS = frozenset(f.name for f in fields(TrajectoryOptions))
-
-
-def _refuse_unknown_keys(d: Mapping[str, Any], known: frozenset[str], what: str) -> None:
-    """CommandRefused naming the keys of `d` that are not in `known` (a typo must not be ignored)."""
-    unknown = [k for k in d if k not in known]
-    if unknown:
-        keys = ", ".join(repr(k) for k in unknown)
-        raise CommandRefused(
-            f"unknown key{'s' if len(unknown) > 1 else ''} {keys} in {what}; known: {sorted(known)}"
-        )
 
 
 class MotionTrajectory:
@@ -370,34 +360,22 @@ class MotionTrajectory:
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any], limb: Limb) -> MotionTrajectory:
-        """From the dict `to_dict` makes (what crosses the request/reply API); a wrong shape is
-        refused naming the field."""
-        if not isinstance(d, Mapping):
-            raise CommandRefused(f"a trajectory must be a map, got {type(d).__name__}")
-        _refuse_unknown_keys(d, TRAJECTORY_KEYS, "a trajectory")
-        topts = d.get("trajectory_options") or {}
-        waypoints = d.get("waypoints") or []
-        if not isinstance(topts, Mapping):
-            raise CommandRefused(f"trajectory_options must be a map, got {type(topts).__name__}")
-        if not isinstance(waypoints, list | tuple):
-            raise CommandRefused(f"waypoints must be a list, got {type(waypoints).__name__}")
-        for i, w in enumerate(waypoints):
-            if not isinstance(w, Mapping):
-                raise CommandRefused(
-                    f"waypoints[{i}] must be a map like {{'joint_angles': [...]}}, got {type(w).__name__}"
-                )
-            if not isinstance(w.get("options") or {}, Mapping):
-                raise CommandRefused(f"waypoints[{i}].options must be a map")
-        _refuse_unknown_keys(topts, TRAJECTORY_OPTION_KEYS, "trajectory_options")
+        """From the dict `to_dict` makes (what crosses the request/reply API), checked by the
+        strict `api_models.TrajectoryModel`: a wrong shape or an unknown key is refused naming
+        the field, before anything moves."""
+        from ..api_models import TrajectoryModel, validate
+
+        m = validate(TrajectoryModel, d)
+        topts = m.trajectory_options.model_dump(exclude_unset=True) if m.trajectory_options else {}
         t = cls(
-            label=d.get("label"),
-            joint_names=d.get("joint_names"),
+            label=m.label,
+            joint_names=m.joint_names,
             limb=limb,
             trajectory_options=TrajectoryOptions(**topts),
         )
-        for i, w in enumerate(waypoints):
+        for i, w in enumerate(m.waypoints):
             try:
-                wp = MotionWaypoint.from_dict(w, limb)
+                wp = MotionWaypoint._from_model(w, limb)
             except CommandRefused as exc:
                 raise type(exc)(f"waypoints[{i}]: {exc}") from None
             t.append_waypoint(wp)
@@ -572,7 +550,8 @@ class MotionTrajectory:
             return self._result
         final, tol = self._final, self._tolerances
         settled = sim.wait_until(
-            lambda: bool(np.all(np.abs(sim._state.positions - final) <= tol)) or sim.motion is not m, SETTLE_S
+            lambda: bool(np.all(np.abs(sim.joint_state().positions - final) <= tol)) or sim.motion is not m,
+            SETTLE_S,
         )
         if settled and sim.motion is m:
             self._result = MotionCommandResult(True, "", self._n_user - 1, "", duration)
