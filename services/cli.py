@@ -32,6 +32,7 @@ COMMAND_MODULES = (
     "services.recognizer.service_cli",
     "services.recognizer.training.cli",
     "services.robot_side.cli",
+    "services.recorder.cli",
     "services.demo",
     "services.certs",
 )

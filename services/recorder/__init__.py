@@ -1,0 +1,1 @@
+"""The session recorder (`teleop record`) and replay (`teleop replay`): MCAP files Foxglove opens."""
