@@ -26,10 +26,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from services.operator_side.synthetic import DEMO_SCRIPT, OperatorProfile, synthesize  # noqa: E402
 from services.recognizer.checkpoint import SHIPPED_CHECKPOINT, load_checkpoint  # noqa: E402
-from services.recognizer.layout import FRAME_LAYOUT  # noqa: E402
 from services.recognizer.model import SSTGCN, ModelConfig  # noqa: E402
 from services.recognizer.preprocess import PreprocessConfig, preprocess_windows  # noqa: E402
 from services.recognizer.streaming import StreamingRecognizer  # noqa: E402
+from shared.layout import FRAME_LAYOUT  # noqa: E402
 
 
 def plain_step(model: SSTGCN, window: np.ndarray, cfg: PreprocessConfig) -> np.ndarray:

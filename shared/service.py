@@ -15,7 +15,8 @@ raises, or a signal arrives, the transport is closed and the process exits.
 
 With `duplicates="refuse"` (the robot, the operator) or `"warn"` (the recognizer) a service looks for another
 instance of itself on its session before declaring its token, and watches the heartbeats for
-one started at the same moment: "refuse" exits 2, "warn" logs a warning and runs on.
+one started at the same moment: "refuse" exits 2, "warn" logs a warning and runs on. The
+service says why in `duplicates_why` (this module names no service).
 """
 
 from __future__ import annotations
@@ -49,26 +50,17 @@ T = TypeVar("T")
 #: declare its own liveliness token: "refuse" to start (two robots both executed every command),
 #: "warn" and start (a second recognizer: the robot follows the newer epoch), or "allow".
 Duplicates = Literal["allow", "warn", "refuse"]
-#: What two instances of a "warn" service mean, for its warning ({newer}: "this one" or "that one").
-DUPLICATE_EFFECT = {
-    "recognizer": "the robot follows the newer one ({newer}) and ignores the other's commands"
-}
+#: What the messages say when the service gives no `duplicates_why` of its own.
+REFUSE_REASON = "two would both serve it"
+DUPLICATE_EFFECT = "both act (the newer is {newer})"
 
 
-#: Why a second instance is refused (duplicates="refuse"), by service.
-REFUSE_REASON = {
-    "robot": "two would both act on every command",
-    "operator": "the recognizer would read two operators' frames as one stream and command the "
-    "robot from a mix of both",
-}
+def _refuse_reason(ctx: ServiceContext) -> str:
+    return ctx.duplicates_why or REFUSE_REASON
 
 
-def _refuse_reason(name: str) -> str:
-    return REFUSE_REASON.get(name, "two would both serve it")
-
-
-def _effect(name: str, newer: str) -> str:
-    return DUPLICATE_EFFECT.get(name, "both act (the newer is {newer})").format(newer=newer)
+def _effect(ctx: ServiceContext, newer: str) -> str:
+    return (ctx.duplicates_why or DUPLICATE_EFFECT).format(newer=newer)
 
 
 class AlreadyRunning(ValueError):
@@ -102,6 +94,9 @@ class ServiceContext:
     started_time: float = field(default_factory=time.time)
     announced: bool = False
     duplicates: Duplicates = "allow"
+    #: The service's words for why two cannot run ("refuse"), or for what happens when both run
+    #: ("warn"; {newer} becomes "this one" or "that one").
+    duplicates_why: str = ""
     warned_older: bool = False  # an older instance was found and warned about (said once)
 
     async def ready(self) -> None:
@@ -132,7 +127,7 @@ class ServiceContext:
         if self.duplicates == "refuse":
             raise AlreadyRunning(
                 f"another {self.name} is already alive on session {t.session_id!r} ({key}): "
-                f"{_refuse_reason(self.name)}. Stop that one, or give this one a session of its own: "
+                f"{_refuse_reason(self)}. Stop that one, or give this one a session of its own: "
                 f"--session-id NAME (and the same --session-id to its peers). One that died or lost "
                 f"the network in the last ~10 s (zenoh's lease) still counts: retry after that"
             )
@@ -143,7 +138,7 @@ class ServiceContext:
             self.name,
             t.session_id,
             key,
-            _effect(self.name, "this one"),
+            _effect(self, "this one"),
         )
 
     async def sleep(self, seconds: float) -> bool:
@@ -204,7 +199,7 @@ def _other_instance(ctx: ServiceContext, hb: Heartbeat, newer: bool) -> None:
     if ctx.duplicates == "refuse" and not newer:
         raise AlreadyRunning(
             f"another {ctx.name} (pid {hb.pid}, started before this one) is serving session {sid!r} "
-            f"too: this one stops ({_refuse_reason(ctx.name)}). "
+            f"too: this one stops ({_refuse_reason(ctx)}). "
             f"Give each a session of its own: --session-id NAME"
         )
     if ctx.duplicates == "refuse":
@@ -223,7 +218,7 @@ def _other_instance(ctx: ServiceContext, hb: Heartbeat, newer: bool) -> None:
             hb.pid,
             sid,
             "after" if newer else "before",
-            _effect(ctx.name, "that one" if newer else "this one"),
+            _effect(ctx, "that one" if newer else "this one"),
         )
 
 
@@ -254,7 +249,12 @@ def _refusal(watchers: list[asyncio.Task[None]]) -> AlreadyRunning | None:
 
 
 async def serve(
-    name: str, net: NetworkSettings, body: Body, announce: str = "start", duplicates: Duplicates = "allow"
+    name: str,
+    net: NetworkSettings,
+    body: Body,
+    announce: str = "start",
+    duplicates: Duplicates = "allow",
+    duplicates_why: str = "",
 ) -> int:
     loop = asyncio.get_running_loop()
     stop = asyncio.Event()
@@ -280,7 +280,13 @@ async def serve(
     )
     try:
         async with open_transport(net, service=name, stop=thread_stop, alive=False) as transport:
-            ctx = ServiceContext(name=name, transport=transport, stop=stop, duplicates=duplicates)
+            ctx = ServiceContext(
+                name=name,
+                transport=transport,
+                stop=stop,
+                duplicates=duplicates,
+                duplicates_why=duplicates_why,
+            )
             log.info("%s joined the network", name)
             if announce == "start":
                 # Before watch_peers: a liveliness get made within a millisecond of declaring
@@ -337,14 +343,19 @@ def run_loop(coro: Awaitable[T]) -> T:
 
 
 def run_service(
-    name: str, net: NetworkSettings, body: Body, announce: str = "start", duplicates: Duplicates = "allow"
+    name: str,
+    net: NetworkSettings,
+    body: Body,
+    announce: str = "start",
+    duplicates: Duplicates = "allow",
+    duplicates_why: str = "",
 ) -> int:
     """Run a service to completion in a fresh event loop; returns the exit code.
 
     announce="start" declares the liveliness token as soon as the network is joined; "ready"
     leaves it to the body (`await ctx.ready()`), for services with a slow start (model loading).
-    `duplicates` says what to do about another instance alive on the session (`Duplicates`);
-    a refused start exits 2."""
+    `duplicates` says what to do about another instance alive on the session (`Duplicates`),
+    `duplicates_why` why, in the service's words; a refused start exits 2."""
     if announce not in ("start", "ready"):
         raise ValueError(f"announce must be 'start' or 'ready', got {announce!r}")
-    return run_loop(serve(name, net, body, announce, duplicates))
+    return run_loop(serve(name, net, body, announce, duplicates, duplicates_why))

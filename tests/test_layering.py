@@ -5,6 +5,9 @@
   an import inside a function: the service would otherwise carry the trainer's dependencies and
   break whenever the lab changes. Only the CLI frame (`services/cli.py`, which names the lab's
   subcommand module as a string) and the lab itself may.
+- No service imports another service's package: what two services share (the wire contract,
+  the frame layout, the lifecycle) is in `shared/`, and `shared/` imports no service. (The
+  offline lab may use any package as a tool, e.g. the synthetic operator for its data.)
 
 The walk is static (the AST of every module, function-level imports included) and transitive,
 so a lazy import that only one code path takes is caught as well as a top-level one.
@@ -115,6 +118,46 @@ def test_no_running_service_imports_the_training_lab() -> None:
         assert name in runtime, name
     assert any(is_lab(n) for n in files)
     assert lab_violations(ROOT) == []
+
+
+#: the services' packages: each may import its own and shared, never another's
+SERVICES = ("services.operator_side", "services.recognizer", "services.robot_side", "services.recorder")
+
+
+def crossing_violations(root: Path) -> list[str]:
+    """Import chains from one service's package (or shared/) into another service's package."""
+    files = module_files(root)
+    graph = import_graph(files)
+    bad = []
+    for start in files:
+        own = next((p for p in SERVICES if start == p or start.startswith(p + ".")), None)
+        if (own is None and not start.startswith("shared")) or is_lab(start):
+            continue  # the CLI frame, the demo, the router compose the services; the lab is offline
+        for name, chain in reach([start], graph).items():
+            other = next((p for p in SERVICES if name == p or name.startswith(p + ".")), None)
+            if other is not None and other != own:
+                bad.append(" -> ".join(chain))
+                break
+    return bad
+
+
+def test_no_service_imports_another_services_package() -> None:
+    files = module_files(ROOT)
+    assert "shared.layout" in files and "services.operator_side.console.server" in files
+    assert crossing_violations(ROOT) == []
+
+
+def test_the_walk_finds_a_crossing(tmp_path: Path) -> None:
+    _write(tmp_path, "services/__init__.py", "")
+    _write(tmp_path, "shared/__init__.py", "")
+    _write(tmp_path, "services/recognizer/__init__.py", "")
+    _write(tmp_path, "services/recognizer/layout.py", "")
+    _write(tmp_path, "services/operator_side/__init__.py", "")
+    _write(tmp_path, "services/operator_side/console.py", "def f():\n    import shared.helper\n")
+    _write(tmp_path, "shared/helper.py", "from services.recognizer import layout\n")
+    bad = crossing_violations(tmp_path)
+    assert "services.operator_side.console -> shared.helper -> services.recognizer" in bad
+    assert any(chain.startswith("shared.helper -> ") for chain in bad)
 
 
 def _write(root: Path, rel: str, text: str) -> None:

@@ -31,7 +31,12 @@ def _cmd(args: argparse.Namespace) -> int:
         return 2
     try:
         return run_service(
-            "operator", net, lambda ctx: run_operator(ctx, s, fps_explicit, source), duplicates="refuse"
+            "operator",
+            net,
+            lambda ctx: run_operator(ctx, s, fps_explicit, source),
+            duplicates="refuse",
+            duplicates_why="the recognizer would read two operators' frames as one stream and "
+            "command the robot from a mix of both",
         )
     finally:
         source.close()  # also when the service stopped before its body ran

@@ -18,10 +18,10 @@ from typing import Any
 
 import torch
 
-from services.recognizer.layout import LAYOUTS, FrameLayout
 from services.recognizer.model import SSTGCN, ModelConfig
 from services.recognizer.preprocess import PreprocessConfig
 from shared.files import atomic_write_with
+from shared.layout import LAYOUTS, FrameLayout
 from shared.schemas import ACTION_CLASSES, IDLE
 
 FORMAT = "teleop.sstgcn/1"

@@ -37,7 +37,7 @@ from typing import Any
 
 import numpy as np
 
-from services.recognizer.layout import FRAME_LAYOUT
+from shared.layout import FRAME_LAYOUT
 
 REASON_CENTER_MISSING = "left shoulder missing"
 REASON_SCALE_MISSING = "right shoulder missing"

@@ -24,6 +24,7 @@ def _cmd(args: argparse.Namespace) -> int:
         lambda ctx: run_recognizer(ctx, s, perception),
         announce="ready",
         duplicates="warn",
+        duplicates_why="the robot follows the newer one ({newer}) and ignores the other's commands",
     )
 
 

@@ -21,7 +21,7 @@ from functools import lru_cache
 import numpy as np
 import torch
 
-from services.recognizer.layout import FRAME_LAYOUT, FrameLayout
+from shared.layout import FRAME_LAYOUT, FrameLayout
 
 
 @dataclass(frozen=True)

@@ -16,7 +16,13 @@ def _cmd(args: argparse.Namespace) -> int:
     s = load_settings(RobotSettings, args)
     # Two robots on one session would both execute every command, and their states would
     # interleave on robot/state: the second one is refused (exit 2).
-    return run_service("robot", net, lambda ctx: run_robot(ctx, s), duplicates="refuse")
+    return run_service(
+        "robot",
+        net,
+        lambda ctx: run_robot(ctx, s),
+        duplicates="refuse",
+        duplicates_why="two would both act on every command",
+    )
 
 
 DESCRIPTION = """The robot side: a simulated Sawyer (PyBullet, no display) that executes the recognizer's

@@ -45,8 +45,8 @@ from services.operator_side.console.model import (
     cue_of,
     fsm_text,
 )
-from services.recognizer.layout import FRAME_LAYOUT
 from shared import keys
+from shared.layout import FRAME_LAYOUT
 from shared.schemas import ACTION_CLASSES, Heartbeat, Observation, Recognition, RobotState
 from shared.settings import NetworkSettings
 from shared.transport import Subscription, open_transport

@@ -15,9 +15,9 @@ from services.recognizer.checkpoint import (
     load_checkpoint,
     save_checkpoint,
 )
-from services.recognizer.layout import FRAME_LAYOUT
 from services.recognizer.preprocess import PreprocessConfig
 from services.recognizer.streaming import StreamingRecognizer
+from shared.layout import FRAME_LAYOUT
 from tests.recognizer.conftest import random_model
 
 

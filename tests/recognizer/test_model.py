@@ -6,11 +6,11 @@ import numpy as np
 import pytest
 import torch
 
-from services.recognizer.layout import FRAME_LAYOUT
 from services.recognizer.model import forward_windows
 from services.recognizer.preprocess import PreprocessConfig, preprocess_windows
 from services.recognizer.training.dataset import batch_graph
 from services.recognizer.window_graph import window_norm
+from shared.layout import FRAME_LAYOUT
 from tests.recognizer.conftest import random_model
 
 F = PreprocessConfig().n_features

@@ -22,11 +22,11 @@ import torch
 from services.operator_side import synthetic
 from services.operator_side.synthetic import Segment, generate_dataset, synthesize
 from services.recognizer.checkpoint import Checkpoint, load_checkpoint, save_checkpoint
-from services.recognizer.layout import FRAME_LAYOUT
 from services.recognizer.preprocess import PreprocessConfig
 from services.recognizer.training import train as train_mod
 from services.recognizer.training.dataset import Session
 from services.recognizer.training.train import TrainConfig, train_on_sessions
+from shared.layout import FRAME_LAYOUT
 from shared.schemas import ACTION_CLASSES
 from shared.sessions import SessionData, load_session, save_session
 from tests.recognizer.conftest import random_model, tiny_train_config

@@ -140,12 +140,16 @@ def test_the_recognizer_warns_about_another_recognizer_and_the_robot_refuses_ano
     from services.cli import main
 
     seen: dict[str, object] = {}
+    whys: dict[str, str] = {}
 
-    def fake_run_service(name, net, body, announce="start", duplicates="allow") -> int:
+    def fake_run_service(name, net, body, announce="start", duplicates="allow", duplicates_why="") -> int:
         seen[name] = duplicates
+        whys[name] = duplicates_why
         return 0
 
     monkeypatch.setattr(shared.service, "run_service", fake_run_service)
     for command in ("recognizer", "robot"):
         assert main([command, "--session-id", "x"]) == 0
     assert seen == {"recognizer": "warn", "robot": "refuse"}
+    assert "the robot follows the newer one ({newer})" in whys["recognizer"]
+    assert "act on every command" in whys["robot"]

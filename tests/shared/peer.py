@@ -28,6 +28,7 @@ def main() -> int:
     p.add_argument("--count", type=int, default=100)
     p.add_argument("--rate", type=float, default=100.0)
     p.add_argument("--duplicates", choices=["allow", "warn", "refuse"], default="allow")
+    p.add_argument("--why", default="", help="duplicates_why: the service's words for the messages")
     a = p.parse_args()
     setup_logging()
     net = NetworkSettings(connect=[a.connect], session_id=a.session_id, heartbeat_hz=5.0)
@@ -65,7 +66,7 @@ def main() -> int:
             print("READY", flush=True)
             await ctx.stop.wait()
 
-    return run_service(name, net, body, duplicates=a.duplicates)
+    return run_service(name, net, body, duplicates=a.duplicates, duplicates_why=a.why)
 
 
 if __name__ == "__main__":

@@ -119,6 +119,7 @@ def test_a_second_instance_is_refused_with_exit_2_naming_the_session(router: Rou
 def test_a_second_warned_instance_starts_and_both_say_so(router: RouterProc) -> None:
     """Two recognizers: the robot followed the newer one's epoch without a word in any log."""
     args = [PEER, "idle", "--connect", router.endpoint, "--session-id", "dupw", "--name", "recognizer"]
+    args += ["--why", "the robot follows the newer one ({newer}) and ignores the other's commands"]
     first = spawn([*args, "--duplicates", "warn"])
     second = None
     try:

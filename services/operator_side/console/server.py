@@ -42,8 +42,8 @@ from aiohttp import WSMsgType, web
 
 from services.operator_side.console.model import ConsoleModel
 from services.operator_side.settings import OperatorSettings
-from services.recognizer.layout import FRAME_LAYOUT
 from shared import keys
+from shared.layout import FRAME_LAYOUT
 from shared.logs import RateLimitedLog
 from shared.schemas import (
     ActionCommand,

@@ -5,7 +5,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from services.recognizer.layout import FRAME_LAYOUT
+from shared.layout import FRAME_LAYOUT
 
 _NODE_BGR = [(255, 200, 0)] * 7 + [(0, 215, 255)]
 _EDGE_BGR = (240, 240, 240)

@@ -32,8 +32,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from services.recognizer.layout import FRAME_LAYOUT
 from services.recognizer.preprocess import PreprocessConfig, preprocess_windows
+from shared.layout import FRAME_LAYOUT
 from shared.schemas import ACTION_CLASSES, IDLE
 from shared.sessions import SessionData, load_session
 

@@ -26,7 +26,6 @@ import numpy as np
 import torch
 
 from services.recognizer.checkpoint import Checkpoint, load_checkpoint, save_checkpoint
-from services.recognizer.layout import FRAME_LAYOUT
 from services.recognizer.model import SSTGCN, ModelConfig, forward_windows
 from services.recognizer.pooling import DEFAULT_POOL
 from services.recognizer.preprocess import PreprocessConfig
@@ -48,6 +47,7 @@ from services.recognizer.training.evaluate import (
 )
 from services.recognizer.training.train_config import TrainConfig
 from shared.files import atomic_write_text, save_figure
+from shared.layout import FRAME_LAYOUT
 
 log = logging.getLogger(__name__)
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from services.recognizer.layout import FRAME_LAYOUT
+from shared.layout import FRAME_LAYOUT
 
 
 @pytest.mark.parametrize("n_w", [1, 2, 5, 40, 150])
