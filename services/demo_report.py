@@ -34,7 +34,7 @@ LEAD_TOLERANCE_S = 1.0
 #: shortest idle stretch (2.5 s), so a robot that executes through a whole one is caught.
 IDLE_STOP_GRACE_S = 2.0
 
-#: The graph nodes the timeline figure plots (actions.md order): the right index finger, the object.
+#: The graph nodes the timeline figure plots (docs/actions.md order): the right index finger, the object.
 PLOTTED_NODES = (5, 7)
 
 

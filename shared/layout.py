@@ -1,6 +1,6 @@
 """The graph layout as data: one table of nodes and spatial edges; window graphs derived from it.
 
-The paper's S-ST-GCN graph (Section II.B, actions.md) has, per frame, the 7 upper-body BlazePose
+The paper's S-ST-GCN graph (Section II.B, docs/actions.md) has, per frame, the 7 upper-body BlazePose
 landmarks and the object, joined by the BlazePose connections plus index finger-object. A window
 of N_w frames stacks N_w copies (node index = frame * 8 + node) and joins each node to itself in
 the next frame. Everything that needs a graph (training batches, streaming, tests) asks this

@@ -5,7 +5,7 @@ the payload's `schema` field and checks on decode; bump the version when a chang
 readers. Every message also carries the sender's `session` id. Arrays (node coordinates, joint
 vectors) are numpy arrays in Python and travel as raw little-endian buffers with dtype and shape
 (see `shared.codec`). Scalar floats reject NaN and infinity; node coordinates allow NaN, which
-means "not detected" (actions.md).
+means "not detected" (docs/actions.md).
 """
 
 from __future__ import annotations
@@ -167,7 +167,7 @@ class Frame(Message):
 
 
 class Observation(Message):
-    """The 8 graph nodes of one frame (actions.md order), normalised image x,y; NaN = not detected."""
+    """The 8 graph nodes of one frame (docs/actions.md order), normalised image x,y; NaN = not detected."""
 
     SCHEMA: ClassVar[str] = "teleop.Observation/1"
     seq: int = Field(ge=0)

@@ -1,4 +1,4 @@
-"""Reader and writer of the keypoint-session `.npz` file (actions.md, "Keypoint-session file").
+"""Reader and writer of the keypoint-session `.npz` file (docs/session_format.md).
 
 One file holds one operator session: the 8 graph nodes per frame (NaN where not detected),
 a per-frame label (index into `classes`, -1 where no action is labelled), the class names and
@@ -41,7 +41,7 @@ class SessionFileError(ValueError):
 
 @dataclass
 class SessionData:
-    """One session in memory; shapes as in actions.md."""
+    """One session in memory; shapes as in docs/session_format.md."""
 
     nodes: np.ndarray  # float32 [T, 8, 2], NaN = not detected
     labels: np.ndarray  # int16 [T], -1 = no action

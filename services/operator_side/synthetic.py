@@ -1,4 +1,4 @@
-"""A synthetic operator: keypoint sessions of the four actions and of idle, as actions.md describes them.
+"""A synthetic operator: keypoint sessions of the four actions and of idle, as docs/actions.md describes them.
 
 There is no recorded operator data in this project, so the model is trained and tested on
 sessions this module writes. It models what varies between real operators and takes: body size

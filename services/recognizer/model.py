@@ -2,7 +2,7 @@
 
 Input is a batch of window graphs (node features from `preprocess`, edges from `layout`); output
 is one logit per class. With `idle` in the class list the model has a fifth output for "no action"
-(actions.md); the paper's four-class configuration is the same model with four outputs.
+(docs/actions.md); the paper's four-class configuration is the same model with four outputs.
 
 Pooling. The paper's global mean pool weighs every frame of the window alike, and the GCN layers
 are the same at every frame (their receptive field is three frames), so the head sees the share

@@ -33,7 +33,7 @@ def test_seven_landmarks_on_a_real_photo(photo: PhotoFrame) -> None:
 
 
 def test_raw_photo_shoulders_match_known_positions() -> None:
-    """environment.md: on the bare 512x512 photo, shoulder 11 at x~0.60 and 12 at x~0.22."""
+    """Measured when the environment was set up: on the bare 512x512 photo, shoulder 11 at x~0.60 and 12 at x~0.22."""
     with PoseEstimator(visibility_floor=0.0, drop_outside=False) as pose:
         nodes, _ = run(pose, astronaut_bgr())
     assert abs(nodes[0, 0] - 0.60) < 0.03 and abs(nodes[1, 0] - 0.22) < 0.03

@@ -1,4 +1,4 @@
-"""The authored URDF against sawyer-kinematics.md: FK check values, masses, limits; numpy IK."""
+"""The authored URDF against the published Sawyer numbers (docs/robot.md): FK check values, masses, limits; numpy IK."""
 
 from __future__ import annotations
 
@@ -15,7 +15,7 @@ from services.robot_side.kinematics import (
     transform,
 )
 
-# (q, right_hand xyz, quaternion xyzw) from sawyer-kinematics.md section 7
+# (q, right_hand xyz, quaternion xyzw): forward-kinematics check values of sawyer_description
 CHECKS = [
     ([0.0] * 7, (1.0155, 0.1603, 0.3170), (-0.5417, 0.4545, -0.5417, 0.4545)),
     (list(NEUTRAL), (0.4496, 0.1603, 0.2158), (0.7071, 0.7071, 0.0003, 0.0003)),

@@ -19,7 +19,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-# MediaPipe landmark index of each pose node, in NODE_NAMES order (actions.md)
+# MediaPipe landmark index of each pose node, in NODE_NAMES order (docs/actions.md)
 POSE_LANDMARKS: tuple[int, ...] = (11, 12, 14, 16, 18, 20, 22)
 
 

@@ -1,8 +1,7 @@
 <?xml version="1.0"?>
 <!--
   Rethink Robotics Sawyer (right arm, pedestal, head) for PyBullet, authored for this project from
-  the kinematic and inertial numbers of sawyer_description (non-gazebo values; see docs/robot.md and
-  shared/reference/sawyer-kinematics.md). No meshes: every visual is its collision primitive.
+  the kinematic and inertial numbers of sawyer_description (non-gazebo values; see docs/robot.md). No meshes: every visual is its collision primitive.
   Deviations from the original tree, none of which moves a frame of the arm chain:
   - the carrier links right_l1_2, right_l2_2, right_l4_2 (identity origins) are folded into their
     parents as second collision shapes, and controller_box / pedestal_feet into pedestal;

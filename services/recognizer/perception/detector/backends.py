@@ -10,7 +10,7 @@ the centre of the first (most confident) box of the target class.
 - `TorchYolo`: the ultralytics `.pt` path (what training produces), for checking an export or
   running a model that has not been exported.
 - `ColorDetector`: HSV threshold + largest box-filling blob (its score ranks as its order). Needs no weights and costs ~2 ms, but fails on
-  yellowish tables and when a hand splits the sponge (environment.md).
+  yellowish tables and when a hand splits the sponge (measured when the environment was set up).
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """Make ultralytics run with no network access: call `prepare_offline()` before importing it.
 
-Two traps (environment.md): training and validation look up `Arial.ttf` online unless one lies
+Two traps (found when the environment was set up): training and validation look up `Arial.ttf` online unless one lies
 in ultralytics' settings directory (which is `$YOLO_CONFIG_DIR/Ultralytics`, not the folder itself), and several helpers check for updates or hub access unless
 `YOLO_OFFLINE=1`. We point `YOLO_CONFIG_DIR` at a project folder, copy matplotlib's DejaVuSans
 there as `Arial.ttf` and as `Arial.Unicode.ttf` (what ultralytics' plotting asks for when a class

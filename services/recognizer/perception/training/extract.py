@@ -3,7 +3,7 @@
     teleop extract clips/cut_01.mp4 clips/stab_01.mp4 --out runs/data/mine --label cut
     teleop extract frames_dir/ --out runs/data/mine --fps 20 --preview graph.mp4
 
-Each input becomes OUT/<input name>.npz in the actions.md format (nodes [T, 8, 2] with NaN where
+Each input becomes OUT/<input name>.npz in the keypoint-session format (docs/session_format.md) (nodes [T, 8, 2] with NaN where
 nothing was found, per-frame labels: the `--label` class or -1, classes, fps, confidence and a
 JSON `meta` with the source and the perception settings). Every frame is processed, in order,
 with a fresh MediaPipe tracker per input; none is dropped. A folder's images play in natural
