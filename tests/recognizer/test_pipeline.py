@@ -1,6 +1,6 @@
 """The recognizer's pipeline (streaming S-ST-GCN + smoothing + FSM) on scripted synthetic operators,
 in process. The demo's script must come out exactly right; over random scripts the rates are
-regression floors set from what the shipped model measured (see README, End to end)."""
+regression floors set from what the shipped model measured (see docs/benchmarks.md)."""
 
 from __future__ import annotations
 
