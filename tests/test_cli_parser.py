@@ -68,7 +68,7 @@ def _teleop(args: list[str], cwd: Path = REPO, timeout: float = 60.0) -> subproc
     """`teleop ARGS` against a router port nobody listens on: what must fail, fails before it."""
     import os
 
-    from tests.conftest import free_port
+    from tests.helpers import free_port
 
     env = {**os.environ, "TELEOP_NET_CONNECT": f"tcp/127.0.0.1:{free_port()}", "PYTHONPATH": str(REPO)}
     return subprocess.run(

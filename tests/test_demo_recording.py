@@ -15,7 +15,7 @@ from services.demo import Recording
 from services.demo_report import observation_sample, plot_timeline, score, state_sample
 from shared import codec
 from shared.schemas import Observation, Recognition, RobotState
-from tests.test_demo_report import FPS, LABELS, _states
+from tests.helpers import REPORT_FPS, REPORT_LABELS, report_states
 
 JOINTS = [f"panda_joint{i}" for i in range(1, 8)]
 
@@ -32,7 +32,7 @@ def _observations(labels: list[int], seed: int = 0) -> list[Observation]:
         Observation(
             session="s",
             seq=i,
-            frame_time=100.0 + i / FPS,
+            frame_time=100.0 + i / REPORT_FPS,
             nodes=rng.random((8, 2), dtype=np.float32),
             confidence=rng.random(8, dtype=np.float32),
             source="synthetic",
@@ -49,8 +49,8 @@ def _recognitions(labels: list[int]) -> list[Recognition]:
         Recognition(
             session="s",
             seq=i,
-            frame_time=100.0 + i / FPS,
-            time=100.02 + i / FPS,
+            frame_time=100.0 + i / REPORT_FPS,
+            time=100.02 + i / REPORT_FPS,
             classes=[*names, "idle"],
             probabilities=np.full(5, 0.2, np.float32),
             label=None if i < 40 else (names[lab] if lab >= 0 else "idle"),
@@ -79,7 +79,7 @@ def _robot_states(timeline: list[tuple[float, str | None]], end: float) -> list[
                 "counters": {f"counter_{k}": k for k in range(15)},
             }
         )
-        for s in _states(timeline, end)
+        for s in report_states(timeline, end)
     ]
 
 
@@ -103,7 +103,7 @@ def _recorded(observations: list, states: list, recognitions: list | None = None
 def test_the_recorded_samples_score_as_the_messages(run: str) -> None:
     """Same Report (segments, starts, delays, stop delays, overruns, verdict) from the demo's
     recording as from the decoded messages it was built from."""
-    observations, states = _wire(_observations(LABELS)), _wire(_robot_states(RUNS[run], 19.0))
+    observations, states = _wire(_observations(REPORT_LABELS)), _wire(_robot_states(RUNS[run], 19.0))
     rec = _recorded(observations, states)
     assert len(rec.observations) == len(observations) and len(rec.states) == len(states)
     old, new = score(observations, states), score(rec.observations, rec.states)
@@ -112,19 +112,19 @@ def test_the_recorded_samples_score_as_the_messages(run: str) -> None:
 
 
 def test_api_motions_are_scored_the_same_from_samples() -> None:
-    states = _states([(4.2, "stab"), (9.0, None), (12.5, "cut"), (17.0, None)], 19.0)
+    states = report_states([(4.2, "stab"), (9.0, None), (12.5, "cut"), (17.0, None)], 19.0)
     for s in states:
         if 9.5 <= s.time - 100.0 < 10.5:
             s.executing, s.mode, s.started_time = "api:set_joint_positions", "executing", 109.5
-    observations = _observations(LABELS)
+    observations = _observations(REPORT_LABELS)
     rec = _recorded(observations, states)
     assert score(rec.observations, rec.states) == score(observations, states)
 
 
 @pytest.mark.filterwarnings("ignore:No artists with labels")
 def test_the_timeline_of_the_samples_is_the_figure_of_the_messages(tmp_path) -> None:
-    observations = _wire(_observations(LABELS))
-    recognitions = _wire(_recognitions(LABELS))
+    observations = _wire(_observations(REPORT_LABELS))
+    recognitions = _wire(_recognitions(REPORT_LABELS))
     states = _wire(_robot_states(RUNS["correct"], 19.0))
     rec = _recorded(observations, states, recognitions)
     report = score(observations, states)
@@ -164,7 +164,7 @@ def test_a_closed_recording_keeps_nothing_more_but_counts() -> None:
     """--keep-console: the services keep running after the script (and its --tail-s), for as long
     as --max-duration allows; what arrives then is counted for the summary line, not kept."""
     states = _robot_states(RUNS["correct"], 19.0)
-    observations = _observations(LABELS)
+    observations = _observations(REPORT_LABELS)
     rec = _recorded(observations, states)
     rec.add("cmd", [object()] * 3)  # commands are only counted
     rec.close()
@@ -172,9 +172,13 @@ def test_a_closed_recording_keeps_nothing_more_but_counts() -> None:
         rec.add("state", states[:500])
         rec.add("obs", observations[:100])
         rec.add("rec", _recognitions([0] * 5))
-    assert (len(rec.observations), len(rec.recognitions), len(rec.states)) == (len(LABELS), 0, len(states))
+    assert (len(rec.observations), len(rec.recognitions), len(rec.states)) == (
+        len(REPORT_LABELS),
+        0,
+        len(states),
+    )
     assert rec.seen == {
-        "obs": len(LABELS) + 2000,
+        "obs": len(REPORT_LABELS) + 2000,
         "rec": 100,
         "state": len(states) + 10_000,
         "cmd": 3,

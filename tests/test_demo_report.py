@@ -6,59 +6,12 @@ import numpy as np
 import pytest
 
 from services.demo_report import IDLE_STOP_GRACE_S, Start, plot_timeline, score, score_starts
-from shared.schemas import Observation, RobotState
-
-FPS = 20.0
-
-
-def _obs(labels: list[int]) -> list[Observation]:
-    return [
-        Observation(
-            session="s",
-            seq=i,
-            frame_time=100.0 + i / FPS,
-            nodes=np.zeros((8, 2), np.float32),
-            source="synthetic",
-            truth=lab,
-        )
-        for i, lab in enumerate(labels)
-    ]
-
-
-def _states(timeline: list[tuple[float, str | None]], end: float) -> list[RobotState]:
-    """timeline: (relative time, executing action or None) change points, sampled at 50 Hz."""
-    out = []
-    t = 0.0
-    while t < end:
-        current = None
-        for when, action in timeline:
-            if when <= t:
-                current = action
-        started = max((w for w, a in timeline if w <= t and a == current), default=t) + 100.0
-        out.append(
-            RobotState(
-                session="s",
-                time=100.0 + t,
-                joint_names=["j"],
-                positions=[0.0],
-                velocities=[0.0],
-                endpoint_position=[0, 0, 0],
-                endpoint_orientation=[0, 0, 0, 1],
-                executing=current,
-                mode="executing" if current else "hold",
-                started_time=started if current else None,
-            )
-        )
-        t += 0.02
-    return out
-
-
-LABELS = [-1] * 60 + [1] * 100 + [-1] * 60 + [0] * 100 + [-1] * 60  # idle, stab, idle, cut, idle (19 s)
+from tests.helpers import REPORT_LABELS, report_observations, report_states
 
 
 def test_correct_run_is_ok_with_delays() -> None:
-    states = _states([(4.2, "stab"), (9.0, None), (12.5, "cut"), (17.0, None)], 19.0)
-    rep = score(_obs(LABELS), states)
+    states = report_states([(4.2, "stab"), (9.0, None), (12.5, "cut"), (17.0, None)], 19.0)
+    rep = score(report_observations(REPORT_LABELS), states)
     assert [s.expected for s in rep.segments] == [None, "stab", None, "cut", None]
     assert rep.segments[1].executed == ["stab"] and abs(rep.segments[1].delay_s - 1.2) < 0.03
     assert rep.segments[3].executed == ["cut"] and abs(rep.segments[3].delay_s - 1.5) < 0.03
@@ -77,28 +30,34 @@ def test_correct_run_is_ok_with_delays() -> None:
 
 
 def test_command_during_idle_is_false() -> None:
-    states = _states(
+    states = report_states(
         [(1.0, "push"), (2.0, None), (4.2, "stab"), (9.0, None), (12.5, "cut"), (17.0, None)], 19.0
     )
-    rep = score(_obs(LABELS), states)
+    rep = score(report_observations(REPORT_LABELS), states)
     assert rep.false_commands == 1 and not rep.ok
 
 
 def test_wrong_action_and_missed_segment_fail() -> None:
-    rep = score(_obs(LABELS), _states([(4.2, "flip"), (9.0, None), (12.5, "cut"), (17.0, None)], 19.0))
+    rep = score(
+        report_observations(REPORT_LABELS),
+        report_states([(4.2, "flip"), (9.0, None), (12.5, "cut"), (17.0, None)], 19.0),
+    )
     assert rep.segments[1].executed == ["flip"] and rep.segments[1].delay_s is None and not rep.ok
-    rep = score(_obs(LABELS), _states([(12.5, "cut"), (17.0, None)], 19.0))
+    rep = score(report_observations(REPORT_LABELS), report_states([(12.5, "cut"), (17.0, None)], 19.0))
     assert rep.segments[1].executed == [] and not rep.ok and rep.false_commands == 0
 
 
 def test_start_just_before_onset_counts_for_the_coming_action() -> None:
-    rep = score(_obs(LABELS), _states([(2.6, "stab"), (9.0, None), (12.5, "cut"), (17.0, None)], 19.0))
+    rep = score(
+        report_observations(REPORT_LABELS),
+        report_states([(2.6, "stab"), (9.0, None), (12.5, "cut"), (17.0, None)], 19.0),
+    )
     assert rep.segments[1].executed == ["stab"] and rep.segments[1].delay_s < 0 and rep.ok
 
 
 def test_timeline_figure_is_written(tmp_path) -> None:
-    obs = _obs(LABELS)
-    states = _states([(4.2, "stab"), (12.5, "cut")], 19.0)
+    obs = report_observations(REPORT_LABELS)
+    states = report_states([(4.2, "stab"), (12.5, "cut")], 19.0)
     rep = score(obs, states)
     out = tmp_path / "timeline.png"
     plot_timeline(str(out), obs, [], states, rep)
@@ -129,7 +88,7 @@ def test_segments_cover_the_whole_session() -> None:
 def test_executing_through_an_idle_stretch_is_a_false_command() -> None:
     """Counting starts alone passed a robot that never stopped: stab from 3.8 s on through the
     8-11 s idle stretch, cut from 11.6 s on through the final one, started nothing during idle."""
-    rep = score(_obs(LABELS), _states([(3.8, "stab"), (11.6, "cut")], 19.0))
+    rep = score(report_observations(REPORT_LABELS), report_states([(3.8, "stab"), (11.6, "cut")], 19.0))
     assert [s.overrun for s in rep.segments] == [False, False, True, False, True]
     assert rep.segments[2].stop_delay_s == pytest.approx(3.6, abs=0.03)  # stab ran until cut began
     assert rep.segments[4].stop_delay_s == pytest.approx(3.0, abs=0.03)  # still executing at the end
@@ -142,18 +101,25 @@ def test_executing_through_an_idle_stretch_is_a_false_command() -> None:
 
 def test_stopping_within_the_grace_is_fine_and_later_is_not() -> None:
     just_in = 8.0 + IDLE_STOP_GRACE_S - 0.1
-    rep = score(_obs(LABELS), _states([(3.8, "stab"), (just_in, None), (11.6, "cut"), (17.0, None)], 19.0))
+    rep = score(
+        report_observations(REPORT_LABELS),
+        report_states([(3.8, "stab"), (just_in, None), (11.6, "cut"), (17.0, None)], 19.0),
+    )
     assert rep.ok and rep.false_commands == 0
     assert rep.segments[2].stop_delay_s == pytest.approx(IDLE_STOP_GRACE_S - 0.1, abs=0.03)
     too_late = 8.0 + IDLE_STOP_GRACE_S + 0.2
-    rep = score(_obs(LABELS), _states([(3.8, "stab"), (too_late, None), (11.6, "cut"), (17.0, None)], 19.0))
+    rep = score(
+        report_observations(REPORT_LABELS),
+        report_states([(3.8, "stab"), (too_late, None), (11.6, "cut"), (17.0, None)], 19.0),
+    )
     assert rep.segments[2].overrun and rep.false_commands == 1 and not rep.ok
 
 
 def test_a_recording_that_ends_within_the_grace_cannot_tell() -> None:
     """States that stop before the grace is over (the demo records a short tail) prove nothing."""
     rep = score(
-        _obs(LABELS), _states([(3.8, "stab"), (9.0, None), (11.6, "cut")], 16.0 + IDLE_STOP_GRACE_S / 2)
+        report_observations(REPORT_LABELS),
+        report_states([(3.8, "stab"), (9.0, None), (11.6, "cut")], 16.0 + IDLE_STOP_GRACE_S / 2),
     )
     assert rep.segments[4].stop_delay_s is None and not rep.segments[4].overrun and rep.ok
 
@@ -162,7 +128,9 @@ def test_a_short_idle_between_two_actions_is_no_overrun() -> None:
     """The synthetic operator labels ~0.7 s between two actions idle: the robot rightly kept
     cutting until stab was recognised, 2.2 s after that short stretch's onset, and the run failed."""
     labels = [-1] * 60 + [0] * 100 + [-1] * 14 + [1] * 100 + [-1] * 60  # idle, cut, 0.7 s, stab, idle
-    rep = score(_obs(labels), _states([(4.2, "cut"), (10.2, "stab"), (15.0, None)], 17.0))
+    rep = score(
+        report_observations(labels), report_states([(4.2, "cut"), (10.2, "stab"), (15.0, None)], 17.0)
+    )
     short = rep.segments[2]
     assert short.expected is None and short.end_s - short.onset_s < IDLE_STOP_GRACE_S
     assert not short.overrun and rep.false_commands == 0 and rep.ok

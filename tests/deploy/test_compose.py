@@ -20,7 +20,7 @@ from shared import keys
 from shared.schemas import Recognition, RobotState
 from shared.settings import NetworkSettings, SettingsError, load_settings
 from shared.transport import open_transport
-from tests.conftest import ROOT, RouterProc, spawn, stop_proc
+from tests.helpers import ROOT, RouterProc, spawn, stop_proc
 
 COMPOSE = ROOT / "deploy" / "compose.yaml"
 SERVICES = ("robot", "recognizer", "operator")
@@ -78,7 +78,7 @@ async def test_compose_commands_run_as_local_processes(router: RouterProc, tmp_p
             cmd = list(c["services"][name]["command"])
             cmd[cmd.index("--connect") + 1] = router.endpoint
             if "--console-port" in cmd:
-                from tests.conftest import free_port
+                from tests.helpers import free_port
 
                 cmd[cmd.index("--console-port") + 1] = str(free_port())
                 cmd[cmd.index("--console-host") + 1] = "127.0.0.1"

@@ -50,7 +50,7 @@ from shared.layout import FRAME_LAYOUT
 from shared.schemas import ACTION_CLASSES, Heartbeat, Observation, Recognition, RobotState
 from shared.settings import NetworkSettings
 from shared.transport import Subscription, open_transport
-from tests.conftest import ROOT, free_port, spawn, stop_proc, wait_for_line
+from tests.helpers import ROOT, free_port, spawn, stop_proc, wait_for_line
 
 CHROMIUM = Path("/usr/bin/chromium")
 ARTIFACTS = Path(os.environ.get("TELEOP_TEST_ARTIFACTS", ROOT / "runs" / "test-artifacts")) / "console"

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from tests.conftest import RouterProc, second_instance_refusal
+from tests.helpers import RouterProc, second_instance_refusal
 
 
 @pytest.mark.slow

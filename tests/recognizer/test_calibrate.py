@@ -10,7 +10,7 @@ from services.recognizer.model import forward_windows
 from services.recognizer.preprocess import preprocess_windows
 from services.recognizer.training.calibrate import recalibrate_batchnorm
 from services.recognizer.training.dataset import WindowSet, class_names, load_sessions
-from tests.recognizer.conftest import random_model
+from tests.helpers import random_model
 
 
 def test_running_stats_equal_dropout_free_batch_statistics(tiny_data: Path) -> None:

@@ -18,7 +18,7 @@ from services.recognizer.checkpoint import (
 from services.recognizer.preprocess import PreprocessConfig
 from services.recognizer.streaming import StreamingRecognizer
 from shared.layout import FRAME_LAYOUT
-from tests.recognizer.conftest import random_model
+from tests.helpers import random_model
 
 
 def _shipped_blob() -> dict[str, Any]:

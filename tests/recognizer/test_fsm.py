@@ -5,35 +5,25 @@ from __future__ import annotations
 import pytest
 
 from services.recognizer.fsm import ActionFSM, FSMConfig
-
-
-def run(labels, k=5, floor=0.6, dt=0.05, conf=0.9):
-    fsm = ActionFSM(FSMConfig(k=k, confidence_floor=floor))
-    out = []
-    for i, lab in enumerate(labels):
-        c = conf
-        if isinstance(lab, tuple):
-            lab, c = lab
-        out.append(fsm.step(lab, c, i * dt).desired)
-    return fsm, out
+from tests.helpers import run_fsm
 
 
 def test_needs_k_in_a_row_to_execute() -> None:
-    fsm, out = run(["cut"] * 4)
+    fsm, out = run_fsm(["cut"] * 4)
     assert out == ["hold"] * 4
-    fsm, out = run(["cut"] * 5)
+    fsm, out = run_fsm(["cut"] * 5)
     assert out[-1] == "cut" and out[:4] == ["hold"] * 4
     assert fsm.transitions[-1].reason == "cut recognised 5 times in a row"
 
 
 def test_inconsistent_predictions_are_ignored_while_idle() -> None:
-    _, out = run(["cut", "stab", "cut", "cut", "flip", "cut", "cut", "cut", "cut", "push"] * 3)
+    _, out = run_fsm(["cut", "stab", "cut", "cut", "flip", "cut", "cut", "cut", "cut", "push"] * 3)
     assert set(out) == {"hold"}
 
 
 def test_switch_only_after_k_consistent_new_predictions() -> None:
     labels = ["cut"] * 5 + ["stab"] * 3 + ["cut"] + ["stab"] * 4 + ["stab"]
-    fsm, out = run(labels)
+    fsm, out = run_fsm(labels)
     assert out[4] == "cut"
     assert all(o == "cut" for o in out[4:13]), "a short burst of stab must not switch"
     assert out[13] == "stab"
@@ -42,12 +32,12 @@ def test_switch_only_after_k_consistent_new_predictions() -> None:
 
 def test_misclassification_burst_does_not_interrupt_execution() -> None:
     labels = ["push"] * 6 + ["flip", "flip", "cut", "flip", "idle", "flip"] + ["push"] * 5
-    _, out = run(labels)
+    _, out = run_fsm(labels)
     assert all(o == "push" for o in out[4:])
 
 
 def test_idle_k_times_leads_to_hold() -> None:
-    fsm, out = run(["stab"] * 5 + ["idle"] * 5)
+    fsm, out = run_fsm(["stab"] * 5 + ["idle"] * 5)
     assert out[4] == "stab" and out[8] == "stab" and out[9] == "hold"
     assert fsm.decision().state == "hold"
     assert "idle recognised 5 times" in fsm.transitions[-1].reason
@@ -55,24 +45,24 @@ def test_idle_k_times_leads_to_hold() -> None:
 
 def test_confidence_floor() -> None:
     # confident cut never reached 5 in a row: the low-confidence ones break the streak
-    _, out = run([("cut", 0.9), ("cut", 0.9), ("cut", 0.3), ("cut", 0.9), ("cut", 0.9), ("cut", 0.9)])
+    _, out = run_fsm([("cut", 0.9), ("cut", 0.9), ("cut", 0.3), ("cut", 0.9), ("cut", 0.9), ("cut", 0.9)])
     assert set(out) == {"hold"}
     # while executing, low-confidence votes for other actions are ignored for a while (the model
     # unsure mid-action), and mean "no confident action" -> hold once they last uncertain_hold frames
-    fsm, out = run(["flip"] * 5 + [("push", 0.2)] * 2 + [("cut", 0.3)] * 18)
+    fsm, out = run_fsm(["flip"] * 5 + [("push", 0.2)] * 2 + [("cut", 0.3)] * 18)
     assert set(out[4:-1]) == {"flip"}
     assert out[-1] == "hold" and "no confident action recognised 20 times" in fsm.transitions[-1].reason
     # ... but weak votes for the running action keep it running (that they also break a hold
     # run is test_fsm_rules.py's: 4 + 1 + 4 uncertain frames here hold neither way)
-    fsm, out = run(["flip"] * 5 + [("flip", 0.3)] * 10)
+    fsm, out = run_fsm(["flip"] * 5 + [("flip", 0.3)] * 10)
     assert set(out[4:]) == {"flip"} and [t.after for t in fsm.transitions] == ["flip"]
 
 
 def test_low_confidence_and_idle_together_count_towards_hold() -> None:
-    fsm, out = run(["cut"] * 5 + ["idle", ("stab", 0.1), "idle", ("push", 0.2), "idle"])
+    fsm, out = run_fsm(["cut"] * 5 + ["idle", ("stab", 0.1), "idle", ("push", 0.2), "idle"])
     assert out[-1] == "hold" and "(3 idle)" in fsm.transitions[-1].reason
     # mostly uncertain with a little idle: not yet a stop after K frames
-    _, out = run(["cut"] * 5 + [("stab", 0.1), ("push", 0.2), "idle", ("push", 0.2), ("stab", 0.1)])
+    _, out = run_fsm(["cut"] * 5 + [("stab", 0.1), ("push", 0.2), "idle", ("push", 0.2), ("stab", 0.1)])
     assert out[-1] == "cut"
 
 
@@ -126,7 +116,7 @@ def test_a_recognition_after_a_long_gap_holds_first() -> None:
 
 
 def test_idle_while_idle_is_not_a_transition() -> None:
-    fsm, out = run(["idle"] * 20)
+    fsm, out = run_fsm(["idle"] * 20)
     assert set(out) == {"hold"} and fsm.transitions == [] and fsm.decision().state == "idle"
 
 
@@ -175,13 +165,13 @@ def test_k_idle_in_a_row_hold_after_a_stretch_of_uncertainty() -> None:
     """10 uncertain frames then the operator stops: the run was 15 long with 5 idle, under half,
     so hold came only at 10 idle frames (0.25 s more of an unwanted action)."""
     labels = ["cut"] * 5 + [("push", 0.5)] * 10 + ["idle"] * 5
-    fsm, out = run(labels, floor=0.8)
+    fsm, out = run_fsm(labels, floor=0.8)
     assert out[4] == "cut" and out[-2] == "cut" and out[-1] == "hold"
     assert fsm.transitions[-1].reason == "idle recognised 5 times in a row (after 10 uncertain)"
 
 
 def test_a_nan_confidence_is_no_recognition() -> None:
-    fsm, out = run([("cut", float("nan"))] * 6)
+    fsm, out = run_fsm([("cut", float("nan"))] * 6)
     assert out == ["hold"] * 6 and fsm.count == 0
 
 
@@ -193,7 +183,7 @@ def test_lost_timeout_must_be_positive_and_bounded(bad: float) -> None:
 
 def test_the_idle_streak_reason_counts_only_the_uncertain_frames() -> None:
     labels = ["cut"] * 5 + ["idle"] + [("push", 0.5)] * 9 + ["idle"] * 5
-    fsm, out = run(labels, floor=0.8)
+    fsm, out = run_fsm(labels, floor=0.8)
     assert out[-1] == "hold"
     assert fsm.transitions[-1].reason == "idle recognised 5 times in a row (after 9 uncertain)"
 

@@ -11,7 +11,7 @@ from services.recognizer.preprocess import PreprocessConfig, preprocess_windows
 from services.recognizer.training.dataset import batch_graph
 from services.recognizer.window_graph import window_norm
 from shared.layout import FRAME_LAYOUT
-from tests.recognizer.conftest import random_model
+from tests.helpers import random_model
 
 F = PreprocessConfig().n_features
 

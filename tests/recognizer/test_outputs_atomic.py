@@ -29,7 +29,7 @@ from services.recognizer.training.train import TrainConfig, train_on_sessions
 from shared.layout import FRAME_LAYOUT
 from shared.schemas import ACTION_CLASSES
 from shared.sessions import SessionData, load_session, save_session
-from tests.recognizer.conftest import random_model, tiny_train_config
+from tests.helpers import random_model, tiny_train_config
 
 
 def _session(t: int, value: float) -> SessionData:

@@ -21,7 +21,7 @@ from shared.schemas import Frame
 from shared.service import ServiceContext
 from shared.settings import NetworkSettings
 from shared.transport import open_transport
-from tests.conftest import RouterProc
+from tests.helpers import RouterProc
 
 pytestmark = pytest.mark.slow  # a router process
 

@@ -11,7 +11,7 @@ from services.recognizer.model import forward_windows
 from services.recognizer.preprocess import REASON_CENTER_MISSING, preprocess_windows
 from services.recognizer.streaming import REASON_FILLING, StreamingRecognizer
 from services.recognizer.training.dataset import class_names
-from tests.recognizer.conftest import random_model
+from tests.helpers import random_model
 
 
 def _batch_probs(model, window: np.ndarray) -> np.ndarray:

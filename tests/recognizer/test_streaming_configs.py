@@ -12,7 +12,7 @@ from services.recognizer.model import SSTGCN, ModelConfig
 from services.recognizer.preprocess import PreprocessConfig
 from services.recognizer.streaming import REASON_NONFINITE, StreamingRecognizer
 from services.recognizer.training.dataset import class_names
-from tests.recognizer.conftest import random_model
+from tests.helpers import random_model
 
 
 @pytest.mark.parametrize(

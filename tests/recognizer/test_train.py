@@ -14,7 +14,7 @@ from services.operator_side.synthetic import Segment, synthesize
 from services.recognizer.training.dataset import Session
 from services.recognizer.training.train import train_on_sessions
 from shared.schemas import ACTION_CLASSES
-from tests.recognizer.conftest import tiny_train_config
+from tests.helpers import tiny_train_config
 
 
 def _tiny_sessions() -> list[Session]:

@@ -19,7 +19,7 @@ from services.robot_side.intera import (
 )
 from services.robot_side.intera.errors import finite_number
 from services.robot_side.kinematics import NEUTRAL
-from tests.robot_side.conftest import snapshot, unchanged
+from tests.helpers import snapshot, unchanged
 
 
 def _trajectory(limb: Limb, angles=None, **traj) -> MotionTrajectory:

@@ -101,7 +101,7 @@ def test_an_int_is_a_number_for_the_models() -> None:
 def test_the_api_refuses_an_unknown_argument_naming_it_and_moves_nothing(sim) -> None:
     from services.robot_side.service import RobotApi, RobotRuntime
     from services.robot_side.settings import RobotSettings
-    from tests.robot_side.conftest import snapshot, unchanged
+    from tests.helpers import snapshot, unchanged
 
     api = RobotApi(RobotRuntime(RobotSettings(realtime=False, camera_hz=0), "t", sim=sim))
     snap = snapshot(sim)

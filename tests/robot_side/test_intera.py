@@ -21,7 +21,7 @@ from services.robot_side.intera import (
     UnknownJointError,
 )
 from services.robot_side.kinematics import MOTION_DEFAULT, NEUTRAL
-from tests.robot_side.conftest import snapshot, unchanged
+from tests.helpers import snapshot, unchanged
 
 
 def test_getters_have_intera_names_and_shapes(limb) -> None:

@@ -11,7 +11,7 @@ import time
 import pytest
 
 from services.robot_side.intera import Limb, MotionTrajectory, MotionWaypoint, MotionWaypointOptions
-from tests.conftest import PY, ROOT, RouterProc, output_of, spawn, stop_proc, wait_for_line
+from tests.helpers import PY, ROOT, RouterProc, output_of, spawn, stop_proc, wait_for_line
 
 
 def test_a_motion_cut_short_by_the_service_stopping_says_so(sim) -> None:

@@ -15,7 +15,7 @@ from shared import keys
 from shared.schemas import ActionCommand, CameraFrame, RobotState
 from shared.settings import NetworkSettings
 from shared.transport import open_transport
-from tests.conftest import RouterProc, spawn, stop_proc, wait_for_line
+from tests.helpers import RouterProc, spawn, stop_proc, wait_for_line
 
 pytestmark = pytest.mark.slow
 SESSION = "rt"

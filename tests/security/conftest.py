@@ -13,7 +13,7 @@ import pytest
 import zenoh
 
 from shared.tls import make_certs, tls_config
-from tests.conftest import PY, ROOT, free_port, wait_for_line
+from tests.helpers import PY, ROOT, free_port, wait_for_line
 
 
 @dataclass

@@ -12,7 +12,7 @@ from cryptography import x509
 from services.certs import run_certs
 from shared.settings import NetworkSettings, RouterSettings, SettingsError, load_settings
 from shared.tls import IDENTITIES
-from tests.conftest import PY, ROOT
+from tests.helpers import PY, ROOT
 
 
 def certs(*args: str) -> subprocess.CompletedProcess[str]:

@@ -9,7 +9,7 @@ import pytest
 
 from services.operator_side.console.server import console_token
 from services.operator_side.settings import OperatorSettings
-from tests.conftest import RouterProc, free_port, spawn, stop_proc, wait_for_line
+from tests.helpers import RouterProc, free_port, spawn, stop_proc, wait_for_line
 
 pytestmark = pytest.mark.slow
 

@@ -19,7 +19,7 @@ from shared import keys
 from shared.codec import decode, encode
 from shared.schemas import ActionCommand, Heartbeat, Reply, Request, RobotState
 from shared.tls import CA_CERT, issue, make_certs, tls_config
-from tests.conftest import spawn, stop_proc, wait_for_line
+from tests.helpers import spawn, stop_proc, wait_for_line
 from tests.security.conftest import SecureRouter, client_config, open_as, past
 
 pytestmark = pytest.mark.slow

@@ -12,7 +12,7 @@ import zenoh
 from shared import keys
 from shared.settings import NetworkSettings
 from shared.transport import open_transport
-from tests.conftest import RouterProc, output_of, spawn, stop_proc, wait_for_line
+from tests.helpers import RouterProc, output_of, spawn, stop_proc, wait_for_line
 
 pytestmark = pytest.mark.slow
 PEER = "tests/shared/peer.py"

@@ -9,7 +9,7 @@ import sys
 import pytest
 
 from shared.schemas import ALL_MESSAGES
-from tests.conftest import ROOT, RouterProc, spawn, stop_proc, wait_for_line
+from tests.helpers import ROOT, RouterProc, spawn, stop_proc, wait_for_line
 
 DOC = (ROOT / "docs" / "protocol.md").read_text()
 

@@ -17,7 +17,7 @@ from shared.schemas import Heartbeat
 from shared.service import AlreadyRunning, ServiceContext, _watch_duplicates, print_line
 from shared.settings import NetworkSettings
 from shared.transport import open_transport
-from tests.conftest import (
+from tests.helpers import (
     PY,
     ROOT,
     RouterProc,

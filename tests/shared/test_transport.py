@@ -18,7 +18,7 @@ from shared.codec import _is_flat, decode, encode
 from shared.schemas import ALL_MESSAGES, ActionCommand, Frame, Heartbeat, Observation, Request
 from shared.settings import NetworkSettings
 from shared.transport import CallbackSubscription, Transport, open_transport
-from tests.conftest import RouterProc
+from tests.helpers import RouterProc
 
 STREAM = "test/cb"
 

@@ -19,7 +19,7 @@ import pytest
 
 from services import demo
 from services.cli import build_parser, main
-from tests.conftest import ROOT
+from tests.helpers import ROOT
 
 
 def _one_json(stdout: str) -> dict:

@@ -17,7 +17,7 @@ from shared import keys
 from shared.schemas import Recognition, RobotState
 from shared.settings import NetworkSettings
 from shared.transport import open_transport
-from tests.conftest import RouterProc, output_of, spawn, stop_proc
+from tests.helpers import RouterProc, output_of, spawn, stop_proc
 
 pytestmark = pytest.mark.slow
 
@@ -301,7 +301,7 @@ def test_demo_paths_are_the_callers_and_json_stdout_is_one_object(tmp_path: Path
 
     from services.operator_side.synthetic import Segment, synthesize
     from shared.sessions import save_session
-    from tests.conftest import ROOT
+    from tests.helpers import ROOT
 
     save_session(
         str(tmp_path / "take.npz"),
