@@ -7,16 +7,20 @@ process, all clients of the router on loopback; each path has its own pair of ke
 path puts and receives bytes with zenoh callbacks and a threading.Event. The project paths
 encode, publish, route, decode and validate on both ends, and the ping side always takes the
 answer as an asyncio consumer (`Subscription.get`, on uvloop via run_loop, as the services do).
-They differ in the pong relay:
+They differ in the pong relay (and the last in its links):
 
   project           relays from a callback subscription (`Transport.on_message`): decode,
                     validate, encode and publish on zenoh's callback thread, no event loop;
   project-asyncio   relays from an asyncio `subscribe` loop, the style every service uses
                     today, so it pays the cross-thread wake-up to the event loop on both ends.
+  project-tls       `project` through a second router in secure mode (docs/protocol.md,
+                    Security: mutual TLS, the ACL), certificates made for the run: the ping
+                    presents the recognizer's and puts on robot/command, the pong the robot's
+                    and answers on robot/state, keys the ACL lets each of them use.
 
 The three paths run in short alternating chunks (`--rounds`, order rotated each round) so the
 load of a shared machine hits them alike. Prints p50/p99 in microseconds and the p50 ratio
-project/raw (the targets apply to `project`).
+project/raw (the targets apply to `project`), and project-tls/project: what TLS and the ACL add.
 """
 
 from __future__ import annotations
@@ -28,6 +32,7 @@ import socket
 import statistics
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from pathlib import Path
@@ -44,17 +49,17 @@ from shared.service import run_loop  # noqa: E402
 from shared.settings import NetworkSettings  # noqa: E402
 from shared.transport import open_transport, zenoh_config  # noqa: E402
 
-MODES = ("raw", "project", "project-asyncio")
+MODES = ("raw", "project", "project-asyncio", "project-tls")
 KINDS = (("command", "ActionCommand (~150 B)", 1.5), ("frame", "Frame (40 KB)", 1.3))
 PAYLOAD_40K = os.urandom(40_000)
 
 
 def ping_key(mode: str) -> str:
-    return f"bench/ping/{mode}"
+    return "robot/command" if mode == "project-tls" else f"bench/ping/{mode}"
 
 
 def pong_key(mode: str) -> str:
-    return f"bench/pong/{mode}"
+    return "robot/state" if mode == "project-tls" else f"bench/pong/{mode}"
 
 
 def make_msg(kind: str, i: int):
@@ -78,11 +83,15 @@ def pong_raw(endpoint: str) -> None:
         sys.stdin.read()
 
 
-def pong_project(endpoint: str) -> None:
+def pong_project(endpoint: str, tls_dir: str | None = None) -> None:
+    mode = "project-tls" if tls_dir else "project"
+    secure = {"tls_dir": tls_dir, "tls_identity": "robot"} if tls_dir else {}
+
     async def main() -> None:
-        async with open_transport(NetworkSettings(connect=[endpoint], session_id="bench"), "pong") as t:
-            pub = t.publisher(pong_key("project"), reliable=True)
-            t.on_message(ping_key("project"), None, pub.put)  # any schema: frames and commands
+        net = NetworkSettings(connect=[endpoint], session_id="bench", **secure)
+        async with open_transport(net, "pong", alive=not tls_dir) as t:
+            pub = t.publisher(pong_key(mode), reliable=True)
+            t.on_message(ping_key(mode), None, pub.put)  # any schema: frames and commands
             print("PONG READY", flush=True)
             await asyncio.to_thread(sys.stdin.read)
 
@@ -109,7 +118,12 @@ def pong_project_asyncio(endpoint: str) -> None:
     run_loop(main())
 
 
-PONGS = {"raw": pong_raw, "project": pong_project, "project-asyncio": pong_project_asyncio}
+PONGS = {
+    "raw": pong_raw,
+    "project": pong_project,
+    "project-asyncio": pong_project_asyncio,
+    "project-tls": pong_project,
+}
 
 
 # ------------------------------------------------------------------------------------- ping side
@@ -161,13 +175,18 @@ class ProjectPing:
         return out
 
 
-async def ping_all(endpoint: str, n: int, rounds: int, warmup: int) -> dict[tuple[str, str], list[float]]:
+async def ping_all(
+    endpoint: str, tls_endpoint: str, tls_dir: str, n: int, rounds: int, warmup: int
+) -> dict[tuple[str, str], list[float]]:
     net = NetworkSettings(connect=[endpoint], session_id="bench")
+    net_tls = NetworkSettings(
+        connect=[tls_endpoint], session_id="bench", tls_dir=tls_dir, tls_identity="recognizer"
+    )
     results: dict[tuple[str, str], list[float]] = {(m, k): [] for m in MODES for k, _, _ in KINDS}
     with zenoh.open(zenoh_config("client", connect=[endpoint])) as raw_session:
-        async with open_transport(net, "ping") as t:
+        async with open_transport(net, "ping") as t, open_transport(net_tls, "ping", alive=False) as t_tls:
             runners = {"raw": RawPing(raw_session)}
-            runners.update({m: ProjectPing(t, m) for m in MODES[1:]})
+            runners.update({m: ProjectPing(t_tls if m == "project-tls" else t, m) for m in MODES[1:]})
             await asyncio.sleep(0.5)
 
             async def run(mode: str, kind: str, count: int) -> list[float]:
@@ -180,7 +199,7 @@ async def ping_all(endpoint: str, n: int, rounds: int, warmup: int) -> dict[tupl
                     await run(mode, kind, warmup)
             per_round = max(1, n // rounds)
             for r in range(rounds):
-                order = MODES[r % 3 :] + MODES[: r % 3]
+                order = MODES[r % len(MODES) :] + MODES[: r % len(MODES)]
                 for kind, _, _ in KINDS:
                     for mode in order:
                         await run(mode, kind, 10)  # re-warm after the other paths ran
@@ -199,9 +218,13 @@ def main() -> int:
     ap.add_argument("--warmup", type=int, default=200)
     ap.add_argument("--pong", choices=list(PONGS), help=argparse.SUPPRESS)
     ap.add_argument("--endpoint", help=argparse.SUPPRESS)
+    ap.add_argument("--tls-dir", help=argparse.SUPPRESS)
     a = ap.parse_args()
     if a.pong:
-        PONGS[a.pong](a.endpoint)
+        if a.pong == "project-tls":
+            pong_project(a.endpoint, a.tls_dir)
+        else:
+            PONGS[a.pong](a.endpoint)
         return 0
 
     with socket.socket() as sock:
@@ -215,11 +238,36 @@ def main() -> int:
         text=True,
     )
     router.stdout.readline()
+    from shared.tls import make_certs
+
+    certs = tempfile.TemporaryDirectory(prefix="bench-transport-certs-")
+    make_certs(Path(certs.name), days=1)
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        tls_endpoint = f"tls/127.0.0.1:{sock.getsockname()[1]}"
+    tls_router = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "services.cli",
+            "-q",
+            "router",
+            "--listen",
+            tls_endpoint,
+            "--tls-dir",
+            certs.name,
+        ],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    tls_router.stdout.readline()
     pongs = []
     try:
         for mode in MODES:
+            ep = tls_endpoint if mode == "project-tls" else endpoint
             pong = subprocess.Popen(
-                [sys.executable, __file__, "--pong", mode, "--endpoint", endpoint],
+                [sys.executable, __file__, "--pong", mode, "--endpoint", ep, "--tls-dir", certs.name],
                 cwd=ROOT,
                 stdin=subprocess.PIPE,
                 stdout=subprocess.PIPE,
@@ -227,13 +275,15 @@ def main() -> int:
             )
             pongs.append(pong)
             assert "PONG READY" in pong.stdout.readline()
-        results = run_loop(ping_all(endpoint, a.n, a.rounds, a.warmup))
+        results = run_loop(ping_all(endpoint, tls_endpoint, certs.name, a.n, a.rounds, a.warmup))
     finally:
         for pong in pongs:
             pong.stdin.close()
             pong.wait(5)
-        router.terminate()
-        router.wait(5)
+        for r in (router, tls_router):
+            r.terminate()
+            r.wait(5)
+        certs.cleanup()
 
     n = len(results[("raw", "command")])
     print(f"round trip through router, {n} samples each in {a.rounds} alternating chunks (us)   p50      p99")
@@ -250,6 +300,10 @@ def main() -> int:
                 f"  {label:24s} {mode:18s} {pct(proj, 50):8.0f} {pct(proj, 99):8.0f}"
                 f"   p50 ratio {ratio:.2f}x {verdict}"
             )
+        tls = statistics.median(results[("project-tls", kind)]) / statistics.median(
+            results[("project", kind)]
+        )
+        print(f"  {label:24s} TLS + ACL over TCP (project-tls / project) p50 ratio {tls:.2f}x")
     return 0
 
 
