@@ -147,7 +147,9 @@ def test_image_folder_in_natural_order_with_an_aligned_preview(
     capsys.readouterr()  # the command's log goes to stderr (its setup_logging replaces caplog's handler)
     rc = perception_main(
         ["extract", str(folder), "--out", str(tmp_path / "out"), "--preview", str(tmp_path / "pv")]
-        + ["--backend", "color", "--no-progress"]
+        # the drawn sponge jumps 0.3 of the width between frame_2 and frame_10, faster than the
+        # box selection's jump gate lets a node move: by score, each frame stands alone
+        + ["--backend", "color", "--no-progress", "--box-select", "score"]
     )
     assert rc == 0
     data = load_session(tmp_path / "out" / "imgs.npz")

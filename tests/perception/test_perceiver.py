@@ -245,7 +245,7 @@ def test_the_score_floor_holds_for_every_backend() -> None:
     image = np.full((480, 640, 3), (70, 105, 140), np.uint8)
     weak = _Scores(Box(0.1, 0.1, 0.2, 0.2, 0.1), Box(0.5, 0.5, 0.6, 0.6, 0.9, cls=1))
     for conf, found in ((0.25, False), (0.05, True)):
-        s = PerceptionSettings(backend="color", detect_every=1, conf=conf)
+        s = PerceptionSettings(backend="color", detect_every=1, conf=conf, box_select="score")
         with Perceiver(s, detector=weak, pose=_StillPose()) as p:
             r = p.process(image, 0, 0.0)
         assert r.object_found is found and bool(np.isfinite(r.nodes[7]).all()) is found

@@ -18,6 +18,11 @@ or when capture times go backwards: that frame is detected afresh whatever the s
 result says how old its box is (`object_age_frames`, and `timings_ms["object_age"]` in ms;
 0 = detected on this very frame).
 
+The object node is the box `selection.BoxSelector` chooses among all the detector's boxes of the
+target class scoring `conf` or more (`box_select="track"`, the default: a small tracker with
+size, table, hand and jump-gate rules, fed the pose of the latest frame), or the most confident
+one (`box_select="score"`). It runs once per detection, so frames that reuse one cost nothing.
+
 With `detect_async` the frame does not wait for the detector: a detection is sent off (every
 k-th frame, when none is in flight) and its result is picked up by the first frame after it
 finished, so the box is a frame or two older and no frame's latency includes a whole detection.
@@ -37,6 +42,7 @@ import numpy as np
 from services.recognizer.perception.detector.backends import Box, Detector, make_detector
 from services.recognizer.perception.frames import FrameError, RejectionCounter, check_image, decode_frame
 from services.recognizer.perception.pose import PoseEstimator
+from services.recognizer.perception.selection import BoxSelector, SelectionConfig
 from services.recognizer.perception.settings import PerceptionSettings
 from shared.schemas import N_NODES, Frame, Observation
 
@@ -65,7 +71,7 @@ class PerceptionResult:
 
 @dataclass(frozen=True)
 class _Detection:
-    box: Box | None  # the best box of the target class; None: the detector found none
+    box: Box | None  # the object node's box (selected); None: none found or none accepted
     capture_time: float  # of the frame it was run on
     frame: int  # index of that frame
 
@@ -91,17 +97,33 @@ class Perceiver:
         self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="perception-detect")
         self._frame = 0  # index of the next frame
         self._result: _Detection | None = None  # the last detection collected (its box may be None)
-        self._pending: tuple[Future[tuple[Box | None, float]], float, int] | None = None
+        self._pending: tuple[Future[tuple[list[Box], float]], float, int] | None = None
+        self.selector: BoxSelector | None = (
+            BoxSelector(
+                SelectionConfig(
+                    max_area=s.select_max_area,
+                    above_shoulders=s.select_above_shoulders,
+                    max_speed=s.select_max_speed,
+                    confirm=s.select_confirm,
+                    coast_s=s.select_coast_s,
+                    rules=frozenset(s.select_rules),
+                )
+            )
+            if s.box_select == "track"
+            else None
+        )
+        self._pose_nodes: np.ndarray | None = None  # the latest frame's pose, for the selector
         self._last_submit: int | None = None  # frame index last sent to the detector
         self.rejections = RejectionCounter(log)
         self._closed = False
         log.info(
             "perception: MediaPipe Pose (full, video mode) + %s detector, detect every %d frame(s)%s "
-            "(a result reused up to %.2f s)",
+            "(a result reused up to %.2f s), object box by %s",
             getattr(detector, "name", type(detector).__name__),
             s.detect_every,
             ", in the background" if s.detect_async else "",
             s.detect_max_age_s,
+            f"track ({', '.join(sorted(s.select_rules))})" if s.box_select == "track" else "top score",
         )
 
     # ------------------------------------------------------------------ frames
@@ -134,6 +156,7 @@ class Perceiver:
             self._submit(image_bgr, capture_time, idx)
             submitted = True
         pose_nodes, pose_conf = self.pose.process(image_bgr)
+        self._pose_nodes = pose_nodes
         pose_ms = (time.perf_counter() - t0) * 1000
         if not s.detect_async and self._pending is not None:
             detect_ms += self._collect()
@@ -189,12 +212,16 @@ class Perceiver:
         assert self._pending is not None
         future, capture_time, idx = self._pending
         self._pending = None
-        box, ms = future.result()
+        boxes, ms = future.result()
+        if self.selector is not None:
+            box = self.selector.update(boxes, capture_time, self._pose_nodes)
+        else:
+            box = max(boxes, key=lambda b: b.score) if boxes else None
         self._result = _Detection(box, capture_time, idx)
         return ms
 
-    def _detect(self, image_bgr: np.ndarray) -> tuple[Box | None, float]:
-        """The best box of the target class scoring `conf` or more, and the run time, ms.
+    def _detect(self, image_bgr: np.ndarray) -> tuple[list[Box], float]:
+        """Every box of the target class scoring `conf` or more, and the run time, ms.
 
         The floor is applied here, not only inside a backend: the colour backend has no score
         floor of its own, and an injected detector may not either, yet `conf` holds for all.
@@ -202,8 +229,7 @@ class Perceiver:
         t0 = time.perf_counter()
         s = self.settings
         boxes = [b for b in self.detector.detect(image_bgr) if b.cls == s.target_class and b.score >= s.conf]
-        best = max(boxes, key=lambda b: b.score) if boxes else None
-        return best, (time.perf_counter() - t0) * 1000
+        return boxes, (time.perf_counter() - t0) * 1000
 
     # ------------------------------------------------------------------ lifetime
 

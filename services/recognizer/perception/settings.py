@@ -102,7 +102,7 @@ class PerceptionSettings(TeleopSettings):
         2, ge=1, le=30, description="jump rule: detections a new place needs before it is the node"
     )
     select_coast_s: float = Field(
-        0.25, ge=0.0, description="a track unseen this long is dropped (its last box stands in until then), s"
+        0.25, ge=0.0, description="an unseen track's last box stands in for the node this long, s"
     )
 
     @field_validator("color_low", "color_high")
