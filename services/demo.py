@@ -5,6 +5,7 @@
     teleop demo --impair 'robot/command=latency:150ms,jitter:30ms,loss:0.05'
     teleop demo --no-console                  # without the operator console web page
     teleop demo --keep-console                # keep serving the console after the run
+    teleop demo --secure                      # mutual TLS + the router's ACL, certificates in a temporary folder
 
 Starts the embedded router and the robot, recognizer and operator services as separate
 processes (their logs go to --log-dir), prints one live line a second, and at the end a table
@@ -501,13 +502,23 @@ async def _run(args: argparse.Namespace, o: _Output, outcome: _Outcome, log_dir:
     from shared.transport import open_transport
 
     port = args.port or _free_port()
-    endpoint = f"tcp/127.0.0.1:{port}"
+    endpoint = f"{'tls' if args.secure else 'tcp'}/127.0.0.1:{port}"
     session = args.session_id
     env = {"TELEOP_NET_CONNECT": endpoint, "TELEOP_NET_SESSION_ID": session}
     if args.impair:
         env["TELEOP_NET_IMPAIR"] = args.impair
+    secure: dict[str, object] = {}
+    tls_tmp = None
+    if args.secure:  # docs/protocol.md, Security: each service presents its own certificate
+        from shared.tls import make_certs
+
+        tls_tmp = tempfile.TemporaryDirectory(prefix="teleop-demo-certs-")
+        make_certs(Path(tls_tmp.name), days=1)
+        env["TELEOP_NET_TLS_DIR"] = env["TELEOP_ROUTER_TLS_DIR"] = tls_tmp.name
+        # the demo's own observer reads commands, states and recognitions: the recorder's rights
+        secure = {"tls_dir": Path(tls_tmp.name), "tls_identity": "recorder"}
     fleet = Fleet(log_dir, env)
-    net = NetworkSettings(connect=[endpoint], session_id=session)
+    net = NetworkSettings(connect=[endpoint], session_id=session, **secure)
     rec = outcome.recording
     # Ends the connect-retry thread when the router cannot come up (or the demo stops): without
     # it the demo would retry for ever, and asyncio.run would wait for that thread at exit.
@@ -644,6 +655,8 @@ async def _run(args: argparse.Namespace, o: _Output, outcome: _Outcome, log_dir:
         if watcher is not None:
             watcher.cancel()
         fleet.stop_all()
+        if tls_tmp is not None:
+            tls_tmp.cleanup()
 
 
 def _draw(
@@ -798,4 +811,9 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--tail-s", type=float, default=1.5, help="seconds to keep recording after the operator ends"
     )
     p.add_argument("--max-duration", type=float, default=600.0, help="stop the run after this many seconds")
+    p.add_argument(
+        "--secure",
+        action="store_true",
+        help="secure mode: certificates in a temporary folder, tls/ router with mutual TLS and its ACL",
+    )
     p.set_defaults(func=_cmd)
