@@ -185,6 +185,22 @@ def test_recognitions_carry_the_source_rate_measured_from_frame_times() -> None:
     assert cue["seconds_left"] == pytest.approx((40 - 20) / 7.5, abs=0.1)
 
 
+def test_the_skeleton_carries_the_object_box_score_and_whether_its_node_was_used() -> None:
+    """Issue 24: the console shows the detector's score; a node perception did not trust is null."""
+    m = model(Clock())
+    nodes = np.full((8, 2), 0.5, np.float32)
+    conf = np.full(8, 0.9, np.float32)
+    conf[7] = 0.31
+    nodes[7] = np.nan  # under object_min_confidence: the box is kept, its node is not
+    m.on_observation(Observation(session="s", seq=1, frame_time=999.9, nodes=nodes, confidence=conf,
+                                 object_box=(0.6, 0.6, 0.8, 0.8), source="perception"))  # fmt: skip
+    sk = m.snapshot()["skeleton"]
+    assert sk["box"] == pytest.approx([0.6, 0.6, 0.8, 0.8]) and sk["box_score"] == pytest.approx(0.31)
+    assert sk["nodes"][7] is None
+    m.on_observation(Observation(session="s", seq=2, frame_time=999.95, nodes=nodes, source="perception"))
+    assert m.snapshot()["skeleton"]["box_score"] is None  # no box, no confidence: nothing to show
+
+
 def test_fsm_text() -> None:
     assert fsm_text(rec(fsm_state="idle")) == "idle"
     assert fsm_text(rec(fsm_state="confirming", fsm_action="stab", fsm_count=2, fsm_needed=5)) == (

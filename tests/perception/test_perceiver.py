@@ -245,7 +245,9 @@ def test_the_score_floor_holds_for_every_backend() -> None:
     image = np.full((480, 640, 3), (70, 105, 140), np.uint8)
     weak = _Scores(Box(0.1, 0.1, 0.2, 0.2, 0.1), Box(0.5, 0.5, 0.6, 0.6, 0.9, cls=1))
     for conf, found in ((0.25, False), (0.05, True)):
-        s = PerceptionSettings(backend="color", detect_every=1, conf=conf, box_select="score")
+        s = PerceptionSettings(
+            backend="color", detect_every=1, conf=conf, box_select="score", object_min_confidence=0.0
+        )
         with Perceiver(s, detector=weak, pose=_StillPose()) as p:
             r = p.process(image, 0, 0.0)
         assert r.object_found is found and bool(np.isfinite(r.nodes[7]).all()) is found
@@ -257,3 +259,20 @@ def test_the_score_floor_holds_for_every_backend() -> None:
         assert 0 < p.detector.detect(image)[0].score < 0.25
         r = p.process(image, 0, 0.0)
     assert not r.object_found and np.isnan(r.nodes[7]).all() and np.isnan(r.confidence[7])
+
+
+def test_a_low_confidence_object_node_is_missing_for_the_graph_but_its_box_is_kept() -> None:
+    """Issue 24 item 3: under object_min_confidence the node is NaN (the window's missing-node
+    policy takes over), while the box and its score still reach the Observation (console)."""
+    image = np.full((480, 640, 3), (70, 105, 140), np.uint8)
+    weak = _Scores(Box(0.4, 0.6, 0.5, 0.7, 0.3))
+    for floor, trusted in ((0.4, False), (0.25, True)):
+        s = PerceptionSettings(backend="color", detect_every=1, object_min_confidence=floor)
+        with Perceiver(s, detector=weak, pose=_StillPose()) as p:
+            r = p.process(image, 0, 0.0)
+        assert r.object_found and r.object_box == pytest.approx((0.4, 0.6, 0.5, 0.7))
+        assert r.confidence[7] == pytest.approx(0.3)
+        assert bool(np.isfinite(r.nodes[7]).all()) is trusted
+        obs = decode(encode(to_observation(r, "default")), Observation)
+        assert obs.object_box is not None and obs.confidence[7] == pytest.approx(0.3)
+        assert bool(np.isfinite(obs.nodes[7]).all()) is trusted

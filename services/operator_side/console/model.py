@@ -70,6 +70,15 @@ def fsm_text(rec: Recognition) -> str:
     return state
 
 
+def _box_score(obs: Observation) -> float | None:
+    """The object node's confidence (the box's detector score), or None when there is none."""
+    conf = obs.confidence
+    if obs.object_box is None or conf is None or len(conf) < len(obs.nodes):
+        return None
+    score = float(np.asarray(conf, dtype=np.float64)[len(obs.nodes) - 1])
+    return round(score, 3) if np.isfinite(score) else None
+
+
 def cue_of(rec: Recognition | None, recognizer_online: bool, age_s: float | None) -> dict[str, object]:
     """The recognition cue: does what the operator does now count?"""
     if rec is None or not recognizer_online or age_s is None or age_s > STALE_S:
@@ -246,6 +255,9 @@ class ConsoleModel:
             "source": obs.source,
             "nodes": nodes,
             "box": list(obs.object_box) if obs.object_box is not None else None,
+            # the detector's score of that box; the object node is null when perception did not
+            # trust it (object_min_confidence): the box is then drawn dashed with its score
+            "box_score": _box_score(obs),
             "age_s": self.age("observation"),
             "truth": obs.truth,
         }

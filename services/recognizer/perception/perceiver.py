@@ -21,7 +21,10 @@ result says how old its box is (`object_age_frames`, and `timings_ms["object_age
 The object node is the box `selection.BoxSelector` chooses among all the detector's boxes of the
 target class scoring `conf` or more (`box_select="track"`, the default: a small tracker with
 size, table, hand and jump-gate rules, fed the pose of the latest frame), or the most confident
-one (`box_select="score"`). It runs once per detection, so frames that reuse one cost nothing.
+one (`box_select="score"`). It runs once per detection, so frames that reuse one cost nothing. A box scoring under
+`object_min_confidence` stays the box (`object_box`, its score in `confidence[7]`: the console
+shows it) but its node is NaN: the recognizer's window treats it as missing, with the same
+fill-forward policy as training (preprocess.fill_missing), and `teleop extract` writes the same.
 
 With `detect_async` the frame does not wait for the detector: a detection is sent off (every
 k-th frame, when none is in flight) and its result is picked up by the first frame after it
@@ -58,7 +61,8 @@ class PerceptionResult:
     capture_time: float
     nodes: np.ndarray  # float32 [8, 2], normalised image x, y
     confidence: np.ndarray  # float32 [8]: landmark visibility, detector score; NaN where nothing reported
-    object_box: tuple[float, float, float, float] | None  # normalised x1, y1, x2, y2
+    object_box: tuple[float, float, float, float] | None  # normalised x1, y1, x2, y2 (also when
+    # its score is under object_min_confidence and the object node is NaN)
     timings_ms: dict[str, float] = field(default_factory=dict)
     person: bool = False
     detector_ran: bool = True
@@ -176,8 +180,9 @@ class Perceiver:
         conf = np.full(N_NODES, np.nan, np.float32)
         nodes[:OBJECT_NODE], conf[:OBJECT_NODE] = pose_nodes, pose_conf
         if best is not None:
-            nodes[OBJECT_NODE] = best.center
             conf[OBJECT_NODE] = best.score
+            if best.score >= s.object_min_confidence:  # else: the box is shown, the graph gets NaN
+                nodes[OBJECT_NODE] = best.center
         total_ms = (time.perf_counter() - t0) * 1000
         timings = {"pose": pose_ms, "detect": detect_ms, "total": total_ms}
         if best is not None:

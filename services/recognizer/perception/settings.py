@@ -35,6 +35,13 @@ class PerceptionSettings(TeleopSettings):
     imgsz: int = Field(320, ge=32, le=1280, description="detector input size (long side), as trained")
     conf: float = Field(0.25, ge=0.0, le=1.0, description="minimum detector score for the object node")
     target_class: int = Field(0, ge=0, description="detector class index of the target object")
+    object_min_confidence: float = Field(
+        0.4,
+        ge=0.0,
+        le=1.0,
+        description="an object node whose box scores under this is NaN (missing) for the recognizer; "
+        "the box and its score are still reported (conf is the floor for a box at all)",
+    )
     detect_every: int = Field(
         3,
         ge=1,

@@ -203,8 +203,14 @@ function drawSkeleton(sk, phase) {
   const P = (n) => (n ? [n[0] * W, n[1] * H] : null);
   if (sk.box) {
     const [x1, y1, x2, y2] = sk.box;
-    g.strokeStyle = "#f0a500"; g.lineWidth = 2; g.setLineDash([]);
+    const trusted = sk.nodes[layout.objectNode] !== null;  // null: perception found the score too low
+    g.strokeStyle = "#f0a500"; g.lineWidth = 2; g.setLineDash(trusted ? [] : [4, 4]);
     g.strokeRect(x1 * W, y1 * H, (x2 - x1) * W, (y2 - y1) * H);
+    g.setLineDash([]);
+    if (sk.box_score !== null && sk.box_score !== undefined) {
+      g.fillStyle = "#f0a500"; g.font = "13px system-ui";
+      g.fillText(`${sk.box_score.toFixed(2)}${trusted ? "" : " (not used)"}`, x1 * W + 2, Math.max(12, y1 * H - 4));
+    }
   }
   const edgeColour = phase === "recognising" ? "#2fbf71" : phase === "get_ready" ? "#f0a500" : "#8b94a3";
   for (const [a, b] of layout.edges) {
