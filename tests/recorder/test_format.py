@@ -309,3 +309,34 @@ def _validate(schema: dict, value, where: str = "$") -> None:
     if isinstance(value, list) and isinstance(schema.get("items"), dict):
         for i, item in enumerate(value):
             _validate(schema["items"], item, f"{where}[{i}]")
+
+
+def test_the_foxglove_layout_names_recorded_topics_and_fields() -> None:
+    """Every message path in docs/foxglove_layout.json is a field the recording has."""
+    import re
+
+    from shared.schemas import BY_SCHEMA
+
+    by_stream = {
+        keys.OBSERVATION: Observation,
+        keys.RECOGNITION: Recognition,
+        keys.STATE: RobotState,
+        keys.CAMERA: CameraFrame,
+    }
+    layout = json.loads((Path(__file__).resolve().parents[2] / "docs" / "foxglove_layout.json").read_text())
+    found = 0
+    for text in re.findall(r'"(?:value|topicPath|imageTopic)": "((?:[^"\\]|\\.)*)"', json.dumps(layout)):
+        text = text.replace('\\"', '"')
+        m = re.fullmatch(r'"?teleop/default/([a-z/]+?)"?(?:\.(\w+)((?:\[[0-9:]+\])*))?', text)
+        assert m, text
+        stream, name, index = m.groups()
+        cls = by_stream[stream]
+        assert cls.SCHEMA in BY_SCHEMA
+        if name:
+            schema = json.loads(fmt.json_schema(cls)[1])
+            assert name in schema["properties"], text
+            if index:
+                ndim, _ = fmt.array_fields(cls)[name]
+                assert index.count("[") == ndim, text
+        found += 1
+    assert found >= 15
