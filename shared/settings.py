@@ -352,6 +352,7 @@ TOML_TABLES = (
     "detector_train",
     "recorder",
     "replay",
+    "intera_run",
 )
 
 

@@ -114,6 +114,7 @@ class IkArgs(Strict):
     joint_seed: dict[str, float] | None = None
     nullspace_goal: dict[str, float] | list[float] | None = None
     allow_collision: bool = False
+    nullspace_gain: float = 0.4
 
 
 class FkArgs(Strict):
@@ -143,6 +144,10 @@ class TorquesArgs(Strict):
 
 class TimeoutArgs(Strict):
     timeout: float
+
+
+class TipArgs(Strict):
+    tip: str = "right_hand"
 
 
 class HeadArgs(Strict):

@@ -137,6 +137,20 @@ class RobotBackend(abc.ABC):
     def control_mode(self) -> str:
         """'position', 'velocity' or 'torque'."""
 
+    @abc.abstractmethod
+    def gravity_torques(self, q) -> np.ndarray:
+        """The joint torques (Nm) that hold the arm against gravity at `q` (the robot's model)."""
+
+    # ---------------------------------------------------------------- head
+
+    @abc.abstractmethod
+    def head_pan(self) -> float:
+        """The head's pan angle (rad)."""
+
+    @abc.abstractmethod
+    def set_head_pan(self, angle: float, speed: float = 1.0) -> None:
+        """Turn the head to `angle` at `speed` rad/s; returns at once."""
+
     # ---------------------------------------------------------------- frames
 
     @abc.abstractmethod

@@ -35,6 +35,8 @@ and serves an Intera-style request/reply API on robot/api.
 
 
 def register(sub: argparse._SubParsersAction) -> None:
+    from services.robot_side import intera_run
+
     add_settings_command(
         sub,
         "robot",
@@ -43,3 +45,4 @@ def register(sub: argparse._SubParsersAction) -> None:
         [(RobotSettings, "robot settings"), (NetworkSettings, "network settings")],
         _cmd,
     )
+    intera_run.register(sub)

@@ -150,10 +150,15 @@ def plan(
     lower=None,
     upper=None,
     min_durations=None,
+    tight_blends: bool = False,
 ) -> JointTrajectory:
     """Quintic path q_start -> waypoints[0] -> ... within v_max / a_max (per segment or shared).
 
     `min_durations[i]`, if given, is the shortest time segment i may take (a Cartesian speed limit).
+    `tight_blends`: a blended segment starts from its cruise time (distance / v_max, or its
+    min_duration) instead of 0.7 x the rest-to-rest time, and is stretched only where a limit is
+    broken: for densely sampled paths already timed by a speed profile (a Cartesian line), whose
+    sub-millimetre steps the rest-to-rest acceleration term made 2-3x too slow.
 
     The arm stops at every waypoint except those with blend[i] True, which it passes at the
     velocity the JTAS minjerk rule gives: the mean of the two adjacent segment slopes where they
@@ -204,11 +209,12 @@ def plan(
     T = np.empty(n)
     for i in range(n):
         d = np.abs(wps[i] - starts[i])
-        T[i] = max(
-            rest_duration(d, vms[i], ams[i]) * (0.7 if (blend[i] or (i > 0 and blend[i - 1])) else 1.0),
-            mins[i],
-            1e-3,
-        )
+        blended = blend[i] or (i > 0 and blend[i - 1])
+        if tight_blends and blended:
+            first = float(np.max(d / vms[i]))
+        else:
+            first = rest_duration(d, vms[i], ams[i]) * (0.7 if blended else 1.0)
+        T[i] = max(first, mins[i], 1e-3)
     # Pass-through velocity scale per waypoint: stretching a segment cures its speed, but not an
     # overshoot past a joint limit that a blended end's velocity causes (a short segment after a
     # long one swings further out the longer it gets), so such a segment also slows its ends.

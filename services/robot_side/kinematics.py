@@ -246,6 +246,7 @@ class SawyerKinematics:
         rest=NEUTRAL,
         tool: np.ndarray | None = None,
         nullspace_gain: float = 0.2,
+        rest_mask=None,
         pos_tol: float = 1e-4,
         rot_tol: float = 1e-3,
         max_iter: int = 200,
@@ -256,6 +257,8 @@ class SawyerKinematics:
 
         Tries `seed` (default: `rest`), then `rest`, then a few seeded random starts; returns the
         first solution within tolerance, else raises IKError. Deterministic for the same inputs.
+        `rest_mask` (7 weights in [0, 1], default all 1) says which joints the null-space pull
+        towards `rest` acts on: a goal for some joints must not pull the others.
         """
         target_p = np.asarray(position, dtype=float)
         if not np.all(np.isfinite(target_p)) or (
@@ -270,14 +273,13 @@ class SawyerKinematics:
         rest_q = np.clip(np.asarray(rest, dtype=float), self.lower, self.upper)
         starts = [np.asarray(seed, dtype=float)] if seed is not None else []
         starts.append(rest_q)
+        gain = nullspace_gain if rest_mask is None else nullspace_gain * np.asarray(rest_mask, dtype=float)
         rng = np.random.default_rng(rng_seed)
         for _ in range(restarts):
             starts.append(np.clip(rest_q + rng.normal(0, 0.6, 7), self.lower, self.upper))
         best_err = math.inf
         for q0 in starts:
-            q, err = self._dls(
-                q0, target_p, target_r, rest_q, tool, nullspace_gain, pos_tol, rot_tol, max_iter
-            )
+            q, err = self._dls(q0, target_p, target_r, rest_q, tool, gain, pos_tol, rot_tol, max_iter)
             if q is not None:
                 return q
             best_err = min(best_err, err)

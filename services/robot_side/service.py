@@ -36,9 +36,10 @@ from . import api_models as am
 from .backend import RobotBackend
 from .executor import Executor, ExecutorConfig
 from .intera import CommandRefused, Limb, MotionCommandResult, MotionTrajectory
-from .intera.errors import UnknownEndpointError
+from .intera.errors import UnknownEndpointError, UnknownJointError
 from .intera.limb import ENDPOINTS
 from .intera.msgs import PREEMPTED, STOPPED, TIMEOUT
+from .kinematics import matrix_to_quat
 from .settings import RobotSettings
 from .sim import CameraConfig, SawyerSim, check_sponge_position
 
@@ -182,7 +183,14 @@ class RobotApi:
     operator's stop is latched; a recognizer action command in turn preempts an API motion.
     """
 
-    MOTIONS = {"set_joint_positions", "move_to_joint_positions", "move_to_neutral", "send_trajectory"}
+    MOTIONS = {
+        "set_joint_positions",
+        "move_to_joint_positions",
+        "move_to_neutral",
+        "send_trajectory",
+        "set_joint_velocities",
+        "set_joint_torques",
+    }
     # Each method's arguments, as a strict pydantic model (api_models.py); a method not listed
     # takes none. Checked before the method runs: a refusal has moved nothing.
     ARGS: dict[str, type[am.Strict]] = {
@@ -194,6 +202,11 @@ class RobotApi:
         "fk_request": am.FkArgs,
         "send_trajectory": am.SendTrajectoryArgs,
         "reset_sponge": am.SpongeArgs,
+        "tip_state": am.TipArgs,
+        "set_joint_velocities": am.VelocitiesArgs,
+        "set_joint_torques": am.TorquesArgs,
+        "set_command_timeout": am.TimeoutArgs,
+        "set_head_pan": am.HeadArgs,
     }
 
     def __init__(self, runtime: RobotRuntime) -> None:
@@ -205,25 +218,34 @@ class RobotApi:
     def _reply(self, ok: bool, result: Any = None, error: str = "") -> Reply:
         return Reply(session=self.rt.session, ok=ok, result=result, error=error)
 
+    def check(self, method: str) -> str:
+        """Why `method` may not run now ('' when it may): unknown, operator stop, busy."""
+        if getattr(self, f"m_{method}", None) is None:
+            methods = sorted(n[2:] for n in dir(self) if n.startswith("m_"))
+            return f"unknown method {method!r}; methods: {methods}"
+        if method in self.MOTIONS and self.rt.executor.operator_stopped:
+            return "operator stop latched: resume from the operator console first"
+        if method in self.MOTIONS and self.rt.executor.busy():
+            return f"busy: executing {self.rt.executor.plan.action!r} (send hold first)"
+        return ""
+
+    def run(self, method: str, args: dict[str, Any]) -> Any:
+        """Validate `args` (RobotApi.ARGS) and call the method; raises CommandRefused and the like.
+
+        `handle` runs it in a worker thread; `teleop intera-run --sim` calls it directly."""
+        model = self.ARGS.get(method, am.NoArgs)
+        kwargs = am.api_dump(am.validate(model, args, f"{method}'s arguments"))
+        return getattr(self, f"m_{method}")(**kwargs)
+
     async def handle(self, req: Request) -> Reply:
         self.requests += 1
-        fn = getattr(self, f"m_{req.method}", None)
-        if fn is None:
-            methods = sorted(n[2:] for n in dir(self) if n.startswith("m_"))
-            return self._reply(False, error=f"unknown method {req.method!r}; methods: {methods}")
-        if req.method in self.MOTIONS and self.rt.executor.operator_stopped:
-            self.refused += 1
-            return self._reply(False, error="operator stop latched: resume from the operator console first")
-        if req.method in self.MOTIONS and self.rt.executor.busy():
-            self.refused += 1
-            return self._reply(
-                False, error=f"busy: executing {self.rt.executor.plan.action!r} (send hold first)"
-            )
+        why = self.check(req.method)
+        if why:
+            if not why.startswith("unknown method"):
+                self.refused += 1
+            return self._reply(False, error=why)
         try:
-            args = am.api_dump(
-                am.validate(self.ARGS.get(req.method, am.NoArgs), req.args, f"{req.method}'s arguments")
-            )
-            result = await asyncio.to_thread(functools.partial(fn, **args))
+            result = await asyncio.to_thread(functools.partial(self.run, req.method, req.args))
         except (CommandRefused, TypeError, ValueError) as exc:
             self.refused += 1
             return self._reply(False, error=f"{type(exc).__name__}: {exc}")
@@ -248,6 +270,83 @@ class RobotApi:
     def m_endpoint_velocity(self) -> dict[str, list[float]]:
         return _pose_dict(self.limb.endpoint_velocity())
 
+    def m_tip_state(self, tip: str = "right_hand") -> dict[str, list[float]]:
+        """Pose and twist of an end point (right_hand or utensil_tip) from the joint state."""
+        if tip not in ENDPOINTS:
+            raise UnknownEndpointError(f"unknown end point {tip!r}; known: {list(ENDPOINTS)}")
+        js = self.rt.sim.joint_state()
+        jac, m = self.rt.sim.kin.jacobian(js.positions, ENDPOINTS[tip])
+        twist = jac @ js.velocities
+        return {
+            "position": [float(v) for v in m[:3, 3]],
+            "orientation": [float(v) for v in matrix_to_quat(m[:3, :3])],
+            "linear": [float(v) for v in twist[:3]],
+            "angular": [float(v) for v in twist[3:]],
+        }
+
+    def m_endpoint_effort(self) -> dict[str, list[float]]:
+        """The wrench at right_hand (N, Nm) the joint torques beyond gravity's correspond to."""
+        sim = self.rt.sim
+        js = sim.joint_state()
+        jac, _ = sim.kin.jacobian(js.positions)
+        external = js.efforts - sim.gravity_torques(js.positions)
+        wrench = np.linalg.pinv(jac.T, rcond=1e-3) @ external
+        return {"force": [float(v) for v in wrench[:3]], "torque": [float(v) for v in wrench[3:]]}
+
+    def _indexed(self, values: dict[str, float]) -> dict[int, float]:
+        names = self.limb.joint_names()
+        unknown = [n for n in values if n not in names]
+        if unknown:
+            raise UnknownJointError(f"unknown joint names {unknown}; joints are {names}")
+        return {names.index(n): v for n, v in values.items()}
+
+    def m_set_joint_velocities(self, velocities: dict[str, float]) -> bool:
+        """Velocity mode (rad/s, clipped to each joint's limit) until the command timeout."""
+        self.rt.sim.set_joint_velocities(self._indexed(velocities))
+        return True
+
+    def m_set_joint_torques(self, torques: dict[str, float]) -> bool:
+        """Torque mode (Nm on top of gravity compensation, clipped to the effort limits)."""
+        self.rt.sim.set_joint_torques(self._indexed(torques))
+        return True
+
+    def m_set_command_timeout(self, timeout: float) -> bool:
+        self.rt.sim.set_command_timeout(timeout)
+        return True
+
+    def m_exit_control_mode(self) -> str:
+        self.rt.sim.exit_control_mode()
+        return self.rt.sim.control_mode
+
+    def m_control_mode(self) -> str:
+        return self.rt.sim.control_mode
+
+    def m_head_pan(self) -> float:
+        return self.rt.sim.head_pan()
+
+    def m_set_head_pan(self, angle: float, speed: float = 1.0) -> float:
+        """Turn the head towards `angle` (clipped to its limits) at `speed` rad/s; returns at once."""
+        self.rt.sim.set_head_pan(angle, speed)
+        return self.rt.sim.head_pan()
+
+    def m_joint_limits(self) -> dict[str, dict[str, float]]:
+        """The joint position, velocity, acceleration and effort limits, by name."""
+        kin, names = self.rt.sim.kin, self.limb.joint_names()
+
+        def named(values) -> dict[str, float]:
+            return {n: float(v) for n, v in zip(names, values, strict=True)}
+
+        return {
+            "lower": named(kin.lower),
+            "upper": named(kin.upper),
+            "velocity": named(kin.velocity),
+            "accel": named(kin.accel),
+            "effort": named(kin.effort),
+        }
+
+    def m_sim_time(self) -> float:
+        return self.rt.sim.sim_time
+
     def m_state(self) -> dict[str, Any] | None:
         st = self.rt.latest_state
         if st is None:
@@ -266,6 +365,7 @@ class RobotApi:
         joint_seed=None,
         nullspace_goal=None,
         allow_collision: bool = False,
+        nullspace_gain: float = 0.4,
     ) -> Any:
         if end_point not in ENDPOINTS:  # ik_request would only say False
             raise UnknownEndpointError(f"unknown end point {end_point!r}; known: {list(ENDPOINTS)}")
@@ -274,6 +374,7 @@ class RobotApi:
             end_point,
             joint_seed=joint_seed,
             nullspace_goal=nullspace_goal,
+            nullspace_gain=nullspace_gain,
             allow_collision=bool(allow_collision),
         )
 

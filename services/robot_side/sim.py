@@ -501,16 +501,22 @@ class SawyerSim(RobotBackend):
         if np.any((q >= hi) | (q <= lo)):
             self.exit_control_mode("a joint reached its limit in torque mode: holding")
             return
-        states = pb.getJointStates(self.robot, self._movable, physicsClientId=self.client)
-        pos = [st[0] for st in states]
-        gravity = pb.calculateInverseDynamics(
-            self.robot, pos, [0.0] * len(pos), [0.0] * len(pos), physicsClientId=self.client
-        )
-        g = np.array([gravity[self._movable.index(j)] for j in self.joint_index])
+        g = self.gravity_torques(q)
         tau = np.clip(g + cmd, -self.kin.effort * 4, self.kin.effort * 4)
         pb.setJointMotorControlArray(
             self.robot, self.joint_index, pb.TORQUE_CONTROL, forces=list(tau), physicsClientId=self.client
         )
+
+    def gravity_torques(self, q) -> np.ndarray:
+        """The joint torques (Nm) holding the arm still against gravity at joint angles `q`."""
+        with self.lock:
+            states = pb.getJointStates(self.robot, self._movable, physicsClientId=self.client)
+            pos = [st[0] for st in states]
+            for j, v in zip(self.joint_index, q, strict=True):
+                pos[self._movable.index(j)] = float(v)
+            zeros = [0.0] * len(pos)
+            g = pb.calculateInverseDynamics(self.robot, pos, zeros, zeros, physicsClientId=self.client)
+        return np.array([g[self._movable.index(j)] for j in self.joint_index])
 
     # ---------------------------------------------------------------- head
 

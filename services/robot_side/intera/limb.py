@@ -230,8 +230,10 @@ class Limb:
         on_done: Callable[[], None] | None = None,
         tag: object = (API_TAG, "path"),
         min_durations: list[float] | None = None,
+        tight_blends: bool = False,
     ):
-        """Plan from the current setpoint through `waypoints` and hand it to the controller."""
+        """Plan from the current setpoint through `waypoints` and hand it to the controller
+        (`tight_blends`: see interp.plan)."""
         kin = self.sim.kin
         with self.sim.lock:
             q0, v0 = self.sim.setpoint()
@@ -246,6 +248,7 @@ class Limb:
                 lower=kin.lower,
                 upper=kin.upper,
                 min_durations=min_durations,
+                tight_blends=tight_blends,
             )
             # Refused before anything moves if the path dips into the table or the board (or,
             # from a start already that low, any lower than it starts).
@@ -352,9 +355,11 @@ class Limb:
         seed = None
         if joint_seed:
             seed = self.target_vector(joint_seed, base=self.sim.joint_state().positions)
-        rest = NEUTRAL
+        rest, mask = NEUTRAL, None
         if nullspace_goal is not None:
             rest = self.target_vector(nullspace_goal, base=NEUTRAL)
+            if isinstance(nullspace_goal, Mapping):  # bias only the joints named (as Intera does)
+                mask = np.array([1.0 if n in nullspace_goal else 0.0 for n in self._joint_names])
         try:
             sol = self.sim.kin.ik(
                 p,
@@ -363,6 +368,7 @@ class Limb:
                 rest=rest,
                 tool=tool,
                 nullspace_gain=min(1.0, max(0.0, float(nullspace_gain))) * 0.5,
+                rest_mask=mask,
             )
         except IKError as exc:
             log.info("ik_request: INVALID POSE (%s)", exc)

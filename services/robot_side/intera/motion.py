@@ -63,8 +63,8 @@ ACCEL_PRESETS: dict[str, tuple[float, ...]] = {
 SPEED_PRESETS = {"slow": 0.25, "medium": 0.6, "fast": 0.9, "express": 1.0}
 N_JOINTS = 7
 CARTESIAN_STEP = 0.01  # m between IK samples on a straight-line segment
-CARTESIAN_PEAK = 1.6  # peak over mean tip speed of a blended straight line (measured 1.52)
 CARTESIAN_ANGLE_STEP = 0.02  # rad of re-orientation between IK samples (a turn about the tip)
+RAMP_SAMPLES = 6  # IK samples at least, in each speed-up and slow-down ramp of a straight line
 SAMPLE_LABEL = "(line sample)"  # label object of the IK samples between two Cartesian waypoints
 SETTLE_S = 1.0  # how long the goal check waits for the arm to settle within its tolerances
 
@@ -394,10 +394,14 @@ class MotionTrajectory:
             angles = dict(zip(self.joint_names, angles, strict=True))
         return self.limb.target_vector(angles, base=base)
 
-    def _ik(self, p, q, endpoint: str, seed: np.ndarray, rest) -> np.ndarray:
+    def _ik(self, p, q, endpoint: str, seed: np.ndarray, rest, tight: bool = False) -> np.ndarray:
         tool = self.limb._tool(endpoint)
+        # line samples a fraction of a mm apart (where the profile speeds up) need a solution much
+        # closer than that: within 0.1 mm the solver returned its seed, and the noisy joint steps
+        # made the planner stop and stretch at every sample (0.08 m/s of the 0.33 allowed)
+        tol = {"pos_tol": 1e-6, "rot_tol": 1e-5} if tight else {}
         try:
-            return self.limb.sim.kin.ik(p, q, seed=seed, rest=rest, tool=tool)
+            return self.limb.sim.kin.ik(p, q, seed=seed, rest=rest, tool=tool, **tol)
         except IKError as exc:
             raise UnreachablePoseError(
                 f"pose {np.round(p, 4).tolist()} for {endpoint} is unreachable: {exc}"
@@ -438,21 +442,25 @@ class MotionTrajectory:
                     q0 = matrix_to_quat(start[:3, :3])
                     unit_end = np.asarray(q_end, dtype=float) / np.linalg.norm(q_end)
                     angle = 2.0 * math.acos(min(1.0, abs(float(np.dot(q0, unit_end)))))
-                    n = max(1, int(math.ceil(max(dist / CARTESIAN_STEP, angle / CARTESIAN_ANGLE_STEP))))
-                    o = wp.options
-                    # the blended samples cruise at distance / time, the ends speed up to it:
-                    # CARTESIAN_PEAK keeps the peak tip speed, not just the mean, within the option
-                    step_time = (
-                        CARTESIAN_PEAK * max(dist / o.max_linear_speed, angle / o.max_rotational_speed) / n
-                    )
+                    duration, s_at, t_ramp = _line_profile(dist, angle, wp.options)
+                    # samples evenly spaced in time along the profile: at most CARTESIAN_STEP and
+                    # CARTESIAN_ANGLE_STEP apart where the line cruises, and RAMP_SAMPLES in each
+                    # ramp (coarser, the joint blends overshot the speed limit by 9 % as it slowed)
+                    cruise_rate = max(dist / CARTESIAN_STEP, angle / CARTESIAN_ANGLE_STEP)
+                    rate = cruise_rate * _peak_rate(dist, angle, wp.options)
+                    if t_ramp > 0:
+                        rate = max(rate, RAMP_SAMPLES / t_ramp)
+                    n = max(1, int(math.ceil(duration * rate))) if duration > 0 else 1
+                    step_time = duration / n
                     for k in range(1, n):
-                        s = k / n
+                        s = s_at(k * step_time)
                         qi = self._ik(
                             start[:3, 3] + s * (p - start[:3, 3]),
                             _slerp(q0, q_end, s),
                             wp.active_endpoint,
                             q_prev,
                             rest,
+                            tight=True,
                         )
                         targets.append(qi)
                         opts.append(wp.options)
@@ -505,6 +513,7 @@ class MotionTrajectory:
                 blend=blend,
                 tag=(API_TAG, self.label),
                 min_durations=min_times,
+                tight_blends=any(lab is SAMPLE_LABEL for lab in labels),
             )
         except CommandRefused as exc:  # e.g. a path through the table: refused before it moves
             self._motion = None
@@ -609,6 +618,47 @@ class MotionTrajectory:
             return "idle"
         m = self._motion
         return m.interrupted or ("done" if m.done else "running")
+
+
+def _peak_rate(dist: float, angle: float, o: MotionWaypointOptions) -> float:
+    """The largest ds/dt (path fraction per second) the line's speed limits allow."""
+    limits = [o.max_linear_speed / dist if dist > 1e-9 else math.inf]
+    limits.append(o.max_rotational_speed / angle if angle > 1e-9 else math.inf)
+    return min(limits)
+
+
+def _line_profile(dist: float, angle: float, o: MotionWaypointOptions):
+    """(duration, s(t), ramp time): the speed profile along a straight line of `dist` m and `angle` rad of
+    re-orientation, s running from 0 to 1. It cruises at the waypoint's max_linear_speed /
+    max_rotational_speed (whichever binds) and speeds up and slows down on cosine ramps whose peak
+    acceleration is max_linear_accel / max_rotational_accel; a line too short to reach the top
+    speed peaks lower. The ramps start and end with zero acceleration: with a constant one (a
+    trapezoid) the last sample's stop needed ~3x the acceleration and the joint planner stretched
+    the whole line (0.08 m/s of the 0.33 allowed)."""
+    if dist < 1e-9 and angle < 1e-9:
+        return 0.0, lambda t: 1.0, 0.0
+    v = _peak_rate(dist, angle, o)
+    a = min(
+        o.max_linear_accel / dist if dist > 1e-9 else math.inf,
+        o.max_rotational_accel / angle if angle > 1e-9 else math.inf,
+    )
+    v = min(v, math.sqrt(2.0 * a / math.pi))  # both ramps (pi/2 v^2 / a of s) must fit in 1
+    t_ramp = math.pi / 2.0 * v / a
+    cruise = max(0.0, (1.0 - v * t_ramp) / v)
+    total = 2.0 * t_ramp + cruise
+
+    def ramp(t: float) -> float:  # s covered t into a ramp from rest
+        return 0.5 * v * (t - t_ramp / math.pi * math.sin(math.pi * t / t_ramp))
+
+    def s_at(t: float) -> float:
+        t = min(max(t, 0.0), total)
+        if t < t_ramp:
+            return ramp(t)
+        if t < t_ramp + cruise:
+            return 0.5 * v * t_ramp + v * (t - t_ramp)
+        return 1.0 - ramp(total - t)
+
+    return total, s_at, t_ramp
 
 
 def _released(sim) -> bool:

@@ -1,0 +1,1 @@
+from services.robot_side.sdk.messages import *  # noqa: F403

@@ -1,0 +1,1 @@
+from services.robot_side.sdk.interface import Limb  # noqa: F401

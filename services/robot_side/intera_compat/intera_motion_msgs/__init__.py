@@ -1,0 +1,1 @@
+"""intera_motion_msgs messages (only inside `teleop intera-run`): services/robot_side/sdk/messages.py."""

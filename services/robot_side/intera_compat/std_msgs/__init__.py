@@ -1,0 +1,1 @@
+"""std_msgs messages (only inside `teleop intera-run`): services/robot_side/sdk/messages.py."""

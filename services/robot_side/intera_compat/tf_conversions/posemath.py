@@ -1,0 +1,1 @@
+from services.robot_side.sdk.kdl import fromMsg, toMsg  # noqa: F401
