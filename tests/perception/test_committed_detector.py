@@ -35,7 +35,8 @@ def test_committed_detector_is_the_default_and_small() -> None:
 def measured(detector: OnnxYolo):
     recorded = json.loads(METRICS.read_text())
     data = recorded["dataset"]
-    result = evaluate(detector, synthetic_samples(data["count"], data["seed"], "test"), node_conf=0.25)
+    samples = synthetic_samples(data["count"], data["seed"], "test", data.get("recipe", "v1"))
+    result = evaluate(detector, samples, node_conf=0.25)
     return recorded, result
 
 

@@ -133,6 +133,10 @@ class PerceptionSettings(TeleopSettings):
             raise ValueError(f"detector weights must be a .onnx or .pt file, got {v}")
         if info.data.get("backend") == "yolo" and not v.is_file():
             raise ValueError(f"backend 'yolo' needs detector weights, and {v} does not exist")
+        if info.data.get("backend") in ("yolo", "auto") and v.is_file():
+            from services.recognizer.perception.detector.backends import check_weights
+
+            check_weights(v)  # a foreign or many-class file is refused here, at start, naming it
         return v
 
     @field_validator("color_high")

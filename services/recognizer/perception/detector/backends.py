@@ -15,6 +15,7 @@ the centre of the first (most confident) box of the target class.
 
 from __future__ import annotations
 
+import functools
 import logging
 from dataclasses import dataclass
 from pathlib import Path
@@ -126,6 +127,72 @@ def _boxes(
     ]
 
 
+class WeightsError(ValueError):
+    """A detector file that is not a YOLO detector of one class (ONNX export or ultralytics .pt)."""
+
+
+def _onnx_classes(path: Path) -> int:
+    """Classes of a YOLO ONNX export (head output [1, 4 + nc, anchors]); WeightsError if it is none."""
+    import onnx
+
+    try:
+        model = onnx.load(str(path), load_external_data=False)
+    except Exception as exc:  # noqa: BLE001 - a truncated or foreign file raises several kinds
+        raise WeightsError(f"detector file {path}: not an ONNX model ({type(exc).__name__})") from None
+    outs = list(model.graph.output)
+    ins = list(model.graph.input)
+    dims = (
+        [d.dim_value if d.HasField("dim_value") else None for d in outs[0].type.tensor_type.shape.dim]
+        if outs
+        else []
+    )
+    in_dims = (
+        [d.dim_value if d.HasField("dim_value") else None for d in ins[0].type.tensor_type.shape.dim]
+        if ins
+        else []
+    )
+    if (
+        len(outs) != 1
+        or len(dims) != 3
+        or dims[1] is None
+        or dims[1] < 5
+        or len(in_dims) != 4
+        or in_dims[1] != 3
+    ):
+        raise WeightsError(
+            f"detector file {path}: not a YOLO detection export (input {in_dims}, outputs "
+            f"{[o.name for o in outs]} of shape {dims}; expected images [1, 3, H, W] -> [1, 4 + classes, N])"
+        )
+    return int(dims[1]) - 4
+
+
+@functools.lru_cache(maxsize=8)
+def _checked(path: str, mtime_ns: int, size: int) -> int:
+    return _onnx_classes(Path(path))
+
+
+def check_weights(path: Path) -> None:
+    """Refuse, naming the file, a detector file that is not a one-class YOLO (ONNX checked fully,
+    a .pt by its container; its classes are checked when ultralytics loads it)."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"detector weights {path} not found")
+    if path.suffix.lower() == ".onnx":
+        st = path.stat()
+        nc = _checked(str(path.resolve()), st.st_mtime_ns, st.st_size)
+        if nc != 1:
+            raise WeightsError(
+                f"detector file {path}: a YOLO detector of {nc} classes, expected one (the sponge)"
+            )
+    elif path.suffix.lower() == ".pt":
+        import zipfile
+
+        if not zipfile.is_zipfile(path):
+            raise WeightsError(f"detector file {path}: not a PyTorch checkpoint (no zip container)")
+    else:
+        raise WeightsError(f"detector file {path}: expected a .onnx or .pt YOLO detector")
+
+
 class OnnxYolo:
     """YOLO11 from a static-shape ONNX file, on onnxruntime's CPU provider."""
 
@@ -135,8 +202,7 @@ class OnnxYolo:
         import onnxruntime as ort
 
         path = Path(path)
-        if not path.is_file():
-            raise FileNotFoundError(f"detector weights {path} not found")
+        check_weights(path)
         opts = ort.SessionOptions()
         opts.intra_op_num_threads = threads
         opts.inter_op_num_threads = 1
@@ -172,9 +238,17 @@ class TorchYolo:
 
         torch.set_num_threads(threads)
         path = Path(path)
-        if not path.is_file():
-            raise FileNotFoundError(f"detector weights {path} not found")
-        self._model = YOLO(str(path))
+        check_weights(path)
+        try:
+            self._model = YOLO(str(path))
+        except Exception as exc:  # noqa: BLE001 - torch / ultralytics raise many kinds for a foreign file
+            raise WeightsError(f"detector file {path}: not an ultralytics YOLO checkpoint ({exc})") from None
+        names = getattr(self._model, "names", None) or {}
+        if getattr(self._model, "task", "detect") != "detect" or len(names) != 1:
+            raise WeightsError(
+                f"detector file {path}: a YOLO {getattr(self._model, 'task', '?')} model of {len(names)} "
+                "classes, expected a detector of one (the sponge)"
+            )
         self.conf, self.imgsz = conf, imgsz
 
     def detect(self, image_bgr: np.ndarray) -> list[Box]:

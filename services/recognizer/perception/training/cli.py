@@ -4,6 +4,8 @@
     teleop detector train --data runs/detector/synth/data.yaml --install
     teleop detector install --run runs/detector/train       # or: train ... --install
     teleop detector eval --split test                       # the shipped detector on that split
+    teleop detector negatives --out runs/detector/negatives # the sponge-free evaluation photographs
+    teleop detector eval --negatives runs/detector/negatives   # false positives per image / frame
     teleop extract clip.mp4 --out runs/data/mine --label cut --preview clip-graph.mp4
 
 `register(sub)` is called by `services/recognizer/training/cli.py`; this module can also be run on its
@@ -57,7 +59,9 @@ def _synth(args: argparse.Namespace) -> int:
 
     s = load_settings(SynthSettings, args)
     try:
-        path = synthesize(s.out, s.count, s.seed, s.width, s.height, progress=not args.no_progress)
+        path = synthesize(
+            s.out, s.count, s.seed, s.width, s.height, progress=not args.no_progress, recipe=s.recipe
+        )
     except FileExistsError as exc:
         print(f"teleop detector synth: {exc}", file=sys.stderr)
         return 2
@@ -124,6 +128,8 @@ def _eval(args: argparse.Namespace) -> int:
     )
 
     s = load_settings(PerceptionSettings, args)
+    if args.negatives is not None:
+        return _eval_negatives(args, s)
     if args.data is not None:
         try:
             split_items(args.data, args.split)  # the yaml and the split's folder, before any work
@@ -144,11 +150,43 @@ def _eval(args: argparse.Namespace) -> int:
         samples = dataset_samples(args.data, args.split, s.target_class)
         where = f"{args.data} [{args.split}]"
     else:
-        samples = synthetic_samples(args.synth_count, args.synth_seed, args.split)
-        where = f"synthetic dataset count={args.synth_count} seed={args.synth_seed} [{args.split}], made in memory"
+        samples = synthetic_samples(args.synth_count, args.synth_seed, args.split, args.synth_recipe)
+        where = (
+            f"synthetic dataset count={args.synth_count} seed={args.synth_seed} recipe={args.synth_recipe} "
+            f"[{args.split}], made in memory"
+        )
     result = evaluate(detector, samples, s.target_class, node_conf=s.conf)
     print(f"{detector.name} on {where}")
     print(json.dumps(result.as_dict(), indent=2))
+    return 0
+
+
+def _eval_negatives(args: argparse.Namespace, s: PerceptionSettings) -> int:
+    """`eval --negatives DIR`: false positives on sponge-free photographs (training/negatives.py)."""
+    from services.recognizer.perception.training.negatives import evaluate_negatives, load_folder
+
+    try:
+        images = load_folder(args.negatives)
+    except ValueError as exc:
+        print(f"teleop detector eval: {exc}", file=sys.stderr)
+        return 2
+    if "detect_every" not in s.model_fields_set:  # as teleop extract: every frame offline
+        s = s.model_copy(update={"detect_every": 1})
+    result = evaluate_negatives(images, s, frames=args.frames_per_image, progress=not args.no_progress)
+    print(f"{s.backend} detector {s.weights} on {args.negatives}: {result.summary()}")
+    print(json.dumps(result.as_dict(), indent=2))
+    return 0
+
+
+def _negatives(args: argparse.Namespace) -> int:
+    from services.recognizer.perception.training.negatives import write_evaluation_set
+
+    try:
+        written = write_evaluation_set(args.out)
+    except (OSError, FileNotFoundError) as exc:
+        print(f"teleop detector negatives: {exc}", file=sys.stderr)
+        return 2
+    print(f"wrote {len(written)} photographs without a sponge to {args.out}")
     return 0
 
 
@@ -215,12 +253,40 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--synth-seed", type=_int_at_least(0), default=0, help="seed of the synthetic dataset (default 0)"
     )
     p.add_argument(
+        "--synth-recipe",
+        default="v1",
+        choices=("v1", "v2"),
+        help="scene recipe of the synthetic dataset (default v1: the split the shipped figures are on)",
+    )
+    p.add_argument(
         "--conf-eval",
         type=_fraction,
         default=0.001,
         help="score floor for mAP, 0-1 (default 0.001, as ultralytics)",
     )
+    p.add_argument(
+        "--negatives",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="instead: false-positive rate per image and per frame on the sponge-free photographs in DIR "
+        "(`teleop detector negatives` writes the evaluation set)",
+    )
+    p.add_argument(
+        "--frames-per-image",
+        type=_int_at_least(1),
+        default=20,
+        help="--negatives: frames each photograph plays for through the full perception (default 20)",
+    )
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=_eval)
+
+    p = dsub.add_parser(
+        "negatives",
+        help="write the evaluation photographs (scikit-image's colour ones, ultralytics' two; no sponge)",
+    )
+    p.add_argument("--out", type=Path, default=Path("runs/detector/negatives"), help="folder to write")
+    p.set_defaults(func=_negatives)
 
     p = sub.add_parser(
         "extract", help="run perception over videos / image folders and write keypoint sessions"

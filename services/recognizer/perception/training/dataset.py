@@ -22,7 +22,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from services.recognizer.perception.training.scene import make_scene
+from services.recognizer.perception.training.scene import RECIPES, make_scene
 from shared.files import atomic_write_text
 
 log = logging.getLogger(__name__)
@@ -78,11 +78,17 @@ def split_plan(count: int, seed: int) -> list[str]:
 
 
 def render(
-    index: int, seed: int, width: int = 640, height: int = 480, jpeg_quality: tuple[int, int] = (60, 95)
+    index: int,
+    seed: int,
+    width: int = 640,
+    height: int = 480,
+    jpeg_quality: tuple[int, int] = (60, 95),
+    recipe: str = "v2",
 ) -> tuple[bytes, tuple[int, int, int, int] | None]:
-    """Image `index` of the dataset made with `seed`: its JPEG bytes and sponge box (None = no sponge)."""
+    """Image `index` of the dataset made with `seed` and `recipe` (scene.RECIPES): its JPEG bytes
+    and sponge box (None = no sponge)."""
     rng = np.random.default_rng(seed * 1_000_003 + index)
-    scene = make_scene(rng, width, height)
+    scene = make_scene(rng, width, height, recipe=recipe)
     quality = int(rng.integers(jpeg_quality[0], jpeg_quality[1] + 1))
     ok, buf = cv2.imencode(".jpg", scene.image, [cv2.IMWRITE_JPEG_QUALITY, quality])
     if not ok:
@@ -98,8 +104,11 @@ def synthesize(
     height: int = 480,
     jpeg_quality: tuple[int, int] = (60, 95),
     progress: bool = True,
+    recipe: str = "v2",
 ) -> Path:
     """Generate the dataset under `out` and return the path of its data.yaml."""
+    if recipe not in RECIPES:
+        raise ValueError(f"unknown scene recipe {recipe!r}: one of {', '.join(RECIPES)}")
     from tqdm import tqdm
 
     out = Path(out)
@@ -117,13 +126,14 @@ def synthesize(
         (out / "labels" / split).mkdir(parents=True, exist_ok=True)
     empty = 0
     for index, split in enumerate(tqdm(plan, desc="synth", unit="img", disable=not progress)):
-        jpeg, box = render(index, seed, width, height, jpeg_quality)
+        jpeg, box = render(index, seed, width, height, jpeg_quality, recipe)
         stem = f"{index:05d}"
         (out / "images" / split / f"{stem}.jpg").write_bytes(jpeg)
         (out / "labels" / split / f"{stem}.txt").write_text(yolo_label(box, width, height))
         empty += box is None
     manifest = {
         "generator": "services.recognizer.perception.training.scene.make_scene",
+        "recipe": recipe,
         "seed": seed,
         "count": count,
         "splits": {"train": counts.train, "val": counts.val, "test": counts.test},

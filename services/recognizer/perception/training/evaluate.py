@@ -206,14 +206,15 @@ def dataset_samples(data_yaml: Path, split: str, target_class: int = 0):
         yield image, read_yolo_label(label_path, image.shape[1], image.shape[0], target_class)
 
 
-def synthetic_samples(count: int, seed: int, split: str = "test"):
-    """The images of one split of `teleop detector synth --count COUNT --seed SEED`, made in memory."""
+def synthetic_samples(count: int, seed: int, split: str = "test", recipe: str = "v1"):
+    """The images of one split of `teleop detector synth --count COUNT --seed SEED --recipe RECIPE`,
+    made in memory (default v1: the split the shipped detector's figures are on)."""
     from services.recognizer.perception.training.dataset import render, split_plan
 
     for index, s in enumerate(split_plan(count, seed)):
         if s != split:
             continue
-        jpeg, box = render(index, seed)
+        jpeg, box = render(index, seed, recipe=recipe)
         image = cv2.imdecode(np.frombuffer(jpeg, np.uint8), cv2.IMREAD_COLOR)
         h, w = image.shape[:2]
         truths = [] if box is None else [(box[0] / w, box[1] / h, box[2] / w, box[3] / h)]

@@ -171,11 +171,21 @@ def extract_one(
             "detector": detector,
             "perception": json.loads(settings.model_dump_json()),
             "label": label,
+            # share of frames with an object node (a video with no sponge says so: issue 24)
+            "object_node_share": round(float(found[N_NODES - 1]) / t, 4),
             **({"preview": str(preview)} if written_preview else {}),
         },
     )
     rates = ", ".join(f"{(found[k] / t):.0%}" for k in range(N_NODES))
     log.info("%s: %d frames at %.1f fps; nodes found per frame: %s", source.path, t, source.fps, rates)
+    log.info(
+        "%s: object node in %d of %d frames (%.1f%%)%s",
+        source.path,
+        found[N_NODES - 1],
+        t,
+        100 * found[N_NODES - 1] / t,
+        "" if found[N_NODES - 1] else ": no sponge found anywhere",
+    )
     return data
 
 

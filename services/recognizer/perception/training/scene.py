@@ -13,13 +13,17 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import lru_cache
+from typing import Literal
 
 import cv2
 import numpy as np
 
 from services.recognizer.perception.detector.sponge import draw_sponge, mask_box, random_style
+from services.recognizer.perception.training.person import draw_person, paste_real_person, real_photo
 
-# scikit-image images that ship inside the wheel (no download); astronaut is held out.
+# scikit-image images that ship inside the wheel (no download); astronaut is held out. Recipe v1
+# only (the shipped detector's data): it holds colour photographs of the evaluation set
+# (negatives.py), which recipe v2 never uses (person.py lists what it uses instead).
 _PHOTOS = (
     "brick",
     "grass",
@@ -53,6 +57,30 @@ def _photos() -> tuple[np.ndarray, ...]:
             img = np.repeat(img[..., None], 3, axis=2)
         out.append(cv2.cvtColor(img[..., :3], cv2.COLOR_RGB2BGR))
     return tuple(out)
+
+
+@dataclass(frozen=True)
+class Recipe:
+    """What a dataset's scenes hold besides the sponge (`teleop detector synth --recipe`).
+
+    v1 is the data of the detector shipped until issue 24, reproduced image for image (none of
+    the new draws happen, so its random stream is unchanged). v2 adds the operator: a drawn
+    person in `p_person` of the scenes (`p_real_person` of those are matplotlib's Grace Hopper
+    photograph instead), more scenes without a sponge as negatives, and tables and clutter from
+    real photographs that are not in the evaluation set.
+    """
+
+    name: Literal["v1", "v2"]
+    p_empty: float  # scenes with no sponge
+    p_person: float  # scenes with an operator behind the table
+    p_real_person: float  # of those, the real photograph of a person
+    training_photos: bool  # backgrounds from person.py's list (v2), else the legacy _PHOTOS
+
+
+RECIPES = {
+    "v1": Recipe("v1", p_empty=0.08, p_person=0.0, p_real_person=0.0, training_photos=False),
+    "v2": Recipe("v2", p_empty=0.25, p_person=0.6, p_real_person=0.2, training_photos=True),
+}
 
 
 @dataclass(frozen=True)
@@ -113,13 +141,24 @@ def _plain(rng: np.random.Generator, h: int, w: int) -> np.ndarray:
     return np.clip(base + noise + rng.normal(0, 3, (h, w, 3)), 0, 255).astype(np.uint8)
 
 
-def background(rng: np.random.Generator, h: int, w: int) -> np.ndarray:
+def background(rng: np.random.Generator, h: int, w: int, training_photos: bool = False) -> np.ndarray:
+    photo = real_photo if training_photos else _photo_crop
     kind = rng.choice(4, p=[0.35, 0.35, 0.15, 0.15])
-    table = (_wood, _photo_crop, _cloth, _plain)[kind](rng, h, w)
+    table = (_wood, photo, _cloth, _plain)[kind](rng, h, w)
     if rng.random() < 0.45:  # clutter above the table: where the operator sits
         split = int(h * rng.uniform(0.15, 0.55))
-        table[:split] = _photo_crop(rng, split, w)
+        table[:split] = photo(rng, split, w)
     return table
+
+
+def _operator(rng: np.random.Generator, img: np.ndarray, recipe: Recipe) -> None:
+    """The person behind the table, in `p_person` of the scenes (no draw at all when 0: v1)."""
+    if recipe.p_person <= 0 or rng.random() >= recipe.p_person:
+        return
+    if rng.random() < recipe.p_real_person:
+        paste_real_person(rng, img)
+    else:
+        draw_person(rng, img)
 
 
 # --------------------------------------------------------------------------- objects
@@ -290,13 +329,18 @@ def make_scene(
     rng: np.random.Generator,
     width: int = 640,
     height: int = 480,
-    p_empty: float = 0.08,
+    p_empty: float | None = None,
     p_hand: float = 0.6,
     min_visible: float = 0.45,
+    recipe: Recipe | str = "v1",
 ) -> Scene:
-    """One random scene; `box` is None when the scene has no sponge (p_empty of the time)."""
+    """One random scene; `box` is None when the scene has no sponge (p_empty of the time,
+    the recipe's unless given)."""
+    recipe = RECIPES[recipe] if isinstance(recipe, str) else recipe
+    p_empty = recipe.p_empty if p_empty is None else p_empty
     h, w = height, width
-    img = background(rng, h, w)
+    img = background(rng, h, w, recipe.training_photos)
+    _operator(rng, img, recipe)
     for _ in range(rng.integers(0, 5)):
         _distractor(rng, img)
     if rng.random() < p_empty:

@@ -8,7 +8,7 @@ training options of the same name.
 from __future__ import annotations
 
 from pathlib import Path
-from typing import ClassVar
+from typing import ClassVar, Literal
 
 from pydantic import Field
 from pydantic_settings import SettingsConfigDict
@@ -28,6 +28,11 @@ class SynthSettings(TeleopSettings):
     seed: int = Field(0, ge=0, description="seed of the generator and of the split")
     width: int = Field(640, ge=32, le=4096, description="image width, px (the camera's)")
     height: int = Field(480, ge=32, le=4096, description="image height, px")
+    recipe: Literal["v1", "v2"] = Field(
+        "v2",
+        description="scene recipe: v2 adds a person, more sponge-free scenes and real photographs "
+        "(never the evaluation set); v1 is the shipped detector's data",
+    )
 
 
 # the training job's defaults are the trainer's (torch-free to import): one place for them
@@ -42,7 +47,9 @@ class TrainSettings(TeleopSettings):
 
     data: Path = Field(_TRAIN.data, description="YOLO dataset yaml")
     model: str = Field(
-        _TRAIN.model, description="start from: yolo11n.yaml (untrained) or a .pt on disk to fine-tune"
+        _TRAIN.model,
+        description="start from: yolo11n.yaml (untrained), a .pt on disk, or a one-class YOLO .onnx "
+        "export (e.g. the shipped detector) rebuilt as a trainable model",
     )
     out: Path = Field(_TRAIN.out, description="training folder")
     epochs: int = Field(_TRAIN.epochs, ge=1, description="epochs (paper: 100)")

@@ -136,8 +136,10 @@ def check_model(model: str) -> None:
     """
     path = Path(model)
     if path.is_file():
-        if path.suffix.lower() not in (".pt", ".yaml", ".yml"):
-            raise DetectorJobError(f"--model {model}: expected a .pt checkpoint or a model .yaml")
+        if path.suffix.lower() not in (".pt", ".yaml", ".yml", ".onnx"):
+            raise DetectorJobError(
+                f"--model {model}: expected a .pt checkpoint, a model .yaml or a detector .onnx to continue"
+            )
         return
     if path.suffix.lower() == ".pt":
         raise FileNotFoundError(f"initial weights {model} not found (nothing is downloaded here)")
@@ -151,6 +153,21 @@ def check_model(model: str) -> None:
     )
 
 
+def _from_onnx(onnx: Path, data: Path, out: Path, imgsz: int) -> Path:
+    """OUT/from_onnx.pt: the ONNX detector as a trainable model, its batch norms measured on
+    the first 64 training images (`from_onnx.py`)."""
+    import cv2
+
+    from services.recognizer.perception.training.evaluate import split_items
+    from services.recognizer.perception.training.from_onnx import FromOnnxError, onnx_to_pt
+
+    images = [cv2.imread(str(img), cv2.IMREAD_COLOR) for img, _ in split_items(data, "train")[:64]]
+    try:
+        return onnx_to_pt(onnx, out / "from_onnx.pt", [i for i in images if i is not None], imgsz)
+    except FromOnnxError as exc:
+        raise DetectorJobError(f"--model {onnx}: {exc}") from None
+
+
 def train(cfg: TrainConfig) -> TrainResult:
     data = Path(cfg.data)
     if not data.is_file():
@@ -162,7 +179,10 @@ def train(cfg: TrainConfig) -> TrainResult:
     disable_ultralytics_sync()
     out = Path(cfg.out).resolve()
     out.mkdir(parents=True, exist_ok=True)
-    model = YOLO(cfg.model)
+    start = cfg.model
+    if start.lower().endswith(".onnx"):  # continue from a shipped export: rebuild its .pt first
+        start = str(_from_onnx(Path(start), data, out, cfg.imgsz))
+    model = YOLO(start)
     log.info(
         "training YOLO11n from %s on %s: %d epochs, lr0 %g, batch %d, %s, imgsz %d",
         cfg.model,
@@ -191,7 +211,7 @@ def train(cfg: TrainConfig) -> TrainResult:
         exist_ok=True,
         plots=cfg.plots,
         cache="ram" if cfg.cache else False,
-        pretrained=cfg.model.endswith(".pt"),
+        pretrained=start.endswith(".pt"),
         verbose=False,
         deterministic=False,
         warmup_epochs=cfg.warmup_epochs,
