@@ -11,7 +11,7 @@ import tracemalloc
 import numpy as np
 import pytest
 
-from services.demo import Recording
+from services.demo.recording import Recording
 from services.demo_report import observation_sample, plot_timeline, score, state_sample
 from shared import codec
 from shared.schemas import Observation, Recognition, RobotState

@@ -19,6 +19,8 @@ import pytest
 
 from services import demo
 from services.cli import build_parser, main
+from services.demo import fleet
+from services.demo.output import Output
 from tests.helpers import ROOT
 
 
@@ -79,20 +81,20 @@ async def test_the_router_child_must_say_ready_before_the_demo_connects(tmp_path
     router's 'router ready on' line, and a router that died of a taken port is named so."""
     log = tmp_path / "router.log"
     log.write_text("")
-    waiting = demo._router_up(_FakeRouter(), log, "tcp/127.0.0.1:7447", 0.3, True)
+    waiting = fleet.router_up(_FakeRouter(), log, "tcp/127.0.0.1:7447", 0.3, True)
     assert await waiting == ("demo: the router was not ready within 0 s; see " + str(log), 1)
 
     log.write_text("12:00:00.000 I teleop.router: zenoh router ... listening\nrouter ready on tcp/...\n")
-    assert await demo._router_up(_FakeRouter(), log, "tcp/127.0.0.1:7447", 5.0, True) is None
+    assert await fleet.router_up(_FakeRouter(), log, "tcp/127.0.0.1:7447", 5.0, True) is None
 
     log.write_text("E teleop.router: router could not listen on ...: Address already in use (os error 98)\n")
-    message, rc = await demo._router_up(_FakeRouter(1), log, "tcp/127.0.0.1:7447", 5.0, True)
+    message, rc = await fleet.router_up(_FakeRouter(1), log, "tcp/127.0.0.1:7447", 5.0, True)
     assert rc == 2 and "port 7447 is already in use" in message
-    message, rc = await demo._router_up(_FakeRouter(1), log, "tcp/127.0.0.1:7447", 5.0, False)
+    message, rc = await fleet.router_up(_FakeRouter(1), log, "tcp/127.0.0.1:7447", 5.0, False)
     assert rc == 1  # a free port picked by the demo, taken in the meantime: no bad input
 
     log.write_text("Traceback ...\n")
-    message, rc = await demo._router_up(_FakeRouter(3), log, "tcp/127.0.0.1:7447", 5.0, True)
+    message, rc = await fleet.router_up(_FakeRouter(3), log, "tcp/127.0.0.1:7447", 5.0, True)
     assert rc == 1 and "exited with 3 during start-up" in message
 
 
@@ -234,7 +236,7 @@ def test_a_closed_stdout_silences_the_lines_not_the_run(monkeypatch) -> None:
     os.close(r)
     stream = os.fdopen(w, "w")
     monkeypatch.setattr(sys, "stdout", stream)
-    o = demo._Output(json_mode=False)
+    o = Output(json_mode=False)
     o.out("t=  1.0s ...")  # EPIPE: silenced, not raised
     assert o.out_closed
     o.out("the table")

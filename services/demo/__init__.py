@@ -1,0 +1,260 @@
+"""`teleop demo` (= `make demo`): the whole system on loopback, driven by a scripted operator.
+
+    teleop demo                               # synthetic operator: idle, stab, cut, push, flip
+    teleop demo --session runs/data/test/script_0000.npz --json
+    teleop demo --impair 'robot/command=latency:150ms,jitter:30ms,loss:0.05'
+    teleop demo --no-console                  # without the operator console web page
+    teleop demo --keep-console                # keep serving the console after the run
+    teleop demo --secure                      # mutual TLS + the router's ACL, certificates in a temporary folder
+
+Starts the embedded router and the robot, recognizer and operator services as separate
+processes (their logs go to --log-dir), prints one live line a second, and at the end a table
+of each scripted segment with the expected action, the executed action and the delay from its
+onset, plus a timeline figure like the paper's. Exit code 0 only when every action segment was
+executed as the right action and nothing was executed during idle stretches.
+
+A new run removes the previous run's summary.json, timeline and service logs from --log-dir.
+"""
+
+# The package's parts: this module is the command (its options, the checks made before anything
+# starts, the exit code); run.py one run (DemoRun); fleet.py the processes; recording.py what is
+# recorded; outcome.py how the run ended and the signals after that; output.py the lines, the
+# verdict, the figure and summary.json; the scoring itself is services/demo_report.py.
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import signal
+import socket
+import tempfile
+from collections.abc import Callable
+from pathlib import Path
+
+from services.demo.fleet import run_json
+from services.demo.outcome import Outcome
+from services.demo.output import Output, fail, finish
+from services.demo.run import run as _run
+
+__all__ = ["register", "run_json"]
+
+EXIT_CODES = """\
+exit codes:
+  0    every action segment executed as the right action, nothing executed during idle stretches
+  1    the run failed: a wrong or missing action, a command during an idle stretch, a run
+       cut short by --max-duration, a service that died or did not come up
+  2    bad input, refused before any service starts: --session, --script, --impair or
+       --checkpoint unusable, a --log-dir that cannot be created or written to, a --port or
+       --console-port already in use (or a --port the router then finds taken), or a service
+       refusing its input at start-up (a corrupt --checkpoint: its reason is quoted)
+  130  interrupted (Ctrl-C, SIGTERM) before the run ended: services stopped, no score. Once the
+       run has ended it is scored and reported; a Ctrl-C then only skips the timeline figure.
+"""
+
+
+def _session_id(text: str) -> str:
+    from shared import keys
+
+    try:
+        return keys.check_session(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def _non_negative(text: str) -> int:
+    value = int(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {value}")
+    return value
+
+
+def _port_number(text: str) -> int:
+    value = int(text)
+    if not 0 <= value <= 65535:
+        raise argparse.ArgumentTypeError(f"must be a port number, 0 to 65535, got {value}")
+    return value
+
+
+def _absolute(path: str | None) -> str | None:
+    """A path flag as the user meant it: relative to the demo's working directory, since the
+    services run with the repository root as theirs."""
+    return None if path is None else str(Path(path).expanduser().resolve())
+
+
+def _check_inputs(args: argparse.Namespace) -> str | None:
+    """What is wrong with --session / --script / --impair / --checkpoint, or None: checked before
+    any process starts (a bad one used to surface as a service dying after the router was up)."""
+    from services.operator_side.settings import OperatorSettings
+    from services.operator_side.sources import open_source, parse_script
+    from shared.impairment import parse_spec
+
+    def session() -> None:
+        open_source(OperatorSettings(source="session", input=args.session), False).close()
+
+    checks: list[tuple[str, Callable[[], object]]] = [
+        ("--session", session) if args.session else ("--script", lambda: parse_script(args.script))
+    ]
+    if args.impair:
+        checks.append(("--impair", lambda: parse_spec(args.impair)))
+    for flag, check in checks:
+        try:
+            check()
+        except ValueError as exc:  # SourceError, SessionFileError, ImpairmentSpecError
+            return f"{flag}: {exc}"
+    if args.checkpoint and not Path(args.checkpoint).is_file():
+        return f"--checkpoint: {args.checkpoint} is not a file"
+    return None
+
+
+def _port_problem(flag: str, port: int) -> str | None:
+    """Why `port` cannot be listened on at 127.0.0.1 (taken, privileged), or None: checked before
+    anything starts. A taken --port had the services join whoever listened there, and a taken
+    --console-port printed the URL of someone else's server; both failed ~10 s later."""
+    with socket.socket() as s:
+        # as the router and the console bind: a port in TIME_WAIT is free, one listened on is not
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            s.bind(("127.0.0.1", port))
+        except OSError as exc:
+            return f"{flag} {port}: cannot listen on 127.0.0.1:{port} ({exc.strerror or exc})"
+    return None
+
+
+def _check_ports(args: argparse.Namespace) -> str | None:
+    if args.port and args.console and args.port == args.console_port:
+        return f"--port and --console-port are both {args.port}"
+    flags = [("--port", args.port), ("--console-port", args.console_port if args.console else 0)]
+    for flag, port in flags:
+        problem = _port_problem(flag, port) if port else None  # 0: a free one, picked later
+        if problem is not None:
+            return problem
+    return None
+
+
+#: What the demo writes into --log-dir; a run removes the previous run's (see _prepare_outputs).
+SERVICE_LOGS = ("router.log", "robot.log", "recognizer.log", "operator.log")
+
+
+def _prepare_outputs(args: argparse.Namespace) -> tuple[Path, Path] | str:
+    """The log folder (created) and the timeline path, or what is wrong with them (exit 2).
+
+    The previous run's summary.json, timeline and service logs are removed here: a run
+    interrupted (or failing) before writing its own left them beside its logs, as if they were
+    its results. A folder that cannot be created or written to was a traceback."""
+    log_dir = Path(args.log_dir).expanduser()
+    timeline = Path(args.timeline).expanduser() if args.timeline else log_dir / "timeline.png"
+    try:
+        log_dir.mkdir(parents=True, exist_ok=True)
+    except FileExistsError:
+        return f"--log-dir {log_dir}: exists and is not a folder"
+    except OSError as exc:
+        return f"--log-dir {log_dir}: cannot create it ({exc.strerror or exc})"
+    try:
+        with tempfile.TemporaryFile(dir=log_dir):
+            pass
+    except OSError as exc:
+        return f"--log-dir {log_dir}: cannot write into it ({exc.strerror or exc})"
+    for stale in (log_dir / "summary.json", timeline, *(log_dir / name for name in SERVICE_LOGS)):
+        if stale.is_dir():
+            return f"{stale} is a folder; the demo writes a file there"
+        try:
+            stale.unlink(missing_ok=True)
+        except NotADirectoryError:  # --timeline under a file: reported when the figure is drawn
+            pass
+        except OSError as exc:
+            return f"cannot remove the previous run's {stale} ({exc.strerror or exc})"
+    return log_dir, timeline
+
+
+def _cmd(args: argparse.Namespace) -> int:
+    o = Output(args.json)
+    args.session, args.checkpoint = _absolute(args.session), _absolute(args.checkpoint)
+    problem = _check_inputs(args) or _check_ports(args)
+    prepared = _prepare_outputs(args) if problem is None else problem
+    if isinstance(prepared, str):
+        return fail(o, f"demo: {prepared}", 2)
+    log_dir, timeline = prepared
+    outcome = Outcome()
+
+    async def main() -> None:
+        # SIGTERM (a test harness, a supervisor) must stop the services too: cancel the run so
+        # its `finally` stops the fleet, exactly as Ctrl-C does (until the outcome is settled).
+        task = asyncio.current_task()
+        assert task is not None
+        asyncio.get_running_loop().add_signal_handler(signal.SIGTERM, task.cancel)
+        await _run(args, o, outcome, log_dir)
+
+    try:
+        try:
+            asyncio.run(main())
+        except (asyncio.CancelledError, KeyboardInterrupt):
+            outcome.signals.take_over()  # a second Ctrl-C must not cut the report short
+        if outcome.failure is not None:
+            return fail(o, *outcome.failure)
+        if not outcome.recorded:
+            return fail(o, "demo: interrupted; services stopped", 130)
+        return finish(args, o, outcome, log_dir, timeline)
+    finally:
+        outcome.signals.restore()
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "demo",
+        help="run router, robot, recognizer and a scripted operator; score the run",
+        description=__doc__,
+        epilog=EXIT_CODES,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument(
+        "--session",
+        default=None,
+        metavar="FILE.npz",
+        help="a recorded keypoint session as the operator (labels from the file)",
+    )
+    p.add_argument(
+        "--script", default="demo", help="synthetic script: demo or 'idle:3,stab:5,...' (default: demo)"
+    )
+    p.add_argument("--seed", type=_non_negative, default=0, help="synthetic operator seed (default: 0)")
+    p.add_argument("--json", action="store_true", help="print only the summary as one JSON object")
+    p.add_argument(
+        "--impair", default="", help="impairment spec passed to every service (see docs/protocol.md)"
+    )
+    p.add_argument("--k", type=int, default=5, help="FSM consecutive recognitions (default: 5)")
+    p.add_argument("--checkpoint", default=None, help="S-ST-GCN checkpoint (default: the shipped one)")
+    p.add_argument("--speed-ratio", type=float, default=None, help="robot joint speed ratio")
+    p.add_argument("--port", type=_port_number, default=0, help="router port (default: a free one)")
+    p.add_argument(
+        "--session-id",
+        type=_session_id,
+        default="demo",
+        help="network session id, [a-z0-9_-]+ (default: demo)",
+    )
+    p.add_argument(
+        "--console",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="serve the operator console during the run and print its URL (default: on)",
+    )
+    p.add_argument("--console-port", type=_port_number, default=0, help="console port (default: a free one)")
+    p.add_argument(
+        "--keep-console",
+        action="store_true",
+        help="keep everything running after the script ends, until Ctrl-C (no score) or "
+        "--max-duration (then the script and its --tail-s are scored, as without this flag)",
+    )
+    p.add_argument(
+        "--log-dir", default="runs/demo", help="service logs, timeline and summary (default: runs/demo)"
+    )
+    p.add_argument("--timeline", default=None, help="timeline PNG path (default: LOG_DIR/timeline.png)")
+    p.add_argument("--startup-timeout", type=float, default=120.0, help="seconds to wait for the services")
+    p.add_argument(
+        "--tail-s", type=float, default=1.5, help="seconds to keep recording after the operator ends"
+    )
+    p.add_argument("--max-duration", type=float, default=600.0, help="stop the run after this many seconds")
+    p.add_argument(
+        "--secure",
+        action="store_true",
+        help="secure mode: certificates in a temporary folder, tls/ router with mutual TLS and its ACL",
+    )
+    p.set_defaults(func=_cmd)
