@@ -75,12 +75,22 @@ class RecognitionPipeline:
         self._last_push: float | None = None
         self.model_fps = float(getattr(self.recognizer, "fps", DEFAULT_FPS))
         self._rate_warn = RateLimitedLog(log, 60.0)
+        self._familiarity: collections.deque[float] = collections.deque(maxlen=max(1, settings.smooth_frames))
+        self.unsure_windows = 0  # windows the unfamiliar-motion gate kept from counting toward an action
+        gate = self.recognizer.gate
+        if not settings.gate:
+            self.recognizer.gate = None
         log.info(
-            "S-ST-GCN window %d frames, outputs %s; FSM K=%d, floor %.2f",
+            "S-ST-GCN window %d frames, outputs %s; FSM K=%d, floor %.2f; %s",
             self.recognizer.window_size,
             self.classes,
             settings.k,
             settings.confidence_floor,
+            "unfamiliar-motion gate off (--no-gate)"
+            if gate is not None and not settings.gate
+            else f"unfamiliar-motion gate: {gate.score_name} >= {gate.threshold:.3f}"
+            if gate is not None
+            else "unfamiliar-motion gate off: the checkpoint has none fitted (teleop gate fits one)",
         )
 
     def restart(self) -> None:
@@ -138,9 +148,18 @@ class RecognitionPipeline:
             label, confidence = self.classes[best], float(probs[best])
         elif out.probabilities is None:  # filling, or a window that cannot be classified
             self._recent.clear()
+            self._familiarity.clear()
         if label is not None and label != IDLE and label not in self.classes:
             label = None
-        self.decision = self.fsm.step(label if out.ready else None, confidence, fsm_now)
+        familiarity, familiar = out.familiarity, True
+        if familiarity is not None and self.recognizer.gate is not None:
+            # smoothed like the probabilities, so one odd frame neither opens nor shuts the gate
+            self._familiarity.append(familiarity)
+            familiarity = float(np.mean(self._familiarity))
+            familiar = self.recognizer.gate.passes(familiarity)
+        unsure = bool(out.ready and label is not None and label != IDLE and not familiar)
+        self.unsure_windows += unsure
+        self.decision = self.fsm.step(label if out.ready else None, confidence, fsm_now, familiar)
         d = self.decision
         timings = dict(obs.timings_ms)
         timings["gcn"] = gcn_ms
@@ -164,9 +183,11 @@ class RecognitionPipeline:
             fsm_needed=d.needed,
             # the window's own reason first (left shoulder missing, ...): an unclassifiable full
             # window is ready, and the FSM's stale reason told the operator nothing
-            fsm_reason=out.reason or d.reason,
+            fsm_reason=out.reason or ("unsure: motion unlike the training windows" if unsure else d.reason),
             timings_ms=timings,
             truth=obs.truth,
+            unsure=unsure,
+            familiarity=familiarity,
         )
 
 
@@ -314,84 +335,84 @@ class CommandIssuer:
         return cmd
 
 
-async def run_recognizer(
-    ctx: ServiceContext, s: RecognizerSettings, perception: PerceptionSettings | None = None
-) -> None:
-    t = ctx.transport
-    # Loading torch and the model takes seconds: in a daemon thread, so a signal meanwhile ends
-    # the service at once (asyncio.to_thread's worker cannot be cancelled and the loop waited
-    # for it at exit: 3.4 s for a SIGTERM during start-up).
-    loaded = asyncio.get_running_loop().create_future()
-    threading.Thread(target=_load_pipeline, args=(loaded, s, t.session_id), daemon=True).start()
-    stop_wait = asyncio.ensure_future(ctx.stop.wait())
-    try:
-        await asyncio.wait({loaded, stop_wait}, return_when=asyncio.FIRST_COMPLETED)
-    finally:
-        stop_wait.cancel()
-    if ctx.stop.is_set():
-        return
-    pipeline = loaded.result()
-    rec_pub = t.publisher(keys.RECOGNITION)
-    obs_pub = t.publisher(keys.OBSERVATION) if s.perception else None
-    issuer = CommandIssuer(ctx, s)
-    observations = t.subscribe(
-        # remote only: the observations this service publishes from its own perception are
-        # handled directly and must not come back through the subscription
-        keys.OBSERVATION,
-        Observation,
-        policy="latest",
-        maxsize=s.observation_backlog,
-        remote_only=True,
-    )
-    last_obs_time = [time.monotonic()]
+class _Recognizing:
+    """One running recognizer: the loaded pipeline, its publishers and subscriptions, and the
+    three loops that share them (observations in, camera frames through perception, the command
+    ticker). State the loops share is an attribute here, not a closure cell."""
 
-    order = ObservationOrder()
+    def __init__(
+        self,
+        ctx: ServiceContext,
+        s: RecognizerSettings,
+        perception: PerceptionSettings | None,
+        pipeline: RecognitionPipeline,
+    ) -> None:
+        t = ctx.transport
+        self.ctx, self.s, self.perception, self.pipeline = ctx, s, perception, pipeline
+        self.rec_pub = t.publisher(keys.RECOGNITION)
+        self.obs_pub = t.publisher(keys.OBSERVATION) if s.perception else None
+        self.issuer = CommandIssuer(ctx, s)
+        self.observations = t.subscribe(
+            # remote only: the observations this service publishes from its own perception are
+            # handled directly and must not come back through the subscription
+            keys.OBSERVATION,
+            Observation,
+            policy="latest",
+            maxsize=s.observation_backlog,
+            remote_only=True,
+        )
+        self.last_obs_time = time.monotonic()  # the lost-observations watch (ticker) reads it
+        self.order = ObservationOrder()
+        self.obs_warn = RateLimitedLog(log, 5.0)
+        self.frame_warn = RateLimitedLog(log, 5.0)
 
-    obs_warn = RateLimitedLog(log, 5.0)
+    def _count(self, name: str) -> int:
+        counters = self.ctx.counters
+        counters[name] = counters.get(name, 0) + 1
+        return counters[name]
 
-    def handle(obs: Observation) -> None:
-        verdict = order.check(obs)
+    def handle(self, obs: Observation) -> None:
+        """One observation through the window, classifier and FSM; a change of the desired
+        action goes out at once."""
+        verdict = self.order.check(obs)
         if verdict == "late":
-            ctx.counters["observations_out_of_order"] = ctx.counters.get("observations_out_of_order", 0) + 1
+            self._count("observations_out_of_order")
             return
         if verdict == "restart":
             log.info("observation source %s restarted (seq %d): new window", obs.source, obs.seq)
-            pipeline.restart()
-        last_obs_time[0] = time.monotonic()
+            self.pipeline.restart()
+        self.last_obs_time = time.monotonic()
         try:
-            rec = pipeline.push(obs)
+            rec = self.pipeline.push(obs)
         except Exception as exc:  # a schema-valid observation the pipeline cannot take: counted, dropped
-            ctx.counters["observations_failed"] = ctx.counters.get("observations_failed", 0) + 1
-            obs_warn.warning(
-                "observation %d failed in the recognizer (%d so far): %r",
-                obs.seq,
-                ctx.counters["observations_failed"],
-                exc,
+            failed = self._count("observations_failed")
+            self.obs_warn.warning(
+                "observation %d failed in the recognizer (%d so far): %r", obs.seq, failed, exc
             )
             return
-        rec_pub.put(rec)
-        d = pipeline.decision
-        if issuer.set(d.desired, d.reason, obs.seq):
-            issuer.send()  # a change goes out at once; the ticker repeats it
-        ctx.counters["recognitions"] = ctx.counters.get("recognitions", 0) + 1
-        ctx.counters["observations_dropped"] = observations.dropped
+        self.rec_pub.put(rec)
+        d = self.pipeline.decision
+        if self.issuer.set(d.desired, d.reason, obs.seq):
+            self.issuer.send()  # a change goes out at once; the ticker repeats it
+        self._count("recognitions")
+        self.ctx.counters["observations_dropped"] = self.observations.dropped
 
-    async def consume_observations() -> None:
-        async for obs in observations:
-            handle(obs)
+    async def consume_observations(self) -> None:
+        async for obs in self.observations:
+            self.handle(obs)
 
-    frame_warn = RateLimitedLog(log, 5.0)
-
-    async def perceive_frames() -> None:
+    async def perceive_frames(self) -> None:
+        """Camera frames through perception into `handle` (and out as Observations)."""
         from services.recognizer.perception.perceiver import Perceiver, to_observation
 
+        t = self.ctx.transport
         frames = t.subscribe(keys.FRAME, Frame, policy="latest", maxsize=1)
         perceiver = None
         try:
             async for frame in frames:
                 if perceiver is None:  # MediaPipe + detector load only once frames actually come
                     load = DaemonLoad(
-                        lambda: Perceiver(perception or PerceptionSettings()),
+                        lambda: Perceiver(self.perception or PerceptionSettings()),
                         Perceiver.close,
                         name="perception-load",
                     )
@@ -399,44 +420,70 @@ async def run_recognizer(
                 try:
                     result = await asyncio.to_thread(perceiver.process_frame, frame)
                 except Exception as exc:  # one frame that breaks a model must not end perception
-                    ctx.counters["frames_failed"] = ctx.counters.get("frames_failed", 0) + 1
-                    frame_warn.warning(
-                        "frame %d failed in perception (%d so far): %r",
-                        frame.seq,
-                        ctx.counters["frames_failed"],
-                        exc,
+                    failed = self._count("frames_failed")
+                    self.frame_warn.warning(
+                        "frame %d failed in perception (%d so far): %r", frame.seq, failed, exc
                     )
                     continue
-                ctx.counters["frames_dropped"] = frames.dropped
+                self.ctx.counters["frames_dropped"] = frames.dropped
                 if result is None:
-                    ctx.counters["frames_rejected"] = ctx.counters.get("frames_rejected", 0) + 1
+                    self._count("frames_rejected")
                     continue
                 obs = to_observation(
                     result, t.session_id, frame.seq, frame.capture_time, frames.dropped, frame.truth
                 )
-                assert obs_pub is not None
-                obs_pub.put(obs)  # the operator's console draws the skeleton from these
-                handle(obs)
+                assert self.obs_pub is not None
+                self.obs_pub.put(obs)  # the operator's console draws the skeleton from these
+                self.handle(obs)
         finally:
             if perceiver is not None:
                 await asyncio.to_thread(perceiver.close)
 
-    async def ticker() -> None:
-        pacer = Pacer("commands", s.command_hz)
-        while not ctx.stop.is_set():
-            if time.monotonic() - last_obs_time[0] > s.lost_timeout_s:
+    async def ticker(self) -> None:
+        """Re-send the desired action at command_hz; hold when observations stop coming."""
+        pacer = Pacer("commands", self.s.command_hz)
+        pipeline = self.pipeline
+        while not self.ctx.stop.is_set():
+            if time.monotonic() - self.last_obs_time > self.s.lost_timeout_s:
                 tr = pipeline.fsm.tick(time.monotonic())
                 if tr is not None:
                     pipeline.decision = pipeline.fsm.decision(tr)
-                    issuer.set(pipeline.decision.desired, tr.reason, None)
-            issuer.send()
+                    self.issuer.set(pipeline.decision.desired, tr.reason, None)
+            self.issuer.send()
             await pacer.wait()
 
+
+async def _load(ctx: ServiceContext, s: RecognizerSettings) -> RecognitionPipeline | None:
+    """The pipeline, loaded off the event loop; None when the service is stopped meanwhile.
+
+    Loading torch and the model takes seconds: in a daemon thread, so a signal meanwhile ends
+    the service at once (asyncio.to_thread's worker cannot be cancelled and the loop waited for
+    it at exit: 3.4 s for a SIGTERM during start-up)."""
+    loaded = asyncio.get_running_loop().create_future()
+    threading.Thread(target=_load_pipeline, args=(loaded, s, ctx.transport.session_id), daemon=True).start()
+    stop_wait = asyncio.ensure_future(ctx.stop.wait())
+    try:
+        await asyncio.wait({loaded, stop_wait}, return_when=asyncio.FIRST_COMPLETED)
+    finally:
+        stop_wait.cancel()
+    if ctx.stop.is_set():
+        return None
+    return loaded.result()
+
+
+async def run_recognizer(
+    ctx: ServiceContext, s: RecognizerSettings, perception: PerceptionSettings | None = None
+) -> None:
+    pipeline = await _load(ctx, s)
+    if pipeline is None:
+        return
+    run = _Recognizing(ctx, s, perception, pipeline)
+    t = ctx.transport
     # Before the tasks: no command goes out before the token says who sends it.
     await ctx.ready()  # model loaded, subscriptions declared: peers may rely on us now
-    tasks = [asyncio.create_task(consume_observations()), asyncio.create_task(ticker())]
+    tasks = [asyncio.create_task(run.consume_observations()), asyncio.create_task(run.ticker())]
     if s.perception:
-        tasks.append(asyncio.create_task(perceive_frames()))
+        tasks.append(asyncio.create_task(run.perceive_frames()))
     stopper = asyncio.create_task(ctx.stop.wait())
     try:
         log.info(
