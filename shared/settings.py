@@ -13,6 +13,7 @@ and the environment variable that overrides it. Nothing here knows about a parti
 from __future__ import annotations
 
 import argparse
+import contextvars
 import difflib
 import json
 import logging
@@ -38,6 +39,13 @@ from shared.keys import SESSION_PATTERN
 log = logging.getLogger(__name__)
 
 S = TypeVar("S", bound="TeleopSettings")
+
+#: The --config file's [table] for the model load_settings is building, read by that model's
+#: TOML source (below the environment, above the defaults). A context variable, not a class
+#: attribute: two threads or tasks loading the same model at once never see each other's file.
+_TOML_TABLE: contextvars.ContextVar[dict[str, Any] | None] = contextvars.ContextVar(
+    "teleop_toml_table", default=None
+)
 
 DEFAULT_ROUTER_ENDPOINT = "tcp/127.0.0.1:7447"
 DEFAULT_TLS_ENDPOINT = "tls/127.0.0.1:7447"
@@ -100,7 +108,6 @@ class TeleopSettings(BaseSettings):
         env_prefix="TELEOP_", extra="forbid", validate_default=True, enable_decoding=False
     )
     toml_table: ClassVar[str] = ""
-    _toml_data: ClassVar[dict[str, Any]] = {}
 
     @model_validator(mode="before")
     @classmethod
@@ -135,7 +142,7 @@ class TeleopSettings(BaseSettings):
         dotenv_settings: PydanticBaseSettingsSource,
         file_secret_settings: PydanticBaseSettingsSource,
     ) -> tuple[PydanticBaseSettingsSource, ...]:
-        toml = InitSettingsSource(settings_cls, init_kwargs=dict(cls._toml_data))
+        toml = InitSettingsSource(settings_cls, init_kwargs=dict(_TOML_TABLE.get() or {}))
         return (init_settings, env_settings, toml)
 
 
@@ -466,14 +473,14 @@ def load_settings(model: type[S], args: argparse.Namespace | None = None, **over
     cli.update(overrides)
     flags -= set(overrides)
     _warn_unknown_env(model)
-    model._toml_data = toml
+    token = _TOML_TABLE.set(toml)
     try:
         return model(**cli)
     except ValidationError as exc:
         problems = _describe_errors(model, exc, flags, toml, config_path)
         raise SettingsError(f"invalid {model.__name__}: {problems}") from None
     finally:
-        model._toml_data = {}
+        _TOML_TABLE.reset(token)
 
 
 def dump_settings(settings: TeleopSettings) -> str:
