@@ -20,12 +20,13 @@ of each new segment are a smooth transition from where the hand was, labelled -1
 from __future__ import annotations
 
 import logging
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
 
+from services.operator_side.styles import NON_ACTIONS, STYLES, check_generator
 from shared.schemas import ACTION_CLASSES, N_NODES
 from shared.sessions import SessionData, save_session
 
@@ -42,16 +43,25 @@ TRANSITION_S = 0.7
 
 @dataclass(frozen=True)
 class Segment:
-    """One part of a script: an action name (or None for idle) held for `duration_s` seconds."""
+    """One part of a script: an action name (or None for no action) held for `duration_s` seconds.
+
+    `style` is one of the action's styles (`styles.STYLES`), or for `action=None` one of
+    `styles.NON_ACTIONS` ('wave', 'drink', ...); None lets the generator choose (idle for None).
+    """
 
     action: str | None
     duration_s: float
+    style: str | None = None
 
     def __post_init__(self) -> None:
         if self.action is not None and self.action not in ACTION_CLASSES:
             raise ValueError(f"unknown action {self.action!r}; expected one of {ACTION_CLASSES} or None")
         if self.duration_s <= 0:
             raise ValueError(f"segment duration must be positive, got {self.duration_s}")
+        valid = STYLES[self.action] if self.action is not None else NON_ACTIONS
+        if self.style is not None and self.style not in valid:
+            what = f"action {self.action!r}" if self.action is not None else "a non-action"
+            raise ValueError(f"unknown style {self.style!r} for {what}; valid: {', '.join(valid)}")
 
 
 DEMO_SCRIPT: tuple[Segment, ...] = (
@@ -142,35 +152,97 @@ def _smoothstep(x: np.ndarray) -> np.ndarray:
     return x * x * (3 - 2 * x)
 
 
-def _cut(n: int, fps: float, prof: OperatorProfile, rng: np.random.Generator, obj0: np.ndarray) -> _Motion:
+def _keyframed(n: int, fps: float, keys: Sequence[tuple[float, np.ndarray]]) -> np.ndarray:
+    """[n, D] path through (time_s, point) keys, smoothstep between neighbours, held after the last."""
+    times = np.asarray([k[0] for k in keys], dtype=float)
+    pts = np.stack([np.asarray(k[1], dtype=float) for k in keys])
+    t = np.arange(n) / fps
+    j = np.clip(np.searchsorted(times, t, side="right") - 1, 0, len(times) - 1)
+    j1 = np.minimum(j + 1, len(times) - 1)
+    span = np.maximum(times[j1] - times[j], 1e-9)
+    w = _smoothstep(np.where(j1 > j, (t - times[j]) / span, 0.0))[:, None]
+    return pts[j] * (1 - w) + pts[j1] * w
+
+
+def _cut(
+    n: int,
+    fps: float,
+    prof: OperatorProfile,
+    rng: np.random.Generator,
+    obj0: np.ndarray,
+    style: str = "across",
+) -> _Motion:
     ph = _phase(n, fps, rng.uniform(0.75, 1.4), prof, rng)
     amp = 0.11 * prof.amplitude * rng.uniform(0.8, 1.2)
     hover = rng.uniform(0.04, 0.08)
-    x = amp * np.sin(2 * np.pi * ph)
-    y = -hover + 0.015 * np.sin(4 * np.pi * ph) + 0.01 * _smooth_noise(n, fps, rng, 0.5)
+    stroke = amp * np.sin(2 * np.pi * ph)
+    if style == "across":  # along the body's left-right axis: image x
+        x, y_s = stroke, 0.0
+    elif style == "depth":  # toward and away from the body: foreshortened into image y
+        x, y_s = 0.15 * stroke, rng.uniform(0.3, 0.55) * stroke
+    else:  # diagonal: at a slant in the table plane
+        ang = rng.choice([-1.0, 1.0]) * rng.uniform(0.5, 1.0)
+        x, y_s = np.cos(ang) * stroke, 0.45 * np.sin(ang) * stroke
+    y = -hover + y_s + 0.015 * np.sin(4 * np.pi * ph) + 0.01 * _smooth_noise(n, fps, rng, 0.5)
     tip = obj0 + np.stack([x, y], 1)
     theta = np.full(n, np.pi / 2 + rng.uniform(0.2, 0.5)) + 0.08 * np.sin(2 * np.pi * ph)
     roll = np.full(n, rng.uniform(0.1, 0.4))
+    if style != "across":  # the hand held any way the stroke allows
+        theta = theta + rng.uniform(-0.5, 0.4)
+        roll = roll + rng.uniform(-0.3, 0.6)
     return _Motion(tip, theta, roll, np.repeat(obj0[None], n, 0))
 
 
-def _stab(n: int, fps: float, prof: OperatorProfile, rng: np.random.Generator, obj0: np.ndarray) -> _Motion:
+def _stab(
+    n: int,
+    fps: float,
+    prof: OperatorProfile,
+    rng: np.random.Generator,
+    obj0: np.ndarray,
+    style: str = "straight",
+) -> _Motion:
     ph = _phase(n, fps, rng.uniform(0.8, 1.25), prof, rng)
     frac = ph % 1.0
     height = 0.28 * prof.amplitude * rng.uniform(0.8, 1.2)
-    rise = _smoothstep(frac / 0.6)
-    plunge = 1.0 - _smoothstep((frac - 0.72) / 0.12)
-    h = np.where(frac < 0.6, rise, np.where(frac < 0.72, 1.0, plunge)) * height
+    if style == "double":  # two quick plunges, then a rest on the object
+        ph = ph * 0.6  # the pair takes longer than one plunge
+        frac = ph % 1.0
+        up1 = _smoothstep(frac / 0.25)
+        down1 = 1.0 - _smoothstep((frac - 0.28) / 0.08)
+        up2 = _smoothstep((frac - 0.40) / 0.15) * 0.8
+        down2 = 0.8 * (1.0 - _smoothstep((frac - 0.58) / 0.08))
+        h = (
+            np.select([frac < 0.28, frac < 0.40, frac < 0.58, frac < 0.70], [up1, down1, up2, down2], 0.0)
+            * height
+        )
+    else:
+        rise = _smoothstep(frac / 0.6)
+        plunge = 1.0 - _smoothstep((frac - 0.72) / 0.12)
+        h = np.where(frac < 0.6, rise, np.where(frac < 0.72, 1.0, plunge)) * height
     x = 0.02 * _smooth_noise(n, fps, rng, 1.0)
-    tip = obj0 + np.stack([x, -h - 0.01], 1)
     theta = np.full(n, np.pi / 2 + rng.uniform(-0.1, 0.2))
+    if style == "angled":  # plunging along a slanted line
+        slant = rng.choice([-1.0, 1.0]) * rng.uniform(0.35, 0.75)
+        x = x + np.tan(slant) * h
+        theta = theta - 0.6 * slant
+    tip = obj0 + np.stack([x, -h - 0.01], 1)
     roll = np.full(n, rng.uniform(0.1, 0.4))
     return _Motion(tip, theta, roll, np.repeat(obj0[None], n, 0))
 
 
-def _flip(n: int, fps: float, prof: OperatorProfile, rng: np.random.Generator, obj0: np.ndarray) -> _Motion:
+def _flip(
+    n: int, fps: float, prof: OperatorProfile, rng: np.random.Generator, obj0: np.ndarray, style: str = "side"
+) -> _Motion:
     ph = _phase(n, fps, rng.uniform(0.33, 0.48), prof, rng)
     lift = 0.12 * prof.amplitude * rng.uniform(0.8, 1.2)
+    turn = np.pi
+    approach = np.array([-0.16, -0.02])
+    if style == "front":  # from the side nearer the body: above the sponge in the image
+        approach = np.array([rng.uniform(-0.06, 0.04), -0.15])
+    elif style == "partial":  # a partial turn, lifted higher
+        turn = rng.uniform(0.5, 0.7) * np.pi
+        lift *= rng.uniform(1.4, 1.9)
+        approach = np.array([rng.choice([-0.16, 0.14]), -0.02])
     tip, theta, roll, obj = np.zeros((n, 2)), np.zeros(n), np.zeros(n), np.zeros((n, 2))
     o = obj0.astype(float).copy()
     cycle_prev = int(ph[0])
@@ -181,7 +253,7 @@ def _flip(n: int, fps: float, prof: OperatorProfile, rng: np.random.Generator, o
             o = o + np.array([land_dx, 0.0])
             land_dx = rng.uniform(-0.03, 0.03)
             cycle_prev = cyc
-        side = o + np.array([-0.16, -0.02])
+        side = o + approach
         under = o + np.array([0.0, 0.035])
         if p < 0.25:  # slide under
             w = _smoothstep(np.array(p / 0.25))
@@ -190,59 +262,107 @@ def _flip(n: int, fps: float, prof: OperatorProfile, rng: np.random.Generator, o
             q = (p - 0.25) / 0.35
             up = lift * np.sin(np.pi * q)
             obj[i] = o + np.array([land_dx * q, -up])
-            tip[i], roll[i] = obj[i] + np.array([0.0, 0.035]), 0.2 + (np.pi - 0.2) * _smoothstep(np.array(q))
+            tip[i], roll[i] = obj[i] + np.array([0.0, 0.035]), 0.2 + (turn - 0.2) * _smoothstep(np.array(q))
         else:  # turn back and withdraw to the side
             q = (p - 0.6) / 0.4
             w = _smoothstep(np.array(q))
             oo = o + np.array([land_dx, 0.0])
             tip[i], roll[i], obj[i] = (
                 (oo + np.array([0.0, 0.035])) * (1 - w) + side * w,
-                np.pi - (np.pi - 0.2) * w,
+                turn - (turn - 0.2) * w,
                 oo,
             )
         theta[i] = np.pi / 2 + 0.6 - 0.4 * np.sin(roll[i])
     return _Motion(tip, theta, roll, obj)
 
 
-def _push(n: int, fps: float, prof: OperatorProfile, rng: np.random.Generator, obj0: np.ndarray) -> _Motion:
+def _push(
+    n: int,
+    fps: float,
+    prof: OperatorProfile,
+    rng: np.random.Generator,
+    obj0: np.ndarray,
+    style: str = "sideways",
+) -> _Motion:
+    if style == "back_forth":
+        return _push_back_forth(n, fps, prof, rng, obj0)
     ph = _phase(n, fps, rng.uniform(0.3, 0.42), prof, rng)
     dist = 0.35 * prof.amplitude * rng.uniform(0.8, 1.2)
     half_w = 0.07  # fingertip to sponge centre while pushing
+    axis = np.array([1.0, 0.0])
+    theta_for = {1.0: np.pi / 2 + 0.9, -1.0: np.pi / 2 - 0.3}
+    roll_val = 0.3
+    if style == "depth":  # away from and toward the body: image y, foreshortened
+        axis = np.array([rng.uniform(-0.25, 0.25), rng.uniform(0.45, 0.7)])
+        theta_for = {1.0: np.pi / 2 + rng.uniform(-0.3, 0.3), -1.0: -np.pi / 2 + rng.uniform(-0.3, 0.3)}
+    elif style == "edge":  # the side of the hand leads: rolled a quarter turn, shorter strokes
+        dist *= rng.uniform(0.55, 0.8)
+        roll_val = rng.uniform(1.2, 1.7)
+        theta_for = {1.0: np.pi / 2 + rng.uniform(-0.2, 0.3), -1.0: np.pi / 2 + rng.uniform(-0.2, 0.3)}
     tip, theta, roll, obj = np.zeros((n, 2)), np.zeros(n), np.zeros(n), np.zeros((n, 2))
     o = obj0.astype(float).copy()
     # Alternate the push direction so the sponge stays on the table over a long take.
     direction = 1.0 if rng.uniform() < 0.5 else -1.0
     cycle_prev = int(ph[0])
     start = o.copy()
-    came_from = start - direction * np.array([half_w + 0.12, 0.0]) + np.array([0.0, -0.08])
+    lift = np.array([0.0, -0.08])
+    came_from = start - direction * (half_w + 0.12) * axis + lift
     for i in range(n):
         cyc, p = int(ph[i]), ph[i] % 1.0
         if cyc != cycle_prev:  # the hand goes round to the other side from wherever it is
             direction, start, cycle_prev, came_from = -direction, o.copy(), cyc, tip[i - 1].copy()
-        contact = start - direction * np.array([half_w, 0.0]) + np.array([0.0, -0.01])
-        retreat = start - direction * np.array([half_w + 0.12, 0.0]) + np.array([0.0, -0.08])
+        contact = start - direction * half_w * axis + np.array([0.0, -0.01])
+        retreat = start - direction * (half_w + 0.12) * axis + lift
         if p < 0.2:  # come to the side of the sponge (lifting the hand over it when changing sides)
             w = _smoothstep(np.array(p / 0.2))
             arc = np.array([0.0, -0.10 * np.sin(np.pi * w)]) if cyc != int(ph[0]) else 0.0
             tip[i], o = came_from + w * (contact - came_from) + arc, start.copy()
         elif p < 0.65:  # push: sponge and hand travel together
             w = _smoothstep(np.array((p - 0.2) / 0.45))
-            tip[i] = contact + direction * np.array([dist * w, 0.0])
+            tip[i] = contact + direction * dist * w * axis
             # the sponge rides level with the hand's contact point (0.01 above it) either way:
             # `direction * [half_w, 0.01]` lifted it 0.02 on every leftward stroke, and a long
             # scripted take carried the lift on until the object left the training distribution
-            o = tip[i] + np.array([direction * half_w, 0.01])
+            o = tip[i] + direction * half_w * axis + np.array([0.0, 0.01])
         else:  # hand comes back, sponge stays
             w = _smoothstep(np.array((p - 0.65) / 0.35))
-            end = contact + direction * np.array([dist, 0.0])
+            end = contact + direction * dist * axis
             tip[i] = end + w * (retreat - end)
         obj[i] = o
-        theta[i] = np.pi / 2 + (0.9 if direction > 0 else -0.3)
-        roll[i] = 0.3
+        theta[i] = theta_for[direction]
+        roll[i] = roll_val
     return _Motion(tip, theta, roll, obj)
 
 
-def _idle(n: int, fps: float, prof: OperatorProfile, rng: np.random.Generator, obj0: np.ndarray) -> _Motion:
+def _push_back_forth(
+    n: int, fps: float, prof: OperatorProfile, rng: np.random.Generator, obj0: np.ndarray
+) -> _Motion:
+    """Fingers on the sponge, moving it back and forth without letting go."""
+    ph = _phase(n, fps, rng.uniform(0.35, 0.6), prof, rng)
+    dist = 0.30 * prof.amplitude * rng.uniform(0.7, 1.2)
+    ang = rng.uniform(-0.4, 0.4)
+    axis = np.array([np.cos(ang), 0.5 * np.sin(ang)])
+    on_top = np.array([rng.uniform(-0.03, 0.03), -0.04])
+    k0 = min(n - 1, max(1, int(0.6 * fps)))  # the hand reaches the sponge in the first 0.6 s
+    reach = _smoothstep(np.arange(n) / k0)
+    # from where it lies, out and back, once the hand is on it
+    along = np.where(np.arange(n) >= k0, 0.5 * dist * (1 - np.cos(2 * np.pi * (ph - ph[k0]))), 0.0)
+    obj = obj0 + along[:, None] * axis
+    approach = obj0 + np.array([-0.2, -0.1])
+    tip = approach + reach[:, None] * (obj + on_top - approach)
+    theta = np.full(n, np.pi / 2 + rng.uniform(0.0, 0.8)) + 0.05 * _smooth_noise(n, fps, rng, 1.0)
+    roll = np.full(n, rng.uniform(0.1, 0.6))
+    return _Motion(tip, theta, roll, obj)
+
+
+def _idle(
+    n: int,
+    fps: float,
+    prof: OperatorProfile,
+    rng: np.random.Generator,
+    obj0: np.ndarray,
+    style: str | None = None,
+) -> _Motion:
     rest = obj0 + REST_OFFSET + rng.uniform(-0.08, 0.08, 2)
     spots = np.repeat(rest[None], n, 0)
     # now and then the operator shifts the resting hand a little
@@ -260,6 +380,111 @@ def _idle(n: int, fps: float, prof: OperatorProfile, rng: np.random.Generator, o
     theta = np.pi / 2 + rng.uniform(0.4, 0.9) + 0.05 * _smooth_noise(n, fps, rng, 1.5)
     roll = rng.uniform(0.2, 0.8) + 0.05 * _smooth_noise(n, fps, rng, 1.5)
     return _Motion(tip, theta, roll, np.repeat(obj0[None], n, 0))
+
+
+# Body-unit places a non-action goes to (shoulders at y = 0, the right one at x = -0.5; y down).
+FACE = np.array([-0.05, -0.55])  # chin and mouth
+ABOVE_SHOULDER = np.array([-0.85, -0.70])
+
+
+def _non_action(
+    n: int, fps: float, prof: OperatorProfile, rng: np.random.Generator, obj0: np.ndarray, style: str
+) -> _Motion:
+    """A motion that is none of the four actions: keyframed hand paths, the sponge left alone
+    (straightening nudges it a little). Labelled -1 like idle."""
+    dur = n / fps
+    rest = obj0 + REST_OFFSET + rng.uniform(-0.08, 0.08, 2)
+    sp = prof.speed
+    keys: list[tuple[float, np.ndarray]] = [(0.0, rest)]
+    t = rng.uniform(0.2, 1.0)
+    obj = np.repeat(obj0[None], n, 0)
+    theta_base = np.pi / 2 + rng.uniform(0.2, 0.9)
+    theta_mod = np.zeros(n)
+    if style == "wave":
+        spot = ABOVE_SHOULDER + rng.uniform(-0.2, 0.2, 2)
+        keys.append((t + 0.7 / sp, spot))
+        t += 0.7 / sp
+        f = rng.uniform(1.5, 2.6) * sp
+        amp = rng.uniform(0.12, 0.25)
+        while t < dur - 1.0:
+            keys.append((t + 0.5 / f, spot + np.array([amp, rng.uniform(-0.03, 0.03)])))
+            keys.append((t + 1.0 / f, spot + np.array([-amp, rng.uniform(-0.03, 0.03)])))
+            t += 1.0 / f
+        theta_base = -np.pi / 2 + rng.uniform(-0.4, 0.4)
+    elif style == "reach":
+        while t < dur - 1.0:
+            target = np.array([rng.uniform(-1.5, 0.7), rng.uniform(0.3, 1.7)])
+            if np.linalg.norm(target - obj0) < 0.35:  # somewhere else than the sponge
+                target = target + 0.5 * np.sign(target - obj0 + 1e-6)
+            keys.append((t + rng.uniform(0.6, 1.1) / sp, target))
+            t = keys[-1][0] + rng.uniform(0.2, 0.8)
+            keys.append((t, target + rng.uniform(-0.03, 0.03, 2)))
+            t += rng.uniform(0.6, 1.1) / sp
+            keys.append((t, rest + rng.uniform(-0.05, 0.05, 2)))
+            t += rng.uniform(0.3, 1.5)
+    elif style == "face":
+        while t < dur - 1.0:
+            spot = FACE + rng.uniform(-0.12, 0.12, 2)
+            keys.append((t + rng.uniform(0.6, 1.0) / sp, spot))
+            t = keys[-1][0]
+            for _ in range(int(rng.integers(1, 5))):  # rub, scratch, rest the chin
+                t += rng.uniform(0.2, 0.5)
+                keys.append((t, spot + rng.uniform(-0.05, 0.05, 2)))
+            t += rng.uniform(0.6, 1.0) / sp
+            keys.append((t, rest + rng.uniform(-0.05, 0.05, 2)))
+            t += rng.uniform(0.5, 2.0)
+        theta_base = -np.pi / 2 + rng.uniform(-0.6, 0.6)
+    elif style == "drink":
+        cup = obj0 + np.array([rng.choice([-1.0, 1.0]) * rng.uniform(0.4, 0.7), rng.uniform(-0.15, 0.15)])
+        while t < dur - 1.5:
+            keys.append((t + 0.8 / sp, cup))
+            t += 0.8 / sp + 0.3
+            keys.append((t, cup))
+            t += 0.9 / sp
+            keys.append((t, FACE + np.array([rng.uniform(-0.1, 0.05), 0.1])))
+            t += rng.uniform(0.8, 1.8)
+            keys.append((t, FACE + np.array([rng.uniform(-0.1, 0.05), 0.05])))
+            t += 0.9 / sp
+            keys.append((t, cup))
+            t += 0.3
+            keys.append((t, cup))
+            t += 0.7 / sp
+            keys.append((t, rest))
+            t += rng.uniform(0.5, 2.0)
+        theta_mod = 0.6 * _smooth_noise(n, fps, rng, 0.8)
+    elif style == "straighten":
+        o = obj0.copy()
+        obj_keys: list[tuple[float, np.ndarray]] = [(0.0, o)]
+        while t < dur - 1.5:
+            side = o + np.array([rng.choice([-0.09, 0.09]), rng.uniform(-0.04, 0.0)])
+            keys.append((t + 0.8 / sp, side))
+            t += 0.8 / sp
+            obj_keys.append((t, o))
+            nudge = rng.uniform(-0.04, 0.04, 2) * np.array([1.0, 0.5])
+            t += rng.uniform(0.3, 0.6)
+            keys.append((t, side + nudge))
+            o = o + nudge
+            obj_keys.append((t, o))
+            t += 0.7 / sp
+            keys.append((t, rest + rng.uniform(-0.05, 0.05, 2)))
+            t += rng.uniform(0.8, 2.5)
+        obj = _keyframed(n, fps, obj_keys)
+    elif style == "talk":
+        centre = np.array([rng.uniform(-0.8, -0.1), rng.uniform(0.2, 0.9)])
+        keys.append((t + 0.6 / sp, centre))
+        t += 0.6 / sp
+        while t < dur - 0.8:
+            t += rng.uniform(0.25, 0.7) / sp
+            keys.append((t, centre + rng.uniform(-0.2, 0.2, 2)))
+        theta_mod = 0.8 * _smooth_noise(n, fps, rng, 0.6)
+        theta_base = rng.uniform(-np.pi, np.pi)
+    else:
+        raise ValueError(f"unknown non-action {style!r}; valid: {', '.join(NON_ACTIONS)}")
+    keys.append((max(t, dur - 0.8) + 0.8 / sp, rest))  # back to rest if time allows
+    tip = _keyframed(n, fps, keys) + 0.01 * np.stack([_smooth_noise(n, fps, rng, 0.7) for _ in range(2)], 1)
+    theta = theta_base + theta_mod + 0.05 * _smooth_noise(n, fps, rng, 1.5)
+    roll = rng.uniform(0.0, 1.2) + 0.4 * _smooth_noise(n, fps, rng, 1.2)
+    return _Motion(tip, theta, roll, obj)
 
 
 _GENERATORS = {"cut": _cut, "stab": _stab, "flip": _flip, "push": _push, None: _idle}
@@ -340,23 +565,36 @@ def synthesize(
     seed: int = 0,
     operator: OperatorProfile | None = None,
     clean: bool = False,
+    styles: Mapping[str, Sequence[str]] | None = None,
 ) -> SessionData:
-    """Generate one session following `script`; labels are the action index, -1 on idle and transitions.
+    """Generate one session following `script`; labels are the action index, -1 on idle, non-actions
+    and transitions.
 
     `operator` defaults to a random profile drawn from `seed`; `clean=True` skips jitter and dropouts.
     A one-segment script is a single-action clip (the paper's 7.5 s takes): no transition, every frame
-    labelled with the action.
+    labelled with the action. A segment without a style takes, with `styles` (action -> allowed
+    styles), one drawn from those; without, each action's first style (how this generator did every
+    action before it had styles, so the demo's and the tests' streams are unchanged).
     """
     if not script:
         raise ValueError("script is empty")
     rng = np.random.default_rng(seed)
+    style_rng = np.random.default_rng([seed, 11])  # apart from rng: a style choice moves no other draw
     prof = operator if operator is not None else OperatorProfile.random(rng)
     obj = OBJECT_HOME + np.array([prof.object_dx, prof.object_dy])
     motions: list[_Motion] = []
     labels: list[np.ndarray] = []
+    used: list[str | None] = []
     for idx, seg in enumerate(script):
         n = max(1, int(round(seg.duration_s * fps)))
-        m = _GENERATORS[seg.action](n, fps, prof, rng, obj.copy())
+        style = resolve_style(seg, styles, style_rng)
+        used.append(style)
+        if seg.action is None and style is not None:
+            m = _non_action(n, fps, prof, rng, obj.copy(), style)
+        elif seg.action is None:
+            m = _idle(n, fps, prof, rng, obj.copy())
+        else:
+            m = _GENERATORS[seg.action](n, fps, prof, rng, obj.copy(), style)
         k = 0
         if idx > 0:
             k = min(int(TRANSITION_S * fps / max(prof.speed, 0.5)), n // 3)
@@ -378,10 +616,11 @@ def synthesize(
         nodes = _corrupt(nodes, prof, fps, rng)
     conf = np.where(np.isnan(nodes[..., 0]), 0.0, rng.uniform(0.6, 1.0, nodes.shape[:2])).astype(np.float32)
     meta = {
-        "generator": "services.operator_side.synthetic",
+        "generator": "planar",
         "seed": seed,
         "operator": asdict(prof),
-        "script": [[s.action, s.duration_s] for s in script],
+        "script": [[s.action, s.duration_s, st] for s, st in zip(script, used, strict=True)],
+        "styles": sorted({f"{s.action or 'none'}:{st}" for s, st in zip(script, used, strict=True) if st}),
         "kind": _kind(script),
     }
     return SessionData(nodes=nodes, labels=np.concatenate(labels), fps=fps, confidence=conf, meta=meta)
@@ -389,17 +628,57 @@ def synthesize(
 
 def _kind(script: Sequence[Segment]) -> str:
     if len(script) == 1:
-        return script[0].action or "idle"
+        if script[0].action is None:
+            return "non_action" if script[0].style else "idle"
+        return script[0].action
     return "script"
 
 
-def random_script(rng: np.random.Generator, n_actions: int | None = None) -> list[Segment]:
-    """Idle, then 3-5 actions with idle stretches between and after (for FSM and end-to-end tests)."""
+def resolve_style(
+    seg: Segment, styles: Mapping[str, Sequence[str]] | None, rng: np.random.Generator
+) -> str | None:
+    """The style a segment is generated in (None: idle). Shared by both generators."""
+    if seg.style is not None or seg.action is None:
+        return seg.style
+    if styles is None:
+        return STYLES[seg.action][0]
+    allowed = list(styles.get(seg.action, STYLES[seg.action]))
+    if not allowed:
+        raise ValueError(f"no style left for action {seg.action!r}")
+    return str(allowed[int(rng.integers(len(allowed)))])
+
+
+def random_script(
+    rng: np.random.Generator, n_actions: int | None = None, non_action_share: float = 0.0
+) -> list[Segment]:
+    """Idle, then 3-5 actions with idle stretches between and after (for FSM and end-to-end tests).
+
+    With `non_action_share` > 0 that share of the stretches between actions is a non-action
+    (waving, drinking, ...) instead of rest, drawn after the script so the same `rng` gives the
+    same actions and durations either way.
+    """
     n_actions = n_actions or int(rng.integers(3, 6))
     script = [Segment(None, float(rng.uniform(2.0, 3.5)))]
     for _ in range(n_actions):
         script.append(Segment(str(rng.choice(ACTION_CLASSES)), float(rng.uniform(4.0, 7.0))))
         script.append(Segment(None, float(rng.uniform(2.0, 4.0))))
+    if non_action_share > 0:
+        for i, seg in enumerate(script):
+            if seg.action is None and rng.uniform() < non_action_share:
+                style = str(NON_ACTIONS[int(rng.integers(len(NON_ACTIONS)))])
+                script[i] = Segment(None, max(seg.duration_s, 3.0), style)
+    return script
+
+
+def non_action_script(rng: np.random.Generator, minutes: float = 1.0) -> list[Segment]:
+    """Only non-actions and rest, `minutes` long: what must never move the robot."""
+    script: list[Segment] = [Segment(None, float(rng.uniform(1.0, 2.0)))]
+    total = script[0].duration_s
+    while total < minutes * 60:
+        style = str(NON_ACTIONS[int(rng.integers(len(NON_ACTIONS)))])
+        script.append(Segment(None, float(rng.uniform(4.0, 9.0)), style))
+        script.append(Segment(None, float(rng.uniform(1.0, 3.0))))
+        total += script[-2].duration_s + script[-1].duration_s
     return script
 
 
@@ -434,10 +713,20 @@ def generate_dataset(
     scripted_sessions: int = 0,
     seed: int = 0,
     progress: bool = True,
+    generator: str = "planar",
+    styles: Mapping[str, Sequence[str]] | None = None,
+    non_action_sessions: int = 0,
+    non_action_share: float = 0.0,
 ) -> list[Path]:
-    """Write `sessions` single-action clips (classes balanced), idle clips and scripted sessions."""
+    """Write `sessions` single-action clips (classes balanced), idle clips, non-action clips and
+    scripted sessions (`non_action_share` of their rests made non-actions) with `generator`.
+
+    `styles` (action -> allowed styles) draws each action segment's style from those; None keeps
+    each action's first style (the dataset this command wrote before styles existed).
+    """
     from tqdm import tqdm
 
+    synth = synthesizer(generator)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     jobs: list[tuple[str, list[Segment]]] = []
@@ -448,19 +737,31 @@ def generate_dataset(
         jobs.append((f"idle_{i:04d}", [Segment(None, frames / fps)]))
     script_rng = np.random.default_rng([seed, 7])
     for i in range(scripted_sessions):
-        jobs.append((f"script_{i:04d}", random_script(script_rng)))
+        jobs.append((f"script_{i:04d}", random_script(script_rng, non_action_share=non_action_share)))
+    for i in range(non_action_sessions):
+        jobs.append((f"nonaction_{i:04d}", [Segment(None, frames / fps, NON_ACTIONS[i % len(NON_ACTIONS)])]))
     paths: list[Path] = []
     try:  # the bar is closed on Ctrl-C too, so the line below starts on a line of its own
-        with tqdm(jobs, desc="synth", unit="session", disable=not progress) as bar:
+        with tqdm(jobs, desc=f"synth {generator}", unit="session", disable=not progress) as bar:
             for k, (name, script) in enumerate(bar):
                 state = int(np.random.SeedSequence([seed, k]).generate_state(1)[0])
-                data = synthesize(script, fps=fps, seed=state)
+                data = synth(script, fps=fps, seed=state, styles=styles)
                 paths.append(save_session(out / f"{name}.npz", data))  # whole file or none
     except KeyboardInterrupt:
         log.warning("interrupted: %d of %d sessions written to %s", len(paths), len(jobs), out)
         raise
-    log.info("wrote %d sessions to %s", len(paths), out)
+    log.info("wrote %d %s sessions to %s", len(paths), generator, out)
     return paths
+
+
+def synthesizer(generator: str):  # noqa: ANN201 - one of two functions of the same signature
+    """`synthesize` of the named generator ('planar' here, '3d' in synthetic3d)."""
+    check_generator(generator)
+    if generator == "3d":
+        from services.operator_side.synthetic3d import synthesize as synth3d
+
+        return synth3d
+    return synthesize
 
 
 def nominal_operator(**changes: float) -> OperatorProfile:
