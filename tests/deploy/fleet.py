@@ -210,12 +210,16 @@ class Deployment:
 
     def wait_peers(self, session: str, services: set[str], timeout: float, procs: list[Proc] = ()) -> float:
         assert self.recording is not None
-        return self.recording.wait(
-            lambda: services <= self.recording.peers.get(session, set()),
-            timeout,
-            f"{sorted(services)} on session {session}",
-            list(procs) or list(self.services.values()),
-        )
+        try:
+            return self.recording.wait(
+                lambda: services <= self.recording.peers.get(session, set()),
+                timeout,
+                f"{sorted(services)} on session {session}",
+                list(procs) or list(self.services.values()),
+            )
+        except AssertionError as exc:
+            tails = "\n".join(f"--- {n}:\n{p.output(8)}" for n, p in self.services.items())
+            raise AssertionError(f"{exc}; the services' last lines:\n{tails}") from None
 
     # ---------------------------------------------------------------- scored runs and faults
     def operator_done(self, session: str) -> bool:

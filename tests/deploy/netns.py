@@ -37,14 +37,13 @@ ROOT = Path(__file__).resolve().parents[2]
 SUBNET = "10.77.0"  # /24 on the bridge; host i gets SUBNET.(i + 1)
 IFACE = "eth0"  # each host's end of its veth pair (names are per namespace: no clash)
 # The keeper: polls its owner; once that is gone, it ends every other process in its namespace
-# (SIGTERM, SIGKILL 2 s later) and exits, and the kernel frees the namespace. sh stays (no exec).
+# (SIGTERM, SIGKILL 2 s later; `-ef` compares the namespaces' inodes without a fork per process)
+# and exits, and the kernel frees the namespace. sh stays (no exec).
 _KEEPER = """
-me=$(readlink /proc/$$/ns/net)
 while kill -0 {owner} 2>/dev/null; do sleep 0.5; done
 for sig in TERM KILL; do
   for p in /proc/[0-9]*; do
-    pid=${{p#/proc/}}
-    [ "$pid" != $$ ] && [ "$(readlink $p/ns/net 2>/dev/null)" = "$me" ] && kill -$sig $pid 2>/dev/null
+    [ "${{p#/proc/}}" != $$ ] && [ $p/ns/net -ef /proc/$$/ns/net ] && kill -$sig ${{p#/proc/}} 2>/dev/null
   done
   [ $sig = TERM ] && sleep 2
 done

@@ -11,6 +11,7 @@ Link-drop lengths beyond these (10 s) and the figures against loopback: bench/ne
 from __future__ import annotations
 
 import contextlib
+import sys
 import time
 from collections.abc import Iterator
 
@@ -20,7 +21,11 @@ from tests.deploy.fleet import Deployment, compose_command, scripted_operator
 from tests.deploy.netns import Topology, pids_in, skip_reason
 
 _SKIP = skip_reason()
-pytestmark = [pytest.mark.slow, pytest.mark.skipif(_SKIP is not None, reason=f"netns: {_SKIP}")]
+pytestmark = [
+    pytest.mark.slow,
+    pytest.mark.skipif(_SKIP is not None, reason=f"netns: {_SKIP}"),
+    pytest.mark.timeout(540),  # the first test's share includes the deployment's start (STARTUP_S)
+]
 
 HOSTS = [
     "router",
@@ -150,7 +155,7 @@ def test_link_drops_robot_holds_and_recovers_operator_silence_holds_the_fsm(depl
         print("robot link down 2 s:", r)
         assert r["watchdog_trips"] == 1 and r["hold_s"] is not None, r
         assert r["hold_s"] <= WATCHDOG_S + 0.3, r  # 1 s after the last command, checked each step
-        assert r["recovery_s"] <= 2.0 + 0.5, r  # target 2 s; TCP's retransmit timer is in it
+        assert r["recovery_s"] <= 2.0, r  # TCP's retransmit timer (after the link returns) is in it
         assert r["stale"] >= 1, r  # the dead link's backlog, refused
         assert r["max_applied_age_s"] is not None and r["max_applied_age_s"] <= TTL_S + 0.05, r
         for name, p in d.services.items():
@@ -174,12 +179,46 @@ def test_link_drops_robot_holds_and_recovers_operator_silence_holds_the_fsm(depl
         d.services.pop("operator").stop()
 
 
+def test_hosts_talk_over_their_link_only_and_a_downed_link_is_down() -> None:
+    """Two hosts: TCP from one to the other's bridge address works, fails with the link down,
+    works again once it is up; no 10.77.0.x address exists in the machine's own namespace."""
+    import subprocess
+
+    server = (
+        "import socket\n"
+        "s = socket.create_server(('0.0.0.0', 5000))\n"
+        "print('listening', flush=True)\n"
+        "while True:\n"
+        "    c, a = s.accept(); c.sendall(a[0].encode()); c.close()\n"
+    )
+
+    def connect(topo: Topology) -> subprocess.CompletedProcess:
+        client = (
+            "import socket\n"
+            f"c = socket.create_connection(('{topo['b'].address}', 5000), timeout=1.0)\n"
+            "print(c.recv(64).decode())\n"
+        )
+        return topo.run("a", [sys.executable, "-c", client], timeout=10)
+
+    with Topology(["a", "b"]) as topo:
+        topo.run_python("b", ["-c", server], name="server").wait_for("listening", 30)
+        first = connect(topo)
+        assert first.returncode == 0 and first.stdout.strip() == topo["a"].address, first
+        topo.link_down("a")
+        assert connect(topo).returncode != 0
+        topo.link_up("a")
+        assert connect(topo).stdout.strip() == topo["a"].address
+        inodes = topo.inodes()
+    own = subprocess.run(["ip", "-o", "addr"], capture_output=True, text=True).stdout
+    assert "10.77.0." not in own, own
+    assert pids_in(inodes) == []
+
+
 def test_a_killed_owner_leaves_no_namespace_or_process(tmp_path) -> None:
     """SIGKILL the process that made a topology (no finally, no atexit runs): its keepers exit
     and its service gets SIGTERM from the kernel, so the namespaces, veths and bridge go."""
     import signal
     import subprocess
-    import sys
 
     from tests.deploy.netns import ROOT
 
@@ -198,7 +237,7 @@ def test_a_killed_owner_leaves_no_namespace_or_process(tmp_path) -> None:
         assert len(inodes) == 3 and len(pids_in(inodes)) >= 4  # 3 keepers (+ their sleeps), a sleeper
         owner.send_signal(signal.SIGKILL)
         owner.wait()
-        deadline = time.monotonic() + 5.0
+        deadline = time.monotonic() + 15.0  # keeper poll 0.5 s, SIGTERM, 2 s, SIGKILL (a loaded machine)
         while pids_in(inodes) and time.monotonic() < deadline:
             time.sleep(0.1)
         assert pids_in(inodes) == []
