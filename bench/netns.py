@@ -67,7 +67,7 @@ def _deploy(topo: Topology, impair: str) -> Deployment:
 def _up(*deployments: Deployment) -> None:
     t0 = time.monotonic()
     for d in deployments:
-        d.wait_peers(SESSION, {"robot", "recognizer"}, 300)
+        d.wait_peers(SESSION, {"robot", "recognizer"}, 600)  # torch loads slowly on a loaded machine
     say(f"  services up in {time.monotonic() - t0:.0f} s")
     time.sleep(0.5)
 
