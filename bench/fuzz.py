@@ -16,9 +16,9 @@ Valid-looking mutations are only sent where they cannot act: commands are stampe
 the secure mode's ACL keeps those keys to their owners) get invalid payloads only.
 
 Per key it prints: sent, expect_bad, counted bad by each receiver (its Heartbeat's `<stream>_bad`
-or `bad_requests`), and at the end crashes (a service that exited), robot motions (RobotStates
-executing, or joints moved > 1 mrad, and executor `applied` commands during the run), and each
-service's RSS before and after. Exit 0 when there were no crashes and no motions, 1 otherwise.
+or `bad_requests`), and at the end crashes (a service that exited or stopped beating), robot motions (RobotStates
+executing a trajectory, or joints moved > 1 mrad), and each service's RSS before and after (and
+every 5 s). Exit 0 when there were no crashes and no motions, 1 otherwise.
 Sending is bounded by `--count` and `--max-s`; congestion control BLOCK, so nothing is lost
 between here and the receivers and counts can be compared exactly.
 """
@@ -324,6 +324,8 @@ class Watch:
             hb = decode(sample.payload.to_bytes(), Heartbeat)
         except CodecError:
             return  # ours
+        if hb.session != SESSION:
+            return  # ours too: a valid Heartbeat naming another session
         with self._lock:
             self.beats[hb.service] = hb
 
@@ -332,6 +334,8 @@ class Watch:
             st = decode(sample.payload.to_bytes(), RobotState)
         except CodecError:
             return
+        if st.session != SESSION:
+            return  # ours: a valid state naming another session (the robot drops those too)
         with self._lock:
             self.states += 1
             if self.q0 is None:
@@ -485,15 +489,24 @@ def main() -> int:
             return "RSS MB " + " ".join(f"{n} {v:.0f}" for n, v in trace[-1].items())
 
         stats = fuzz(system.endpoint, order, args.max_s, progress=True, on_tick=rss_tick)
-        time.sleep(2.0)
+        # until every receiver's counters have settled (a loaded receiver may still be working
+        # through its queue): unchanged over two heartbeats, at most 60 s
         seqs = {s: watch.seq(s) for s in services}
-        time.sleep(2.0)
+        last_seen, deadline = None, time.monotonic() + 60
+        while time.monotonic() < deadline:
+            time.sleep(1.5)
+            now_seen = {s: watch.counters(s) for s in services}
+            if now_seen == last_seen:
+                break
+            last_seen = now_seen
         after = {s: watch.counters(s) for s in services}
         alive = {s: watch.seq(s) > seqs[s] for s in services}  # still beating after the fuzz
         rss1 = system.rss_mb()
         crashes = system.crashed() + [f"{s} (heartbeats stopped)" for s, ok in alive.items() if not ok]
         applied = after.get("robot", {}).get("applied", 0) - applied0 if "robot" in services else 0
-        motions = watch.executing_states + applied + (watch.max_dq > 1e-3)
+        # the recognizer's own level-triggered commands are applied too: `applied` is reported,
+        # motions are what the arm did
+        motions = watch.executing_states + (watch.max_dq > 1e-3)
     finally:
         if watch is not None:
             watch.close()
@@ -521,13 +534,15 @@ def main() -> int:
     print(f"robot executor during the run: {json.dumps(rob)}")
     print(f"crashes: {len(crashes)} {crashes if crashes else ''}")
     print(
-        f"robot motions: {motions} (executing states {watch.executing_states}, applied commands {applied},"
-        f" max joint change {watch.max_dq * 1000:.3f} mrad over {watch.states} states)"
+        f"robot motions: {motions} (states executing {watch.executing_states}, max joint change"
+        f" {watch.max_dq * 1000:.3f} mrad over {watch.states} states; commands applied {applied},"
+        " the recognizer's own level-triggered holds and the operator stops included)"
     )
     for name in rss0:
         print(
             f"RSS {name:10s} {rss0[name]:8.1f} MB -> {rss1[name]:8.1f} MB ({rss1[name] - rss0[name]:+.1f} MB;"
-            f" {rss_start[name]:.1f} MB before the warm-up)"
+            f" {rss_start[name]:.1f} MB before the warm-up"
+            + (f", {rss1[name] - trace[0][name]:+.1f} MB since 5 s into the run)" if trace else ")")
         )
     if args.json is not None:
         args.json.write_text(json.dumps({
