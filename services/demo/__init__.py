@@ -103,6 +103,10 @@ def _check_inputs(args: argparse.Namespace) -> str | None:
             return f"{flag}: {exc}"
     if args.checkpoint and not Path(args.checkpoint).is_file():
         return f"--checkpoint: {args.checkpoint} is not a file"
+    if args.record and Path(args.record).exists():
+        return f"--record: {args.record} exists (a recording is never overwritten; give another name)"
+    if args.record and not Path(args.record).parent.is_dir():
+        return f"--record: folder {Path(args.record).parent} does not exist"
     return None
 
 
@@ -132,7 +136,7 @@ def _check_ports(args: argparse.Namespace) -> str | None:
 
 
 #: What the demo writes into --log-dir; a run removes the previous run's (see _prepare_outputs).
-SERVICE_LOGS = ("router.log", "robot.log", "recognizer.log", "operator.log")
+SERVICE_LOGS = ("router.log", "robot.log", "recognizer.log", "operator.log", "recorder.log")
 
 
 def _prepare_outputs(args: argparse.Namespace) -> tuple[Path, Path] | str:
@@ -169,6 +173,7 @@ def _prepare_outputs(args: argparse.Namespace) -> tuple[Path, Path] | str:
 def _cmd(args: argparse.Namespace) -> int:
     o = Output(args.json)
     args.session, args.checkpoint = _absolute(args.session), _absolute(args.checkpoint)
+    args.record = _absolute(args.record)
     problem = _check_inputs(args) or _check_ports(args)
     prepared = _prepare_outputs(args) if problem is None else problem
     if isinstance(prepared, str):
@@ -216,6 +221,13 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--script", default="demo", help="synthetic script: demo or 'idle:3,stab:5,...' (default: demo)"
     )
     p.add_argument("--seed", type=_non_negative, default=0, help="synthetic operator seed (default: 0)")
+    p.add_argument(
+        "--record",
+        default=None,
+        metavar="FILE.mcap",
+        help="also record the run into this MCAP file: teleop record beside the services, from before "
+        "they start to after they stop (docs/recording.md)",
+    )
     p.add_argument("--json", action="store_true", help="print only the summary as one JSON object")
     p.add_argument(
         "--impair", default="", help="impairment spec passed to every service (see docs/protocol.md)"

@@ -143,6 +143,9 @@ class DemoRun:
 
     def _start_services(self) -> None:
         args = self.args
+        if args.record:  # first, so that it records the others from their start
+            self.fleet.start("recorder", ["record", "--out", args.record])
+            self.o.say(f"demo: recording into {args.record} (closed when the demo stops)")
         speed = [] if args.speed_ratio is None else ["--speed-ratio", str(args.speed_ratio)]
         robot_args = ["robot", *speed]  # 0 goes through, to be refused by the robot's settings
         self.fleet.start("robot", robot_args)
@@ -155,8 +158,9 @@ class DemoRun:
         """Wait for the robot and the recognizer to announce themselves; False (the failure
         settled) when one exits or they are not up within --startup-timeout."""
         deadline = time.monotonic() + self.args.startup_timeout
-        while {"robot", "recognizer"} - t.peers:
-            for name in ("router", "robot", "recognizer"):
+        wanted = {"robot", "recognizer"} | ({"recorder"} if self.args.record else set())
+        while wanted - t.peers:
+            for name in ("router", *sorted(wanted)):
                 rc = self.fleet.procs[name].poll()
                 if rc is not None:
                     # a service refusing its input (exit 2: a corrupt --checkpoint, say) is
@@ -172,7 +176,7 @@ class DemoRun:
             if time.monotonic() > deadline:
                 self.outcome.fail(
                     f"demo: services not up after {self.args.startup_timeout:.0f} s: missing "
-                    f"{sorted({'robot', 'recognizer'} - t.peers)}; logs in {self.log_dir}"
+                    f"{sorted(wanted - t.peers)}; logs in {self.log_dir}"
                 )
                 return False
             await asyncio.sleep(0.1)

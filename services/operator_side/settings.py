@@ -60,6 +60,11 @@ class OperatorSettings(TeleopSettings):
         allow_inf_nan=False,
         description="period of the live feedback log line, s (at least 0.1)",
     )
+    record: str = Field(
+        "",
+        description="also record the session into this MCAP file (teleop record, started beside "
+        "the operator and stopped with it; docs/recording.md)",
+    )
     console: bool = Field(False, description="serve the operator console web page")
     console_host: str = Field("127.0.0.1", description="console bind address")
     console_port: int = Field(8080, ge=0, le=65535, description="console port (0 = any free port)")
