@@ -29,6 +29,16 @@ def _cmd(args: argparse.Namespace) -> int:
     except ValueError as exc:  # SourceError, SessionFileError: the message names the file or setting
         print(f"teleop operator: {exc}", file=sys.stderr)
         return 2
+    recorder = None
+    if s.record:  # `teleop record` beside this run, recording from before the first frame
+        from shared.record_beside import RecorderBeside, RecorderError
+
+        try:
+            recorder = RecorderBeside(s.record, net).start()
+        except RecorderError as exc:
+            source.close()
+            print(f"teleop operator: {exc}", file=sys.stderr)
+            return 2
     try:
         return run_service(
             "operator",
@@ -40,6 +50,8 @@ def _cmd(args: argparse.Namespace) -> int:
         )
     finally:
         source.close()  # also when the service stopped before its body ran
+        if recorder is not None:
+            recorder.stop()  # SIGTERM: the recording is closed with its summary
 
 
 def _synth(args: argparse.Namespace) -> int:
