@@ -1,6 +1,7 @@
 """What the robot would do over many random scripted sessions, without the network (in-process).
 
     .venv/bin/python bench/recognition.py [--scripts 30] [--seed 100] [--checkpoint PATH]
+        [--generator planar|3d] [--styles first|all] [--non-action-share 0.3] [--non-action-minutes 10]
 
 Each script is `random_script` (idle, then 3-5 random actions with idle stretches), synthesised by
 the synthetic operator with its own seed and operator profile, fed frame by frame through the
@@ -11,7 +12,12 @@ rules (`services.demo_report.score_starts`): the right action in each segment, f
 
 Configurations, all in the same run on the same sessions: the paper's FSM (K = 5 on the raw
 argmax, no floor, no smoothing) as the baseline, then the service defaults, then any extra
-`--config k,floor,smooth` given. Fast enough (~1 min for 30 scripts) to sweep FSM settings and
+`--config k,floor,smooth` given; with a checkpoint that has a fitted unfamiliar-motion gate, the
+service defaults are run with the gate and again without it. `--generator 3d` takes the scripts
+from the 3D operator (a camera per session) instead of the planar one; `--non-action-share` turns
+that share of the rests between actions into non-actions (waving, drinking, ...: starts there are
+false commands like any in idle), and `--non-action-minutes` adds sessions of non-actions only,
+whose starts are reported per minute of non-action. Fast enough (~1 min for 30 scripts) to sweep FSM settings and
 compare checkpoints; bench/e2e.py is the same question through the real processes.
 """
 
@@ -29,7 +35,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from services.demo_report import Start, score_starts, segments_from_labels  # noqa: E402
-from services.operator_side.synthetic import random_script, synthesize  # noqa: E402
+from services.operator_side.styles import STYLES  # noqa: E402
+from services.operator_side.synthetic import non_action_script, random_script, synthesizer  # noqa: E402
 from services.recognizer.service import RecognitionPipeline  # noqa: E402
 from services.recognizer.settings import RecognizerSettings  # noqa: E402
 from shared.schemas import Observation  # noqa: E402
@@ -50,6 +57,8 @@ class Outcome:
     # wrong actions (expected -> started); every other false command was a start in an idle stretch
     wrong: Counter[tuple[str, str]] = field(default_factory=Counter)
     per_action: dict[str, list[float]] = field(default_factory=dict)
+    non_action_minutes: float = 0.0
+    non_action_starts: int = 0
 
     def breakdown(self) -> str:
         idle = self.false_commands - sum(self.wrong.values())
@@ -60,12 +69,16 @@ class Outcome:
     def line(self) -> str:
         d = np.array(self.delays or [np.nan])
         rate = self.false_commands / self.idle_minutes if self.idle_minutes else float("nan")
-        return (
+        text = (
             f"{self.name:28s} scripts ok {self.scripts_ok:3d}/{self.scripts:<3d} "
             f"actions right {self.segments_right:3d}/{self.segments:<3d} "
             f"false {self.false_commands:3d} ({rate:4.2f}/min idle)  "
             f"delay median {np.nanmedian(d):4.2f} s  p90 {np.nanpercentile(d, 90):4.2f} s"
         )
+        if self.non_action_minutes:
+            per = self.non_action_starts / self.non_action_minutes
+            text += f"\n{'':28s} non-action sessions: {self.non_action_starts} starts in {self.non_action_minutes:.1f} min ({per:.2f}/min)"
+        return text
 
 
 def run_script(settings: RecognizerSettings, nodes: np.ndarray) -> list[Start]:
@@ -91,30 +104,51 @@ def main() -> int:
         "--config", action="append", default=[], help="extra FSM config 'k,floor,smooth' (repeatable)"
     )
     ap.add_argument("--verbose", action="store_true", help="print each script's segment table")
+    ap.add_argument(
+        "--generator", default="planar", choices=["planar", "3d"], help="which synthetic operator"
+    )
+    ap.add_argument(
+        "--styles",
+        default=None,
+        choices=["first", "all"],
+        help="planar: first (each action's first style, the default) or all; 3d: always all",
+    )
+    ap.add_argument("--non-action-share", type=float, default=0.0, help="share of rests made non-actions")
+    ap.add_argument(
+        "--non-action-minutes", type=float, default=0.0, help="minutes of non-action-only sessions"
+    )
     a = ap.parse_args()
     import logging
 
+    from services.recognizer.checkpoint import load_checkpoint
+
     logging.disable(logging.INFO)
+    synth = synthesizer(a.generator)
+    styles = STYLES if (a.styles == "all" or a.generator == "3d") else None
     defaults = RecognizerSettings()
     configs = [
-        ("paper FSM (K=5)", (5, 0.0, 1)),
-        ("service defaults", (defaults.k, defaults.confidence_floor, defaults.smooth_frames)),
+        ("paper FSM (K=5)", (5, 0.0, 1, False)),
+        ("service defaults", (defaults.k, defaults.confidence_floor, defaults.smooth_frames, True)),
     ]
+    if load_checkpoint(a.checkpoint).gate:
+        configs.append(
+            ("service, gate off", (defaults.k, defaults.confidence_floor, defaults.smooth_frames, False))
+        )
     for spec in a.config:
         k, floor, smooth = spec.split(",")
-        configs.append((f"K={k} floor={floor} smooth={smooth}", (int(k), float(floor), int(smooth))))
+        configs.append((f"K={k} floor={floor} smooth={smooth}", (int(k), float(floor), int(smooth), True)))
     outcomes = [Outcome(name, delays=[]) for name, _ in configs]
     for i in range(a.scripts):
         seed = a.seed + i
-        script = random_script(np.random.default_rng(seed))
-        data = synthesize(script, fps=FPS, seed=seed)
+        script = random_script(np.random.default_rng(seed), non_action_share=a.non_action_share)
+        data = synth(script, fps=FPS, seed=seed, styles=styles)
         idle_minutes = (
             sum(s.end_s - s.onset_s for s in segments_from_labels(data.labels, FPS) if s.expected is None)
             / 60
         )
-        for out, (_, (k, floor, smooth)) in zip(outcomes, configs, strict=True):
+        for out, (_, (k, floor, smooth, gate)) in zip(outcomes, configs, strict=True):
             settings = RecognizerSettings(
-                checkpoint=a.checkpoint, k=k, confidence_floor=floor, smooth_frames=smooth
+                checkpoint=a.checkpoint, k=k, confidence_floor=floor, smooth_frames=smooth, gate=gate
             )
             starts = run_script(settings, data.nodes)
             segments = segments_from_labels(data.labels, FPS)
@@ -136,6 +170,28 @@ def main() -> int:
                 print(f"script {seed} [{out.name}]\n{rep.table()}")
         print(f"\r{i + 1}/{a.scripts} scripts", end="", file=sys.stderr, flush=True)
     print(file=sys.stderr)
+    done, j = 0.0, 0
+    while done < a.non_action_minutes:
+        seed = a.seed + 10_000 + j
+        script = non_action_script(np.random.default_rng(seed), minutes=min(2.0, a.non_action_minutes - done))
+        data = synth(script, fps=FPS, seed=seed, styles=styles)
+        minutes = data.n_frames / FPS / 60
+        for out, (_, (k, floor, smooth, gate)) in zip(outcomes, configs, strict=True):
+            settings = RecognizerSettings(
+                checkpoint=a.checkpoint, k=k, confidence_floor=floor, smooth_frames=smooth, gate=gate
+            )
+            out.non_action_starts += len(run_script(settings, data.nodes))
+            out.non_action_minutes += minutes
+        done += minutes
+        j += 1
+        print(
+            f"\r{done:.1f}/{a.non_action_minutes:.1f} min of non-action", end="", file=sys.stderr, flush=True
+        )
+    if a.non_action_minutes:
+        print(file=sys.stderr)
+    print(
+        f"generator {a.generator}, styles {'all' if styles else 'first'}, non-action share {a.non_action_share}"
+    )
     for out in outcomes:
         print(out.line())
         print(out.breakdown())

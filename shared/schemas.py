@@ -204,6 +204,8 @@ class Recognition(Message):
     fsm_reason: str = ""
     timings_ms: dict[str, float] = Field(default_factory=dict)
     truth: int | None = None
+    unsure: bool = Field(False, description="the unfamiliar-motion gate kept this window from counting")
+    familiarity: float | None = Field(None, description="the gate's score (higher = more familiar)")
 
 
 class ActionCommand(Message):

@@ -6,7 +6,7 @@ A checkpoint is a plain dict saved with `torch.save` and read back with `weights
     {"format": "teleop.sstgcn/1", "state_dict": ..., "model": ModelConfig fields,
      "layout": {"name", "nodes", "edges", "center"}, "window_size": 40, "fps": 20.0,
      "classes": ["cut", "stab", "flip", "push", "idle"], "preprocess": PreprocessConfig fields,
-     "metrics": {...}, "train": {...}}
+     "metrics": {...}, "train": {...}, "gate": {...} (the unfamiliar-motion gate; may be absent)}
 """
 
 from __future__ import annotations
@@ -18,6 +18,7 @@ from typing import Any
 
 import torch
 
+from services.recognizer.gate import FamiliarityGate
 from services.recognizer.model import SSTGCN, ModelConfig
 from services.recognizer.preprocess import PreprocessConfig
 from shared.files import atomic_write_with
@@ -43,6 +44,7 @@ class Checkpoint:
     metrics: dict[str, Any] = field(default_factory=dict)
     train: dict[str, Any] = field(default_factory=dict)
     path: Path | None = None
+    gate: dict[str, Any] = field(default_factory=dict)  # gate.FamiliarityGate fields; {} = none fitted
 
     @property
     def onset_frames(self) -> int:
@@ -72,6 +74,7 @@ def save_checkpoint(path: str | Path, ckpt: Checkpoint) -> Path:
         "preprocess": ckpt.preprocess.to_dict(),
         "metrics": ckpt.metrics,
         "train": ckpt.train,
+        "gate": ckpt.gate,
     }
     return atomic_write_with(path, lambda fh: torch.save(blob, fh))
 
@@ -184,6 +187,13 @@ def load_checkpoint(path: str | Path | None = None) -> Checkpoint:
     why = _train_table_problem(extras["train"])
     if why:  # read later by eval / calibrate, which crashed on them without naming the file
         raise bad("train", why)
+    gate = blob.get("gate") or {}
+    if not isinstance(gate, dict):
+        raise bad("gate", f"must be a table, got {type(gate).__name__}")
+    try:
+        FamiliarityGate.from_dict(gate)
+    except (TypeError, ValueError) as exc:
+        raise bad("gate", f"does not fit the familiarity gate ({exc})") from None
     return Checkpoint(
         model=model,
         layout=layout,
@@ -194,4 +204,5 @@ def load_checkpoint(path: str | Path | None = None) -> Checkpoint:
         metrics=extras["metrics"],
         train=extras["train"],
         path=path,
+        gate=dict(gate),
     )

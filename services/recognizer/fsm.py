@@ -91,14 +91,16 @@ class ActionFSM:
     reason: str = "start"
     transitions: list[Transition] = field(default_factory=list)
 
-    def _normalise(self, label: str | None, confidence: float) -> str | None:
+    def _normalise(self, label: str | None, confidence: float, familiar: bool = True) -> str | None:
         if label is None:
             return None
         if label != IDLE and label not in ACTION_CLASSES:
             raise ValueError(f"unknown label {label!r}")
-        # The floor guards starting and switching; a weak vote for the action already running
-        # still agrees with it (otherwise a dip in confidence would stop and restart the robot).
-        if label in ACTION_CLASSES and confidence < self.config.confidence_floor and label != self.current:
+        # The floor and the unfamiliar-motion gate guard starting and switching; a weak vote for
+        # the action already running still agrees with it (otherwise a dip in confidence would
+        # stop and restart the robot).
+        weak = confidence < self.config.confidence_floor or not familiar
+        if label in ACTION_CLASSES and weak and label != self.current:
             return UNCERTAIN
         return label
 
@@ -114,8 +116,9 @@ class ActionFSM:
         log.info("FSM %s -> %s: %s", before, after, reason)
         return t
 
-    def step(self, label: str | None, confidence: float, now: float) -> Decision:
-        """Feed one recognition (None = no classifiable window this frame)."""
+    def step(self, label: str | None, confidence: float, now: float, familiar: bool = True) -> Decision:
+        """Feed one recognition (None = no classifiable window this frame); `familiar=False` is the
+        gate's "unsure": the window may not count toward starting or switching an action."""
         k = self.config.k
         transition: Transition | None = None
         if label is not None and not math.isfinite(confidence):
@@ -129,7 +132,7 @@ class ActionFSM:
             # ticker a little late, must not keep executing), and "K in a row" starts over. Before
             # the floor is applied: a weak vote for the action from before the gap is no vote.
             transition = self.tick(now)  # (which also resets the count)
-        lab = self._normalise(label, confidence)
+        lab = self._normalise(label, confidence, familiar)
         if lab is None:
             transition = self.tick(now)
         else:

@@ -41,6 +41,11 @@ class RecognizerSettings(TeleopSettings):
         le=40,
         description="average the class probabilities of this many frames before the FSM (1 = off)",
     )
+    gate: bool = Field(
+        True,
+        description="unfamiliar-motion gate: a window unlike the training windows (the checkpoint's "
+        "fitted energy threshold) never counts toward an action; --no-gate turns it off",
+    )
     command_hz: float = Field(
         10.0, gt=0, le=200, description="rate at which the desired action is re-published"
     )

@@ -37,6 +37,7 @@ import numpy as np
 import torch
 
 from services.recognizer.checkpoint import load_checkpoint
+from services.recognizer.gate import FamiliarityGate
 from services.recognizer.model import SSTGCN
 from services.recognizer.preprocess import (
     PreprocessConfig,
@@ -62,6 +63,8 @@ class StreamOutput:
     confidence: float = 0.0
     reason: str = ""
     recomputed_frames: int = 0  # frames recomputed at the last layer (window size = full recompute)
+    familiarity: float | None = None  # the gate's score of this window (None: no gate, or not ready)
+    familiar: bool = True  # False: the gate says the window is unlike the training windows
 
 
 _DENSE_MAX = 8  # frame ranges up to this long aggregate through a dense normalised-adjacency block
@@ -97,11 +100,13 @@ class StreamingRecognizer:
         classes: list[str],
         preprocess: PreprocessConfig | None = None,
         continual: bool = True,
+        gate: FamiliarityGate | None = None,
     ) -> None:
         if len(classes) != model.cfg.n_classes:
             raise ValueError(f"{len(classes)} class names for a model with {model.cfg.n_classes} outputs")
         self.window_size = int(window_size)
         self.classes = list(classes)
+        self.gate = gate
         self.preprocess = preprocess or PreprocessConfig()
         self.continual = continual and self.window_size >= 6
         n, v = self.window_size, N_NODES
@@ -126,7 +131,8 @@ class StreamingRecognizer:
     @classmethod
     def from_checkpoint(cls, path: str | Path | None = None, continual: bool = True) -> StreamingRecognizer:
         ck = load_checkpoint(path)
-        rec = cls(ck.model, ck.window_size, ck.classes, ck.preprocess, continual=continual)
+        gate = FamiliarityGate.from_dict(ck.gate)
+        rec = cls(ck.model, ck.window_size, ck.classes, ck.preprocess, continual=continual, gate=gate)
         rec.fps = ck.fps  # the rate the model was trained at (the service warns on another)
         return rec
 
@@ -217,7 +223,11 @@ class StreamingRecognizer:
         if why:
             return StreamOutput(fill=1.0, ready=True, reason=why, recomputed_frames=recomputed)
         k = int(probs.argmax())
-        return StreamOutput(1.0, True, probs, self.classes[k], float(probs[k]), "", recomputed)
+        out = StreamOutput(1.0, True, probs, self.classes[k], float(probs[k]), "", recomputed)
+        if self.gate is not None:
+            out.familiarity = float(self.gate.score(logits))
+            out.familiar = self.gate.passes(out.familiarity)
+        return out
 
     # ------------------------------------------------------------------ preprocessing
 

@@ -104,3 +104,41 @@ def test_training_adds_copies_to_the_training_split_only(tmp_path: Path) -> None
     assert aug["n_windows"]["train"] > 2 * plain["n_windows"]["train"]
     assert aug["n_sessions"]["valid"] == plain["n_sessions"]["valid"]
     assert aug["n_windows"]["test"] == plain["n_windows"]["test"]
+
+
+def test_window_augmentations_keep_shapes_and_lost_nodes_and_only_move_points_affinely() -> None:
+    from services.recognizer.training.augment import augment_windows, parse_augments
+
+    rng = np.random.default_rng(0)
+    raw = rng.uniform(0.2, 0.8, (16, 40, 8, 2)).astype(np.float32)
+    raw[0, 5, 3] = np.nan
+    out = augment_windows(raw, ("rotate", "scale", "shear"), np.random.default_rng(1))
+    assert out.shape == raw.shape and out.dtype == np.float32
+    assert np.isnan(out[0, 5, 3]).all() and np.isfinite(out[1]).all()
+    # one affine map per window: differences between nodes map linearly, the same in every frame
+    d_in = (raw[1, :, 2] - raw[1, :, 0]).T  # [2, T]
+    d_out = (out[1, :, 2] - out[1, :, 0]).T
+    a = d_out @ np.linalg.pinv(d_in)
+    np.testing.assert_allclose(a @ d_in, d_out, atol=1e-4)
+    rot = augment_windows(raw, ("rotate",), np.random.default_rng(2))
+    np.testing.assert_allclose(  # rotation keeps lengths
+        np.linalg.norm(rot[:, :, 1] - rot[:, :, 0], axis=-1),
+        np.linalg.norm(raw[:, :, 1] - raw[:, :, 0], axis=-1),
+        rtol=1e-4,
+    )
+    dropped = augment_windows(raw, ("dropout",), np.random.default_rng(3))
+    assert 0.02 < np.isnan(dropped[..., 0]).mean() < 0.08
+    assert augment_windows(raw, (), rng) is raw
+    assert parse_augments("all") == ("rotate", "scale", "shear", "dropout") and parse_augments("none") == ()
+    with pytest.raises(ValueError, match="unknown augmentation 'flip'"):
+        parse_augments("rotate,flip")
+
+
+def test_sessions_load_from_subdirectories_named_by_their_path(tmp_path: Path) -> None:
+    from services.recognizer.training.dataset import load_sessions
+    from shared.sessions import save_session
+
+    for sub in ("planar", "3d"):
+        save_session(tmp_path / sub / "cut_0000.npz", synthesize([Segment("cut", 2.5)], seed=1))
+    names = sorted(s.name for s in load_sessions(tmp_path))
+    assert names == ["3d/cut_0000", "planar/cut_0000"]

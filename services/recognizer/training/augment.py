@@ -53,3 +53,76 @@ def tempo_copies(sessions: list[Session], low: float, high: float, rng: np.rando
         Session(f"{s.name}@tempo{v:.2f}", resample_tempo(s.data, float(v)), s.kind)
         for s, v in zip(sessions, speeds, strict=True)
     ]
+
+
+# --- window augmentation -------------------------------------------------------------------------
+# What skeleton toolkits apply when they draw a training sample (PYSKL's and CTR-GCN's pipelines:
+# random rotation, scale, shear, joint dropout), applied here to the raw node windows before the
+# shared preprocessing, so a window still goes through the one code path live inference uses.
+# Features are taken relative to the left shoulder and divided by the shoulder width, which
+# removes position and size but not viewpoint: a camera to the side squeezes x, one above
+# squeezes y, a tilted one rotates. A random affine map of each window stands for those views.
+
+#: Every augmentation `teleop train --augment` accepts, and what each does to a window.
+WINDOW_AUGMENTS: dict[str, str] = {
+    "rotate": "in-plane rotation, uniform in +-15 degrees",
+    "scale": "x and y scaled independently, each by 0.7-1.3 (a camera to the side or above)",
+    "shear": "shear of up to +-0.25",
+    "dropout": "each landmark lost in 4 % of frames and, in 15 % of windows, the object or one "
+    "finger landmark lost for a burst of 5-20 frames",
+}
+
+
+def parse_augments(text: str | None) -> tuple[str, ...]:
+    """'rotate,scale' -> ('rotate', 'scale'); 'all' -> every one; '' / 'none' -> ()."""
+    if text is None or text.strip() in ("", "none"):
+        return ()
+    if text.strip() == "all":
+        return tuple(WINDOW_AUGMENTS)
+    names = tuple(t.strip() for t in text.split(",") if t.strip())
+    for name in names:
+        if name not in WINDOW_AUGMENTS:
+            raise ValueError(f"unknown augmentation {name!r}; valid: all, none, {', '.join(WINDOW_AUGMENTS)}")
+    return names
+
+
+def augment_windows(raw: np.ndarray, names: tuple[str, ...], rng: np.random.Generator) -> np.ndarray:
+    """Raw node windows [B, N_w, V, 2] (NaN = lost) transformed by the named augmentations.
+
+    One affine map per window (not per frame: a camera does not move within 2 s), about the
+    window's mean left shoulder; NaN stays NaN."""
+    if not names:
+        return raw
+    b = raw.shape[0]
+    out = raw.astype(np.float32, copy=True)
+    a = np.repeat(np.eye(2, dtype=np.float32)[None], b, 0)
+    if "scale" in names:
+        a = a * rng.uniform(0.7, 1.3, (b, 1, 2)).astype(np.float32)  # column scale: x and y apart
+    if "shear" in names:
+        sh = np.repeat(np.eye(2, dtype=np.float32)[None], b, 0)
+        which = rng.integers(0, 2, b)
+        k = rng.uniform(-0.25, 0.25, b).astype(np.float32)
+        sh[np.arange(b), which, 1 - which] = k
+        a = sh @ a
+    if "rotate" in names:
+        th = np.radians(rng.uniform(-15.0, 15.0, b)).astype(np.float32)
+        c, s = np.cos(th), np.sin(th)
+        rot = np.stack([np.stack([c, -s], -1), np.stack([s, c], -1)], -2)
+        a = rot @ a
+    if any(n in names for n in ("scale", "shear", "rotate")):
+        with np.errstate(invalid="ignore"):
+            centre = np.nanmean(out[:, :, 0, :], axis=1)  # [B, 2]
+        centre = np.where(np.isnan(centre), 0.5, centre)[:, None, None, :]
+        out = np.einsum("bij,btvj->btvi", a, out - centre) + centre
+    if "dropout" in names:
+        t, v = out.shape[1], out.shape[2]
+        lost = rng.uniform(size=(b, t, v)) < 0.04
+        burst = np.nonzero(rng.uniform(size=b) < 0.15)[0]
+        for i in burst:
+            node = int(rng.choice([7, 4, 5, 6]))
+            length = int(rng.integers(5, 21))
+            start = int(rng.integers(0, max(1, t - length + 1)))
+            lost[i, start : start + length, node] = True
+        lost[:, :, 0] &= rng.uniform(size=(b, t)) < 0.25  # the centre node rarely: it anchors the window
+        out[lost] = np.nan
+    return out.astype(np.float32)

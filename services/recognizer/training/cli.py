@@ -78,6 +78,7 @@ def _train(args: argparse.Namespace) -> int:
         onset_frames=args.onset_frames,
         schedule=args.schedule,
         tempo_augment=args.tempo_augment,
+        augment=args.augment,
         pool=args.pool,
     )
     metrics = train(cfg)
@@ -105,6 +106,27 @@ def _eval(args: argparse.Namespace) -> int:
     else:
         print_eval(result)
     return 0
+
+
+def _gate(args: argparse.Namespace) -> int:
+    from services.recognizer.training.gate_fit import fit_and_save
+
+    path, gate = fit_and_save(args.checkpoint, args.data, args.out, args.tpr, args.score)
+    print(
+        f"gate: {gate.score_name} >= {gate.threshold:.4f}, passing {100 * gate.tpr:.0f} % of "
+        f"{gate.fitted_windows} recognised action windows; written to {path}"
+    )
+    return 0
+
+
+def _augments(text: str) -> tuple[str, ...]:
+    """argparse type: comma-separated window augmentations (training/augment.py)."""
+    from services.recognizer.training.augment import parse_augments
+
+    try:
+        return parse_augments(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
 
 
 def _window_list(text: str) -> list[int]:
@@ -225,6 +247,14 @@ def register(sub: argparse._SubParsersAction) -> None:
         "(e.g. 0.6,1.0: slower operators than the synthetic ones; default off)",
     )
     p.add_argument(
+        "--augment",
+        type=_augments,
+        default=_TRAIN.augment,
+        metavar="NAMES",
+        help="window augmentations drawn for every training batch, comma-separated: rotate, scale, "
+        "shear, dropout, or all (docs/model.md says what each measured; default none)",
+    )
+    p.add_argument(
         "--schedule",
         choices=["plateau", "cosine"],
         default=_TRAIN.schedule,
@@ -265,6 +295,27 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--threads", type=int, default=1, help="torch threads (0 = torch's default)")
     p.set_defaults(func=_guarded(_eval))
+
+    p = sub.add_parser(
+        "gate",
+        help="fit a checkpoint's unfamiliar-motion gate",
+        description="Fit the energy threshold that passes --tpr of the checkpoint's correctly "
+        "recognised action windows of --data (the data it was trained on), and write the "
+        "checkpoint with it. The recognizer then never counts a window below it toward an action.",
+    )
+    p.add_argument("--checkpoint", type=Path, default=None, help="checkpoint (default: the shipped one)")
+    p.add_argument("--data", type=Path, required=True, help="directory of .npz sessions it was trained on")
+    p.add_argument("--out", type=Path, default=None, help="where to write it (default: in place)")
+    p.add_argument(
+        "--tpr",
+        type=float,
+        default=0.95,
+        help="share of familiar action windows the threshold must pass (default 0.95)",
+    )
+    p.add_argument(
+        "--score", choices=["energy", "msp"], default="energy", help="familiarity score (default energy)"
+    )
+    p.set_defaults(func=_guarded(_gate))
 
     p = sub.add_parser(
         "ablate",

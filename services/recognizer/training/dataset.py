@@ -62,11 +62,16 @@ def session_kind(data: SessionData) -> str:
 
 
 def load_sessions(source: str | Path | Sequence[str | Path]) -> list[Session]:
-    """All `.npz` sessions of a directory (sorted), or the listed files."""
+    """All `.npz` sessions of a directory and its subdirectories (sorted), or the listed files.
+
+    Subdirectories let one training set hold several generators' data side by side
+    (`runs/data/mix/planar`, `runs/data/mix/3d`); a session is named by its path below `source`."""
+    root: Path | None = None
     if isinstance(source, str | Path):
         src = Path(source)
         if src.is_dir():
-            paths = sorted(src.glob("*.npz"))
+            root = src
+            paths = sorted(src.rglob("*.npz"))
             if not paths:
                 raise FileNotFoundError(f"{src}: no .npz sessions in this directory")
         else:
@@ -78,7 +83,8 @@ def load_sessions(source: str | Path | Sequence[str | Path]) -> list[Session]:
         data = load_session(p)
         if list(data.classes) != list(ACTION_CLASSES):
             raise ValueError(f"{p}: key 'classes' is {data.classes}, expected {list(ACTION_CLASSES)}")
-        out.append(Session(p.stem, data, session_kind(data)))
+        name = p.relative_to(root).with_suffix("").as_posix() if root is not None else p.stem
+        out.append(Session(name, data, session_kind(data)))
     return out
 
 

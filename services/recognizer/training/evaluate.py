@@ -261,4 +261,10 @@ def evaluate_checkpoint(checkpoint: Any, data: Any, threads: int = 1, stride: in
     scripted = [s for s in sessions if s.is_scripted]
     if scripted:
         out["scripted"] = scripted_metrics(ck.model, scripted, ck.window_size, ck.classes, ck.preprocess)
+    from services.recognizer.training.gate_fit import gate_report
+
+    # the unfamiliar-motion gate: AUROC / FPR@95 with action windows as inliers and non-action
+    # sessions' windows as outliers, and the share of -1 windows the live recognizer would count
+    out["gate"] = gate_report(ck, sessions, stride=max(1, stride))
+    out["counted_as_action"] = out["gate"].get("counted_as_action")
     return out

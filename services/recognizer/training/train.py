@@ -30,7 +30,7 @@ from services.recognizer.model import SSTGCN, ModelConfig, forward_windows
 from services.recognizer.pooling import DEFAULT_POOL
 from services.recognizer.preprocess import PreprocessConfig
 from services.recognizer.training import json_out
-from services.recognizer.training.augment import tempo_copies
+from services.recognizer.training.augment import augment_windows, tempo_copies
 from services.recognizer.training.calibrate import recalibrate_batchnorm
 from services.recognizer.training.dataset import (
     Session,
@@ -269,7 +269,7 @@ def _train_on_sessions(
         ) as bar:
             for i in range(0, len(perm), cfg.batch_size):
                 r = perm[i : i + cfg.batch_size]
-                x = torch.from_numpy(_features(tr, r))
+                x = torch.from_numpy(_features(tr, r, cfg.augment, rng))
                 y = torch.from_numpy(tr.labels[r].astype(np.int64))
                 logits = forward_windows(model, x)
                 loss = torch.nn.functional.cross_entropy(logits, y)
@@ -340,7 +340,9 @@ def _train_on_sessions(
         }
     )
     kept = {k: v for k, v in metrics.items() if k != "history"}
-    save_checkpoint(cfg.out / cfg.checkpoint_name, _checkpoint(model, cfg, classes, pre, tr_s, kept))
+    final = _checkpoint(model, cfg, classes, pre, tr_s, kept)
+    final.gate = _fitted_gate(final, tr_s)
+    save_checkpoint(cfg.out / cfg.checkpoint_name, final)
     state.stage = "writing"
     atomic_write_text(cfg.out / "metrics.json", json_out.dumps(metrics, indent=2))
     if cfg.plots:
@@ -375,14 +377,39 @@ def calibrate_best(
     return {"recalibrated": kept, "valid_before": before, "valid_after": after, "windows": n}
 
 
+def _fitted_gate(ck: Checkpoint, sessions: list[Session]) -> dict[str, Any]:
+    """The unfamiliar-motion gate fitted on the run's training windows ({} when too few)."""
+    from services.recognizer.training.gate_fit import fit_gate
+
+    try:
+        gate = fit_gate(ck, sessions)
+    except ValueError as exc:
+        log.warning("no unfamiliar-motion gate fitted: %s", exc)
+        return {}
+    log.info(
+        "unfamiliar-motion gate: %s >= %.3f (passes %.0f %% of %d action windows)",
+        gate.score_name,
+        gate.threshold,
+        100 * gate.tpr,
+        gate.fitted_windows,
+    )
+    return gate.to_dict()
+
+
 def sessions_fps(sessions: list[Session]) -> float:
     return float(sessions[0].data.fps) if sessions else 20.0
 
 
-def _features(ws: WindowSet, rows: np.ndarray) -> np.ndarray:
+def _features(
+    ws: WindowSet, rows: np.ndarray, augments: tuple[str, ...] = (), rng: np.random.Generator | None = None
+) -> np.ndarray:
+    """Model input of some windows; with `augments`, each window transformed first (training only)."""
     from services.recognizer.preprocess import preprocess_windows
 
-    return preprocess_windows(ws.raw(rows), ws.cfg).x
+    raw = ws.raw(rows)
+    if augments:
+        raw = augment_windows(raw, tuple(augments), rng if rng is not None else np.random.default_rng())
+    return preprocess_windows(raw, ws.cfg).x
 
 
 def _final_metrics(
@@ -504,6 +531,7 @@ def finish_checkpoint(checkpoint: Path, data: Path, out: Path) -> dict[str, Any]
             fps=ck.fps,
             metrics=keep,
             train=train_info,
+            gate=ck.gate,  # a recalibration keeps the fitted gate (`teleop gate` refits it)
         ),
     )
     atomic_write_text(out / "metrics.json", json_out.dumps(metrics, indent=2))

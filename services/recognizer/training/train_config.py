@@ -37,6 +37,7 @@ class TrainConfig:
     checkpoint_name: str = "checkpoint.pt"
     init: Path | None = None  # start from this checkpoint's weights (fine-tuning)
     tempo_augment: tuple[float, float] | None = None  # add a copy of each training session at U(lo, hi) tempo
+    augment: tuple[str, ...] = ()  # window augmentations drawn per training batch (augment.WINDOW_AUGMENTS)
     pool: str | None = (
         None  # position | mean (the paper's) | None: the --init checkpoint's, else DEFAULT_POOL
     )
