@@ -55,9 +55,20 @@ def _cmd(args: argparse.Namespace) -> int:
 
 
 def _synth(args: argparse.Namespace) -> int:
+    from services.operator_side.styles import STYLES, check_generator, parse_styles
     from services.operator_side.synthetic import generate_dataset
 
     try:
+        check_generator(args.generator)
+        if not 0.0 <= args.non_action_share <= 1.0:
+            raise ValueError(f"--non-action-share must be in [0, 1], got {args.non_action_share}")
+        styles = (
+            None
+            if args.styles == "first"
+            else dict(STYLES)
+            if args.styles == "all"
+            else parse_styles(args.styles)
+        )
         paths = generate_dataset(
             args.out,
             sessions=args.sessions,
@@ -66,8 +77,12 @@ def _synth(args: argparse.Namespace) -> int:
             idle_sessions=args.idle_sessions,
             scripted_sessions=args.scripted_sessions,
             seed=args.seed,
+            generator=args.generator,
+            styles=styles,
+            non_action_sessions=args.non_action_sessions,
+            non_action_share=args.non_action_share,
         )
-        print(f"wrote {len(paths)} sessions to {args.out}")
+        print(f"wrote {len(paths)} {args.generator} sessions to {args.out}")
         if args.plot:
             from services.operator_side.plots import plot_sessions
 
@@ -113,6 +128,32 @@ def register(sub: argparse._SubParsersAction) -> None:
         type=int,
         default=0,
         help="scripted sessions: several actions with idle stretches and transitions (default 0)",
+    )
+    p.add_argument(
+        "--generator",
+        default="planar",
+        help="planar (body drawn in the image plane) or 3d (a 3D body seen by a per-session "
+        "pinhole camera); default planar",
+    )
+    p.add_argument(
+        "--styles",
+        default="all",
+        help="which ways of doing each action: all (default), first (each action's first style: "
+        "the planar data written before styles existed) or a list such as push:edge,cut:depth "
+        "(actions not named keep all their styles)",
+    )
+    p.add_argument(
+        "--non-action-sessions",
+        type=int,
+        default=0,
+        help="clips of motions that are none of the four actions (waving, drinking, ...), "
+        "labelled -1 (default 0)",
+    )
+    p.add_argument(
+        "--non-action-share",
+        type=float,
+        default=0.0,
+        help="share of the rests between a script's actions made non-actions (default 0)",
     )
     p.add_argument("--seed", type=int, default=0, help="seed (default 0)")
     p.add_argument("--plot", type=Path, default=None, help="also write a PNG of a few generated sessions")
