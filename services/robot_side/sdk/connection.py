@@ -18,8 +18,9 @@ from typing import Any
 from ..client import RemoteError, RobotClient
 from ..intera.errors import CommandRefused
 
-#: Seconds a call that does not move the arm may take to answer.
-QUICK_S = 10.0
+#: Seconds a call that does not move the arm may take to answer (generous: on a 2-core machine
+#: under a load average of 45 the robot service took over 10 s to answer a getter).
+QUICK_S = 30.0
 
 
 class Robot(abc.ABC):

@@ -185,7 +185,12 @@ def run_script(
                     flush=True,
                 )
             if state_json is not None:
-                state = final_state(robot)
+                try:
+                    state = final_state(robot)
+                except Exception as exc:  # the script's status stands; say why there is no state
+                    print(f"intera-run: could not read the robot's final state: {exc!r}", file=sys.stderr)
+                    state = {"error": repr(exc)}
+                    status = status or 1
                 state["status"] = status
                 Path(state_json).write_text(json.dumps(state, indent=2) + "\n")
     finally:

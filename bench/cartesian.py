@@ -1,0 +1,114 @@
+"""Straight-line Cartesian moves of the simulated Sawyer (issue 25): how far the hand strays from
+the line and how fast it goes, on go_to_cartesian_pose-style cases (a position, a half-turn, a
+90 degree turn, a 45 degree tilt) from the neutral pose.
+
+    .venv/bin/python bench/cartesian.py [--json runs/bench/cartesian.json]
+
+Each case is a CARTESIAN MotionTrajectory with the SDK's default waypoint options (0.6 m/s,
+0.6 m/s^2, 1.57 rad/s, 1.57 rad/s^2, joint speed ratio 1.0), run in real physics (not paced).
+Reported: the largest distance of the measured right_hand position from the start-goal line, the
+measured peak tip speed, and the baseline measured in the same run: the peak speed the line's own
+speed profile allows (its accelerations bound a short line below max_linear_speed).
+Targets: deviation <= 5 mm; peak >= 80 % of the allowed speed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from services.robot_side.intera import Limb, MotionTrajectory, MotionWaypoint, MotionWaypointOptions  # noqa: E402
+from services.robot_side.intera.motion import TrajectoryOptions, _line_profile  # noqa: E402
+from services.robot_side.kinematics import NEUTRAL  # noqa: E402
+from services.robot_side.sim import SawyerSim  # noqa: E402
+
+CASES = [
+    ("position only", (0.6, 0.1, 0.3), None),
+    ("half-turn", (0.5, -0.2, 0.25), (0.0, 1.0, 0.0, 0.0)),
+    ("90 degree turn", (0.45, 0.35, 0.4), (0.5, 0.5, 0.5, 0.5)),
+    ("45 degree tilt", (0.7, 0.0, 0.2), (0.9239, 0.3827, 0.0, 0.0)),
+]
+
+
+def run_case(target, quat) -> dict:
+    sim = SawyerSim(realtime=False)
+    try:
+        limb = Limb(sim)
+        p0, q0 = sim.hand_pose()[0].copy(), sim.hand_pose()[1].copy()
+        q1 = np.array(quat if quat is not None else q0, dtype=float)
+        opts = MotionWaypointOptions(max_joint_speed_ratio=1.0)
+        wp = MotionWaypoint(limb=limb, options=opts)
+        wp.set_cartesian_pose(
+            {"position": list(target), "orientation": list(q1)}, "right_hand", list(NEUTRAL)
+        )
+        traj = MotionTrajectory(limb=limb, trajectory_options=TrajectoryOptions("CARTESIAN"))
+        traj.append_waypoint(wp)
+        path, speed = [], []
+
+        def hook() -> None:
+            p, _, v, _ = sim.hand_pose()
+            path.append(p.copy())
+            speed.append(float(np.linalg.norm(v)))
+
+        sim.add_step_hook(hook)
+        result = traj.send_trajectory(timeout=120)
+        goal = np.array(target)
+        dist = float(np.linalg.norm(goal - p0))
+        line = (goal - p0) / dist
+        deviation = max(float(np.linalg.norm(np.cross(p - p0, line))) for p in path)
+        angle = 2 * math.acos(min(1.0, abs(float(np.dot(q0, q1 / np.linalg.norm(q1))))))
+        duration, s_at, _ = _line_profile(dist, angle, opts)
+        ts = np.linspace(0, duration, 400)
+        allowed = max((s_at(t + 1e-3) - s_at(t)) / 1e-3 * dist for t in ts)
+        return {
+            "ok": bool(result),
+            "errorId": result.errorId,
+            "distance_m": round(dist, 4),
+            "turn_rad": round(angle, 3),
+            "deviation_mm": round(deviation * 1000, 2),
+            "peak_m_s": round(max(speed), 3),
+            "allowed_peak_m_s": round(allowed, 3),
+            "peak_ratio": round(max(speed) / allowed, 3),
+            "duration_s": round(result.trajectory_duration, 2),
+            "profile_duration_s": round(duration, 2),
+            "final_error_mm": round(float(np.linalg.norm(sim.hand_pose()[0] - goal)) * 1000, 2),
+        }
+    finally:
+        sim.close()
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--json", type=Path, default=None, help="also write the results here")
+    args = ap.parse_args()
+    rows = []
+    for name, target, quat in CASES:
+        r = {"case": name, **run_case(target, quat)}
+        rows.append(r)
+        print(
+            f"{name:15s} ok={r['ok']} deviation {r['deviation_mm']:.2f} mm, peak {r['peak_m_s']:.3f} m/s of "
+            f"{r['allowed_peak_m_s']:.3f} allowed ({100 * r['peak_ratio']:.0f} %), {r['duration_s']:.2f} s "
+            f"(profile {r['profile_duration_s']:.2f} s), final error {r['final_error_mm']:.2f} mm",
+            flush=True,
+        )
+    met = all(r["ok"] and r["deviation_mm"] <= 5.0 for r in rows)
+    fast = [r["peak_ratio"] >= 0.8 for r in rows]
+    print(
+        f"deviation <= 5 mm: {'met' if met else 'MISSED'}; peak >= 80 % of allowed: {sum(fast)}/{len(rows)} cases"
+    )
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(rows, indent=2) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
