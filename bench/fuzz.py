@@ -446,6 +446,7 @@ def main() -> int:
     ap.add_argument(
         "--keys", default="", help="fuzz only these keys (comma-separated streams, e.g. robot/command)"
     )
+    ap.add_argument("--startup-s", type=float, default=240.0, help="how long the services may take to start")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--logs", type=Path, default=ROOT / "runs" / "fuzz", help="folder for the services' logs")
     ap.add_argument("--json", type=Path, default=None, help="also write the results here")
@@ -467,7 +468,7 @@ def main() -> int:
     print(f"starting router + {', '.join(services)} (logs in {args.logs}) ...", flush=True)
     watch = None
     try:
-        system.start()
+        system.start(args.startup_s)
         watch = Watch(system.endpoint)
         time.sleep(3.0)  # warm: heartbeats in, first states, the services past their start-up
         rss_start = system.rss_mb()
