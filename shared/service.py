@@ -249,13 +249,10 @@ def _refusal(watchers: list[asyncio.Task[None]]) -> AlreadyRunning | None:
 
 
 async def serve(
-    name: str,
-    net: NetworkSettings,
-    body: Body,
-    announce: str = "start",
-    duplicates: Duplicates = "allow",
-    duplicates_why: str = "",
+    name: str, net: NetworkSettings, body: Body, announce: str, policy: tuple[Duplicates, str]
 ) -> int:
+    """run_service's body, in the event loop; `policy` is (duplicates, duplicates_why)."""
+    duplicates, duplicates_why = policy
     loop = asyncio.get_running_loop()
     stop = asyncio.Event()
     thread_stop = threading.Event()  # wakes the connect-retry loop, which runs off the event loop
@@ -358,4 +355,4 @@ def run_service(
     `duplicates_why` why, in the service's words; a refused start exits 2."""
     if announce not in ("start", "ready"):
         raise ValueError(f"announce must be 'start' or 'ready', got {announce!r}")
-    return run_loop(serve(name, net, body, announce, duplicates, duplicates_why))
+    return run_loop(serve(name, net, body, announce, (duplicates, duplicates_why)))

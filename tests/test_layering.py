@@ -148,11 +148,7 @@ def test_no_service_imports_another_services_package() -> None:
 
 
 def test_the_walk_finds_a_crossing(tmp_path: Path) -> None:
-    _write(tmp_path, "services/__init__.py", "")
-    _write(tmp_path, "shared/__init__.py", "")
-    _write(tmp_path, "services/recognizer/__init__.py", "")
-    _write(tmp_path, "services/recognizer/layout.py", "")
-    _write(tmp_path, "services/operator_side/__init__.py", "")
+    _tree(tmp_path, ["services/recognizer", "services/operator_side"], {"services/recognizer/layout.py": ""})
     _write(tmp_path, "services/operator_side/console.py", "def f():\n    import shared.helper\n")
     _write(tmp_path, "shared/helper.py", "from services.recognizer import layout\n")
     bad = crossing_violations(tmp_path)
@@ -166,6 +162,14 @@ def _write(root: Path, rel: str, text: str) -> None:
     path.write_text(text, encoding="utf-8")
 
 
+def _tree(root: Path, packages: list[str], files: dict[str, str]) -> None:
+    """A project tree under `root`: services/ and shared/, the `packages` (empty __init__.py) and `files`."""
+    for package in ["services", "shared", *packages]:
+        _write(root, f"{package}/__init__.py", "")
+    for rel, text in files.items():
+        _write(root, rel, text)
+
+
 @pytest.mark.parametrize(
     "body",
     [
@@ -175,11 +179,11 @@ def _write(root: Path, rel: str, text: str) -> None:
     ],
 )
 def test_the_walk_finds_a_lab_import(tmp_path: Path, body: str) -> None:
-    _write(tmp_path, "services/__init__.py", "")
-    _write(tmp_path, "shared/__init__.py", "")
-    _write(tmp_path, "services/app/__init__.py", "")
-    _write(tmp_path, "services/app/training/__init__.py", "")
-    _write(tmp_path, "services/app/training/train.py", "import shared\n")
+    _tree(
+        tmp_path,
+        ["services/app", "services/app/training"],
+        {"services/app/training/train.py": "import shared\n"},
+    )
     _write(tmp_path, "services/app/helper.py", "import services.app.training.train\n")
     _write(tmp_path, "services/app/service.py", body)
     bad = lab_violations(tmp_path)

@@ -23,35 +23,10 @@ from pathlib import Path
 
 from services.recognizer.perception.settings import WEIGHTS_DIR, PerceptionSettings
 from services.recognizer.perception.training.settings import SynthSettings, TrainSettings
+from shared.argtypes import fraction, int_at_least
 from shared.settings import SettingsError, add_config_argument, add_settings_arguments, load_settings
 
 log = logging.getLogger(__name__)
-
-
-def _int_at_least(low: int):
-    """argparse type: an integer >= `low` (a bad count was a traceback from deep in the job)."""
-
-    def parse(text: str) -> int:
-        try:
-            value = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
-        if value < low:
-            raise argparse.ArgumentTypeError(f"must be at least {low}, got {value}")
-        return value
-
-    return parse
-
-
-def _fraction(text: str) -> float:
-    """argparse type: a score in [0, 1]."""
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not 0.0 <= value <= 1.0:  # NaN fails too
-        raise argparse.ArgumentTypeError(f"a score floor is between 0 and 1, got {value}")
-    return value
 
 
 def _synth(args: argparse.Namespace) -> int:
@@ -245,12 +220,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--synth-count",
-        type=_int_at_least(3),
+        type=int_at_least(3),
         default=500,
         help="count of the synthetic dataset, at least 3 (default 500)",
     )
     p.add_argument(
-        "--synth-seed", type=_int_at_least(0), default=0, help="seed of the synthetic dataset (default 0)"
+        "--synth-seed", type=int_at_least(0), default=0, help="seed of the synthetic dataset (default 0)"
     )
     p.add_argument(
         "--synth-recipe",
@@ -260,7 +235,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--conf-eval",
-        type=_fraction,
+        type=fraction,
         default=0.001,
         help="score floor for mAP, 0-1 (default 0.001, as ultralytics)",
     )
@@ -274,7 +249,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--frames-per-image",
-        type=_int_at_least(1),
+        type=int_at_least(1),
         default=20,
         help="--negatives: frames each photograph plays for through the full perception (default 20)",
     )
