@@ -3,43 +3,49 @@ may count toward an action.
 
 A softmax is confidently wrong on motion it never saw (waving read as stab at 0.95), so the
 FSM's confidence floor cannot tell "this is a cut" from "this is nothing I know". The gate scores
-each window by the energy of its logits (Liu et al., "Energy-based Out-of-distribution
-Detection", NeurIPS 2020): familiarity = T * logsumexp(logits / T), the negative free energy,
-which is high where the model's logits are large overall -- on the motions it was trained on --
-and low on motions that push no class up. The threshold is fitted when a checkpoint is made, on
-that run's action windows: the familiarity that `tpr` of the correctly recognised action windows
-reach (95 % by default), so the gate costs at most 5 % of familiar action windows, which the FSM's
-K-in-a-row absorbs. A window that fails is *unsure*: it holds the FSM like low confidence does
-(it never starts or switches an action) and shows as "unsure" in `Recognition`.
+each window and a window below the checkpoint's threshold is *unsure*: it holds the FSM like low
+confidence does (it never starts or switches an action) and shows as "unsure" in `Recognition`.
 
-Measured against the maximum softmax probability on the same windows (docs/model.md, *Gate*),
-and stored in the checkpoint as a small table, so a checkpoint without it still loads and runs
-with the gate off (the recognizer says so at start).
+Scores (chosen by measurement, docs/model.md *Unfamiliar-motion gate*):
+- **mahalanobis** (the default; Lee et al., NeurIPS 2018): the negative squared Mahalanobis
+  distance of the window's pooled features (what the head reads) to the nearest action's mean,
+  with one covariance shared by the four actions, fitted on the checkpoint's correctly
+  recognised training windows. Waving or drinking pushes the features far from every action.
+- **energy** (Liu et al., NeurIPS 2020): T logsumexp(logits / T). Measured here it ranks
+  non-actions *above* actions (AUROC 0.32-0.37): their large motions make large logits.
+- **msp**: the top softmax probability (the confidence floor's own measure), for comparison.
+
+The threshold passes `tpr` of the fitting windows (95 % by default), so the gate costs at most 5 %
+of familiar action windows, which the FSM's K-in-a-row absorbs. Everything is stored in the
+checkpoint as a small table, so a checkpoint without it still loads and runs with the gate off
+(the recognizer says so at start).
 
     gate = FamiliarityGate.from_dict(ck.gate)     # None: no gate fitted
-    score = gate.score(logits); gate.passes(score)
+    score = gate.score(logits, features); gate.passes(score)
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from typing import Any
 
 import numpy as np
 
-SCORES = ("energy", "msp")
+SCORES = ("mahalanobis", "energy", "msp")
 
 
 @dataclass(frozen=True)
 class FamiliarityGate:
-    """Score and threshold: a window passes when score(logits) >= threshold."""
+    """Score and threshold: a window passes when its score >= threshold."""
 
     threshold: float
-    score_name: str = "energy"
+    score_name: str = "mahalanobis"
     temperature: float = 1.0
     tpr: float = 0.95  # share of familiar action windows the threshold was fitted to pass
     fitted_windows: int = 0
+    means: list[list[float]] = field(default_factory=list)  # mahalanobis: per action [K][C]
+    precision: list[list[float]] = field(default_factory=list)  # mahalanobis: shared [C][C]
 
     def __post_init__(self) -> None:
         if self.score_name not in SCORES:
@@ -50,9 +56,30 @@ class FamiliarityGate:
             raise ValueError(f"gate temperature must be > 0, got {self.temperature!r}")
         if not 0.0 < self.tpr <= 1.0:
             raise ValueError(f"gate tpr must be in (0, 1], got {self.tpr!r}")
+        if self.score_name == "mahalanobis":
+            mu, prec = np.asarray(self.means, dtype=np.float64), np.asarray(self.precision, dtype=np.float64)
+            if mu.ndim != 2 or prec.shape != (mu.shape[1], mu.shape[1]) or not np.isfinite(prec).all():
+                raise ValueError(
+                    f"mahalanobis gate needs means [K][C] and a finite precision [C][C], got "
+                    f"{mu.shape} and {prec.shape}"
+                )
+            object.__setattr__(self, "_mu", mu)
+            object.__setattr__(self, "_prec", prec)
 
-    def score(self, logits: np.ndarray) -> np.ndarray | float:
-        """Familiarity of logits [..., C]: higher = more like the training windows."""
+    @property
+    def needs_features(self) -> bool:
+        return self.score_name == "mahalanobis"
+
+    @property
+    def n_features(self) -> int:
+        return int(np.asarray(self.means).shape[1]) if self.needs_features else 0
+
+    def score(self, logits: np.ndarray, features: np.ndarray | None = None) -> Any:
+        """Familiarity of logits [..., K'] / pooled features [..., C]: higher = more familiar."""
+        if self.needs_features:
+            if features is None:
+                raise ValueError("the mahalanobis gate needs the pooled features")
+            return mahalanobis(np.asarray(features, dtype=np.float64), self._mu, self._prec)  # type: ignore[attr-defined]
         return familiarity(np.asarray(logits, dtype=np.float64), self.score_name, self.temperature)
 
     def passes(self, score: float) -> bool:
@@ -68,8 +95,32 @@ class FamiliarityGate:
         return cls(**table)
 
 
+def mahalanobis(features: np.ndarray, means: np.ndarray, precision: np.ndarray) -> Any:
+    """-min_k (f - mu_k)^T P (f - mu_k) over the last axis of `features` [..., C]."""
+    d = features[..., None, :] - means  # [..., K, C]
+    dist = np.einsum("...kc,cd,...kd->...k", d, precision, d)
+    out = -dist.min(axis=-1)
+    return float(out) if np.ndim(out) == 0 else out
+
+
+def fit_mahalanobis(
+    features: np.ndarray, labels: np.ndarray, n_classes: int, ridge: float = 1e-3
+) -> tuple[np.ndarray, np.ndarray]:
+    """Class means [K, C] and the shared precision [C, C] (ridge-regularised covariance)."""
+    present = [k for k in range(n_classes) if (labels == k).any()]
+    if not present:
+        raise ValueError("no windows to fit the gate on")
+    means = np.stack([features[labels == k].mean(0) for k in present])
+    centred = np.concatenate([features[labels == k] - means[i] for i, k in enumerate(present)])
+    cov = np.cov(centred.T) if len(centred) > 1 else np.zeros((features.shape[1],) * 2)
+    cov = np.atleast_2d(cov) + ridge * (np.trace(np.atleast_2d(cov)) / features.shape[1] + 1e-6) * np.eye(
+        features.shape[1]
+    )
+    return means, np.linalg.inv(cov)
+
+
 def familiarity(logits: np.ndarray, score_name: str = "energy", temperature: float = 1.0) -> Any:
-    """The named score over the last axis: 'energy' = T logsumexp(z / T), 'msp' = max softmax."""
+    """A logits-only score over the last axis: 'energy' = T logsumexp(z / T), 'msp' = max softmax."""
     z = np.asarray(logits, dtype=np.float64)
     m = z.max(axis=-1, keepdims=True)
     if score_name == "energy":
@@ -79,7 +130,7 @@ def familiarity(logits: np.ndarray, score_name: str = "energy", temperature: flo
         e = np.exp(z - m)
         out = (e / e.sum(axis=-1, keepdims=True)).max(axis=-1)
     else:
-        raise ValueError(f"unknown score {score_name!r}; valid: {', '.join(SCORES)}")
+        raise ValueError(f"unknown score {score_name!r}; valid: energy, msp")
     return float(out) if np.ndim(out) == 0 else out
 
 

@@ -153,6 +153,11 @@ def forward_windows(model: SSTGCN, x: torch.Tensor) -> torch.Tensor:
     Mathematically identical to `model(x_flat, edge_index, batch)` (GCNConv with its default
     normalisation and self-loops) but without per-edge scatter; see `window_graph`.
     """
+    return model.head(pooled_windows(model, x))
+
+
+def pooled_windows(model: SSTGCN, x: torch.Tensor) -> torch.Tensor:
+    """The pooled features [B, C] the head reads (what the unfamiliar-motion gate measures)."""
     from services.recognizer.window_graph import window_norm
 
     norm = window_norm(x.shape[-3])
@@ -165,4 +170,4 @@ def forward_windows(model: SSTGCN, x: torch.Tensor) -> torch.Tensor:
         h = h + conv.bias
         b, t, v, c = h.shape
         h = model.dropout(model.act(bn(h.reshape(-1, c)))).reshape(b, t, v, c)
-    return model.head(model.pool(h))
+    return model.pool(h)

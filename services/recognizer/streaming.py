@@ -125,6 +125,9 @@ class StreamingRecognizer:
         self._blocks: dict[tuple[int, int], torch.Tensor] = {}
         self._rows_idx: dict[int, np.ndarray] = {}
         self._plans: dict[tuple[int, int], list[tuple]] = {}
+        # the gate's Mahalanobis score reads the pooled features: the head's ring then carries
+        # them too (C more columns in the same per-frame matmul, pooled by the same frame weights)
+        self._n_pooled = gate.n_features if gate is not None else 0
         self._fold(model)
         self.reset()
 
@@ -152,7 +155,11 @@ class StreamingRecognizer:
         # pool then linear head = sum over frames of weight * (frame's V*C activations) @ (head tiled V
         # times) / V: the per-frame part is cached, so pooling is a weighted sum of N small rows
         hw = model.head.weight.t().contiguous()  # [C, K]
-        self._head_rep = hw.repeat(N_NODES, 1).contiguous().clone()  # [V*C, K]
+        if self._n_pooled:  # identity columns: the frame's node-summed activations beside its head term
+            if self._n_pooled != hw.shape[0]:
+                raise ValueError(f"the gate reads {self._n_pooled} features, the model pools {hw.shape[0]}")
+            hw = torch.cat([hw, torch.eye(hw.shape[0])], 1)
+        self._head_rep = hw.repeat(N_NODES, 1).contiguous().clone()  # [V*C, K (+C)]
         self.head_b = model.head.bias.numpy().copy()
         # the position pool weighs the frames' cached head terms; the mean pool sums them / N_w
         w = model.frame_weights()
@@ -177,7 +184,9 @@ class StreamingRecognizer:
         hid = [int(w.shape[1]) for w, _ in self.layers]
         # per frame: activated output H_l of layers 1..L-1, then Z_l = H_{l-1} W_l of layers 2..L (computed
         # once when H_{l-1} changes, not for every frame a range reads), then the last layer's head term
-        shapes = [(v, c) for c in hid[:-1]] + [(v, c) for c in hid[1:]] + [(len(self.classes),)]
+        shapes = (
+            [(v, c) for c in hid[:-1]] + [(v, c) for c in hid[1:]] + [(len(self.classes) + self._n_pooled,)]
+        )
         self._rings = _Rings(n, shapes)
         self._last = torch.zeros((n, v, hid[-1]))  # scratch for the last layer's recomputed frames
         # The slide plans hold views of the buffers just replaced: built again on the new ones.
@@ -215,7 +224,9 @@ class StreamingRecognizer:
         else:
             why = self._why()
             recomputed = self._layers_on([(0, head), (n - 1, n)], slide=True)
-        logits = self._frame_w @ self._rings.view(-1).numpy() + self.head_b
+        head = self._frame_w @ self._rings.view(-1).numpy()
+        k_out = len(self.classes)
+        logits = head[:k_out] + self.head_b
         e = np.exp(logits - logits.max())
         probs = (e / e.sum()).astype(np.float32)
         if not why and not np.all(np.isfinite(probs)):
@@ -225,7 +236,7 @@ class StreamingRecognizer:
         k = int(probs.argmax())
         out = StreamOutput(1.0, True, probs, self.classes[k], float(probs[k]), "", recomputed)
         if self.gate is not None:
-            out.familiarity = float(self.gate.score(logits))
+            out.familiarity = float(self.gate.score(logits, head[k_out:] if self._n_pooled else None))
             out.familiar = self.gate.passes(out.familiarity)
         return out
 

@@ -64,14 +64,14 @@ def test_the_gate_table_is_validated_and_optional(tmp_path: Path) -> None:
     save_checkpoint(tmp_path / "bad.pt", ck)
     with pytest.raises(CheckpointError, match="key 'gate' does not fit the familiarity gate"):
         load_checkpoint(tmp_path / "bad.pt")
-    ck.gate = FamiliarityGate(threshold=3.0).to_dict()
+    ck.gate = FamiliarityGate(threshold=3.0, score_name="energy").to_dict()
     save_checkpoint(tmp_path / "ok.pt", ck)
     assert load_checkpoint(tmp_path / "ok.pt").gate["threshold"] == 3.0
 
 
 def _gated(tmp_path: Path, threshold: float) -> Path:
     ck = load_checkpoint()
-    ck.gate = FamiliarityGate(threshold=threshold).to_dict()
+    ck.gate = FamiliarityGate(threshold=threshold, score_name="energy").to_dict()
     return save_checkpoint(tmp_path / f"gate_{threshold}.pt", ck)
 
 
@@ -128,3 +128,33 @@ def test_fit_gate_passes_the_asked_share_and_the_report_counts_minus_one_windows
     assert set(rep["energy"]) == {"auroc", "fpr_at_95_tpr"} and rep["windows"]["non_action"] > 0
     with pytest.raises(ValueError, match="correctly recognised action windows"):
         fit_gate(ck, [s for s in sessions if s.kind == "non_action"])
+
+
+def test_the_streaming_mahalanobis_score_is_the_offline_one(tmp_path: Path) -> None:
+    """The live recognizer pools the features in its head ring; the lab pools them in a batch."""
+    from services.recognizer.model import pooled_windows
+    from services.recognizer.preprocess import preprocess_windows
+    from services.recognizer.training.dataset import load_sessions
+    from services.recognizer.training.gate_fit import fit_gate
+
+    torch.set_num_threads(1)
+    from services.operator_side.synthetic import generate_dataset
+
+    generate_dataset(tmp_path / "d", sessions=8, frames=80, seed=6, progress=False)
+    ck = load_checkpoint()
+    gate = fit_gate(ck, load_sessions(tmp_path / "d"), stride=2)
+    assert gate.score_name == "mahalanobis" and len(gate.means) == 4 and len(gate.precision) == 128
+    ck.gate = gate.to_dict()
+    path = save_checkpoint(tmp_path / "m.pt", ck)
+    rec = StreamingRecognizer.from_checkpoint(path)
+    nodes = synthesize([Segment("push", 4.0)], seed=2).nodes
+    outs = [rec.push(n) for n in nodes]
+    for t in (39, 60, 79):  # windows ending at frame t
+        x = torch.from_numpy(preprocess_windows(nodes[t - 39 : t + 1][None], ck.preprocess).x)
+        offline = gate.score(None, pooled_windows(ck.model, x)[0].detach().numpy())
+        assert outs[t].familiarity == pytest.approx(offline, rel=1e-4, abs=1e-3)
+        np.testing.assert_allclose(  # and the head ring still gives the same probabilities
+            outs[t].probabilities,
+            torch.softmax(ck.model.head(pooled_windows(ck.model, x)), -1)[0].detach().numpy(),
+            atol=1e-5,
+        )

@@ -299,7 +299,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "gate",
         help="fit a checkpoint's unfamiliar-motion gate",
-        description="Fit the energy threshold that passes --tpr of the checkpoint's correctly "
+        description="Fit the familiarity threshold (Mahalanobis distance of the pooled features "
+        "by default) that passes --tpr of the checkpoint's correctly "
         "recognised action windows of --data (the data it was trained on), and write the "
         "checkpoint with it. The recognizer then never counts a window below it toward an action.",
     )
@@ -313,7 +314,10 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="share of familiar action windows the threshold must pass (default 0.95)",
     )
     p.add_argument(
-        "--score", choices=["energy", "msp"], default="energy", help="familiarity score (default energy)"
+        "--score",
+        choices=["mahalanobis", "energy", "msp"],
+        default="mahalanobis",
+        help="familiarity score (default mahalanobis; docs/model.md compares them)",
     )
     p.set_defaults(func=_guarded(_gate))
 

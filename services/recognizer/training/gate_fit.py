@@ -21,8 +21,15 @@ import numpy as np
 import torch
 
 from services.recognizer.checkpoint import Checkpoint, load_checkpoint, save_checkpoint
-from services.recognizer.gate import SCORES, FamiliarityGate, auroc, familiarity, fpr_at_tpr, threshold_at_tpr
-from services.recognizer.model import forward_windows
+from services.recognizer.gate import (
+    SCORES,
+    FamiliarityGate,
+    auroc,
+    fit_mahalanobis,
+    fpr_at_tpr,
+    threshold_at_tpr,
+)
+from services.recognizer.model import pooled_windows
 from services.recognizer.preprocess import preprocess_windows
 from services.recognizer.training.dataset import Session, WindowSet, load_sessions
 
@@ -31,35 +38,57 @@ N_ACTIONS = 4
 
 
 @torch.no_grad()
-def window_logits(
+def window_outputs(
     ck: Checkpoint, sessions: list[Session], stride: int = 1, batch_size: int = 256
-) -> tuple[np.ndarray, np.ndarray]:
-    """(logits [n, C], labels [n]) of every `stride`-th window of `sessions` (labels as trained)."""
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(logits [n, K], pooled features [n, C], labels [n]) of every `stride`-th window."""
     ws = WindowSet(sessions, ck.window_size, ck.classes, ck.preprocess, ck.onset_frames)
     rows = np.arange(0, len(ws), max(1, stride))
     ck.model.eval()
-    out = np.zeros((len(rows), len(ck.classes)), dtype=np.float32)
+    logits = np.zeros((len(rows), len(ck.classes)), dtype=np.float32)
+    feats = np.zeros((len(rows), ck.model.cfg.hidden), dtype=np.float32)
     for i in range(0, len(rows), batch_size):
         r = rows[i : i + batch_size]
         w = preprocess_windows(ws.raw(r), ws.cfg)
-        out[i : i + len(r)] = forward_windows(ck.model, torch.from_numpy(w.x)).numpy()
-    return out, ws.labels[rows]
+        f = pooled_windows(ck.model, torch.from_numpy(w.x))
+        feats[i : i + len(r)] = f.numpy()
+        logits[i : i + len(r)] = ck.model.head(f).numpy()
+    return logits, feats, ws.labels[rows]
+
+
+def _scores(
+    gate_or_name: FamiliarityGate | str, logits: np.ndarray, feats: np.ndarray, fit: tuple | None = None
+) -> np.ndarray:
+    if isinstance(gate_or_name, FamiliarityGate):
+        return np.asarray(gate_or_name.score(logits, feats))
+    if gate_or_name == "mahalanobis":
+        assert fit is not None
+        probe = FamiliarityGate(threshold=0.0, means=fit[0].tolist(), precision=fit[1].tolist())
+        return np.asarray(probe.score(logits, feats))
+    return np.asarray(FamiliarityGate(threshold=0.0, score_name=gate_or_name).score(logits))
 
 
 def fit_gate(
-    ck: Checkpoint, sessions: list[Session], tpr: float = 0.95, score: str = "energy", stride: int = 4
+    ck: Checkpoint, sessions: list[Session], tpr: float = 0.95, score: str = "mahalanobis", stride: int = 4
 ) -> FamiliarityGate:
     """The gate whose threshold passes `tpr` of the correctly recognised action windows."""
-    logits, y = window_logits(ck, sessions, stride)
+    if score not in SCORES:
+        raise ValueError(f"unknown gate score {score!r}; valid: {', '.join(SCORES)}")
+    logits, feats, y = window_outputs(ck, sessions, stride)
     ok = (y < N_ACTIONS) & (logits.argmax(1) == y)
     if ok.sum() < 20:
         raise ValueError(
             f"only {int(ok.sum())} correctly recognised action windows to fit the gate on (need >= 20): "
             "more labelled action clips are needed"
         )
-    s = familiarity(logits[ok], score)
+    extra: dict[str, Any] = {}
+    if score == "mahalanobis":
+        means, prec = fit_mahalanobis(feats[ok].astype(np.float64), y[ok], N_ACTIONS)
+        extra = {"means": means.tolist(), "precision": prec.tolist()}
+    probe = FamiliarityGate(threshold=0.0, score_name=score, **extra)
+    s = np.asarray(probe.score(logits[ok], feats[ok]))
     return FamiliarityGate(
-        threshold=threshold_at_tpr(s, tpr), score_name=score, tpr=tpr, fitted_windows=int(ok.sum())
+        threshold=threshold_at_tpr(s, tpr), score_name=score, tpr=tpr, fitted_windows=int(ok.sum()), **extra
     )
 
 
@@ -68,21 +97,27 @@ def gate_report(ck: Checkpoint, sessions: list[Session], stride: int = 1) -> dic
     `counted_as_action` with the checkpoint's own gate (or without one)."""
     inl = [s for s in sessions if s.kind != "non_action"]
     outl = [s for s in sessions if s.kind == "non_action"]
-    res: dict[str, Any] = {}
-    li, yi = window_logits(ck, inl, stride) if inl else (np.zeros((0, len(ck.classes))), np.zeros(0, int))
-    lo, _ = window_logits(ck, outl, stride) if outl else (np.zeros((0, len(ck.classes))), np.zeros(0, int))
+    k, c = len(ck.classes), ck.model.cfg.hidden
+    empty = (np.zeros((0, k), np.float32), np.zeros((0, c), np.float32), np.zeros(0, np.int64))
+    li, fi, yi = window_outputs(ck, inl, stride) if inl else empty
+    lo, fo, _ = window_outputs(ck, outl, stride) if outl else empty
     act = yi < N_ACTIONS
-    for name in SCORES:
-        a, b = familiarity(li[act], name), familiarity(lo, name)
-        res[name] = {"auroc": auroc(a, b), "fpr_at_95_tpr": fpr_at_tpr(a, b, 0.95)}
     gate = FamiliarityGate.from_dict(ck.gate)
+    res: dict[str, Any] = {}
+    for name in SCORES:
+        if name == "mahalanobis":
+            if gate is None or not gate.needs_features:
+                continue  # its means and covariance come from the checkpoint's own training windows
+            a, b = _scores(gate, li[act], fi[act]), _scores(gate, lo, fo)
+        else:
+            a, b = _scores(name, li[act], fi[act]), _scores(name, lo, fo)
+        res[name] = {"auroc": auroc(a, b), "fpr_at_95_tpr": fpr_at_tpr(a, b, 0.95)}
     logits = np.concatenate([li[~act], lo])  # every window labelled -1
+    feats = np.concatenate([fi[~act], fo])
     if len(logits):
         as_action = logits.argmax(1) < N_ACTIONS
         passes = (
-            familiarity(logits, gate.score_name) >= gate.threshold
-            if gate is not None
-            else np.ones(len(logits), bool)
+            _scores(gate, logits, feats) >= gate.threshold if gate is not None else np.ones(len(logits), bool)
         )
         res["counted_as_action"] = float((as_action & passes).mean())
         res["classified_as_action"] = float(as_action.mean())
@@ -92,11 +127,11 @@ def gate_report(ck: Checkpoint, sessions: list[Session], stride: int = 1) -> dic
     if gate is not None and act.any():
         ok = act & (li.argmax(1) == yi)
         res["action_windows_passing"] = (
-            float((familiarity(li[ok], gate.score_name) >= gate.threshold).mean())
-            if ok.any()
-            else float("nan")
+            float((_scores(gate, li[ok], fi[ok]) >= gate.threshold).mean()) if ok.any() else float("nan")
         )
-    res["gate"] = gate.to_dict() if gate is not None else None
+    res["gate"] = (
+        {"score": gate.score_name, "threshold": gate.threshold, "tpr": gate.tpr} if gate is not None else None
+    )
     res["windows"] = {
         "action": int(act.sum()),
         "labelled_minus_1": int(len(logits)),
