@@ -16,6 +16,7 @@ import os
 import subprocess
 import sys
 import threading
+import time
 from pathlib import Path
 
 from shared.settings import NetworkSettings
@@ -53,7 +54,7 @@ class RecorderBeside:
         self.lines: list[str] = []
         self._ready = threading.Event()
 
-    def start(self, timeout: float = 120.0) -> RecorderBeside:
+    def start(self, timeout: float = 300.0) -> RecorderBeside:
         env = {k: v for k, v in os.environ.items() if not k.startswith("TELEOP_NET_")}
         env.update(network_env(self.net))
         env.update({_DIE_WITH_PARENT_ENV: str(os.getpid()), "TELEOP_LOG_NAME": "recorder"})
@@ -62,14 +63,16 @@ class RecorderBeside:
             cmd.append("--overwrite")
         self.proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, text=True)
         threading.Thread(target=self._read, daemon=True).start()
-        self._ready.wait(timeout)
-        if not self._ready.is_set() or self.proc.poll() is not None:
-            rc = self.stop()
-            raise RecorderError(
-                f"the recorder for {self.out} did not start (exit {rc}; its log is above)"
-                if rc
-                else f"the recorder for {self.out} was not ready within {timeout:.0f} s"
-            )
+        deadline = time.monotonic() + timeout
+        while not self._ready.wait(0.1):
+            rc = self.proc.poll()
+            if rc is not None:  # it refused (an existing file: exit 2) or failed
+                raise RecorderError(
+                    f"the recorder for {self.out} did not start (exit {rc}; its log is above)"
+                )
+            if time.monotonic() > deadline:
+                self.stop()
+                raise RecorderError(f"the recorder for {self.out} was not ready within {timeout:.0f} s")
         return self
 
     def _read(self) -> None:
