@@ -63,7 +63,9 @@ def register(sub: argparse._SubParsersAction) -> None:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("--out", type=Path, required=True, metavar="DIR", help="folder to write (made if missing)")
-    p.add_argument("--days", type=_days, default=365.0, help="validity of every certificate, days (default: 365)")
+    p.add_argument(
+        "--days", type=_days, default=365.0, help="validity of every certificate, days (default: 365)"
+    )
     p.add_argument("--force", action="store_true", help="replace an existing CA (and every certificate)")
     p.add_argument(
         "--renew",

@@ -177,7 +177,9 @@ def issue(
         ca_key = serialization.load_pem_private_key((tls_dir / CA_KEY).read_bytes(), password=None)
         ca_cert = x509.load_pem_x509_certificate((tls_dir / CA_CERT).read_bytes())
     except FileNotFoundError as exc:
-        raise TlsError(f"{exc.filename} not found: make the CA first with `teleop certs --out {tls_dir}`") from None
+        raise TlsError(
+            f"{exc.filename} not found: make the CA first with `teleop certs --out {tls_dir}`"
+        ) from None
     except ValueError as exc:
         raise TlsError(f"the CA in {tls_dir} cannot be read: {exc}") from None
     sans: list[x509.GeneralName] = [x509.DNSName(d) for d in SAN_DNS]
