@@ -11,10 +11,10 @@ detector's training never uses them (`person.py` lists what it uses instead).
 
 Each photograph is fitted into a 640x480 camera frame (scaled to fit, grey border). Per image,
 the run-time detector (its letterbox, NMS and the `conf` floor) either reports a sponge or not.
-Per frame, the photograph plays for `frames` frames with camera noise through the whole
-`Perceiver` (MediaPipe Pose, the detector on its stride, the box selection of the settings), as
-`teleop extract` over a video made of them would, and the share of frames with an object node is
-counted. Images where MediaPipe finds a person are reported apart: the operator is always in view.
+Per frame, the photograph plays for `frames` frames with camera noise through a fresh
+`Perceiver` (MediaPipe Pose, the detector on its stride, the box selection and the confidence
+floor of the settings), as `teleop extract` over a clip of it would, and the share of frames
+with an object node (what reaches the recognizer) is counted. Images where MediaPipe finds a person are reported apart: the operator is always in view.
 """
 
 from __future__ import annotations
@@ -182,37 +182,43 @@ def evaluate_negatives(
     """Score the detector of `settings` on sponge-free frames (see the module docstring)."""
     from tqdm import tqdm
 
+    from services.recognizer.perception.detector.backends import make_detector
     from services.recognizer.perception.perceiver import Perceiver
 
     rng = np.random.default_rng(seed)
     per_image = []
-    with Perceiver(settings) as perceiver:
-        detector = perceiver.detector
-        t = 0.0
-        for name, frame in tqdm(images, desc="negatives", unit="img", disable=not progress):
-            boxes = [
-                b
-                for b in detector.detect(frame)
-                if b.cls == settings.target_class and b.score >= settings.conf
-            ]
-            if perceiver.selector is not None:
-                perceiver.selector.reset()
-            with_node = 0
-            found_person = False
-            for _ in range(frames):
+    detector = make_detector(
+        settings.backend,
+        settings.weights,
+        settings.conf,
+        settings.imgsz,
+        settings.threads,
+        settings.color_low,
+        settings.color_high,
+        settings.color_min_area,
+    )
+    for name, frame in tqdm(images, desc="negatives", unit="img", disable=not progress):
+        boxes = [
+            b for b in detector.detect(frame) if b.cls == settings.target_class and b.score >= settings.conf
+        ]
+        # each photograph is its own clip: a fresh MediaPipe tracker and box selector (carried
+        # over from the previous photograph, the tracked pose decided by luck which boxes the
+        # table rule dropped)
+        with_node = 0
+        found_person = False
+        with Perceiver(settings, detector=detector) as perceiver:
+            for k in range(frames):
                 noisy = np.clip(frame + rng.normal(0, noise, frame.shape), 0, 255).astype(np.uint8)
-                result = perceiver.process(noisy, 0, t)
-                t += 1 / 30
+                result = perceiver.process(noisy, k, k / 30)
                 with_node += bool(np.isfinite(result.nodes[7]).all())  # what reaches the graph
                 found_person |= result.person
-            # the evaluation set's people are known (MediaPipe also "finds" one on a motorcycle)
-            person = name in WITH_PEOPLE if name in EVALUATION_STEMS else found_person
-            t += 1.0  # a cut between photographs: no detection is reused across it
-            per_image.append(
-                ImageResult(
-                    name, person, len(boxes), max((b.score for b in boxes), default=0.0), frames, with_node
-                )
+        # the evaluation set's people are known (MediaPipe also "finds" one on a motorcycle)
+        person = name in WITH_PEOPLE if name in EVALUATION_STEMS else found_person
+        per_image.append(
+            ImageResult(
+                name, person, len(boxes), max((b.score for b in boxes), default=0.0), frames, with_node
             )
+        )
     return NegativesResult(
         images=len(per_image),
         with_people=sum(r.person for r in per_image),
