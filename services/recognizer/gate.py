@@ -31,6 +31,7 @@ from dataclasses import asdict, dataclass, field
 from typing import Any
 
 import numpy as np
+import torch
 
 SCORES = ("mahalanobis", "energy", "msp")
 
@@ -63,8 +64,16 @@ class FamiliarityGate:
                     f"mahalanobis gate needs means [K][C] and a finite precision [C][C], got "
                     f"{mu.shape} and {prec.shape}"
                 )
-            object.__setattr__(self, "_mu", mu)
-            object.__setattr__(self, "_prec", prec)
+            # P = L L^T: the distance to each mean is |f L - mu L|^2, one [C] x [C, C] product a
+            # frame (the live recognizer's budget for the gate is 0.1 ms)
+            try:
+                chol = np.linalg.cholesky(prec)
+            except np.linalg.LinAlgError:
+                raise ValueError("mahalanobis gate's precision is not positive definite") from None
+            # torch, not numpy, for the per-frame product: numpy's BLAS took 1.5 ms for this [C] x
+            # [C, C] product on the loaded 2-core machine (its threads), torch's one thread 0.13 ms
+            object.__setattr__(self, "_chol", torch.from_numpy(chol.astype(np.float32)))
+            object.__setattr__(self, "_mu_chol", torch.from_numpy((mu @ chol).astype(np.float32)))
 
     @property
     def needs_features(self) -> bool:
@@ -79,7 +88,11 @@ class FamiliarityGate:
         if self.needs_features:
             if features is None:
                 raise ValueError("the mahalanobis gate needs the pooled features")
-            return mahalanobis(np.asarray(features, dtype=np.float64), self._mu, self._prec)  # type: ignore[attr-defined]
+            f = torch.as_tensor(np.asarray(features, dtype=np.float32))
+            z = f @ self._chol  # type: ignore[attr-defined]
+            dist = (z.unsqueeze(-2) - self._mu_chol).square_().sum(-1)  # type: ignore[attr-defined]
+            out = -dist.min(dim=-1).values
+            return float(out) if out.ndim == 0 else out.double().numpy()
         return familiarity(np.asarray(logits, dtype=np.float64), self.score_name, self.temperature)
 
     def passes(self, score: float) -> bool:
@@ -98,7 +111,7 @@ class FamiliarityGate:
 def mahalanobis(features: np.ndarray, means: np.ndarray, precision: np.ndarray) -> Any:
     """-min_k (f - mu_k)^T P (f - mu_k) over the last axis of `features` [..., C]."""
     d = features[..., None, :] - means  # [..., K, C]
-    dist = np.einsum("...kc,cd,...kd->...k", d, precision, d)
+    dist = ((d @ precision) * d).sum(-1)  # a matmul: einsum's three-operand path was ~3 ms a frame
     out = -dist.min(axis=-1)
     return float(out) if np.ndim(out) == 0 else out
 

@@ -125,8 +125,8 @@ class StreamingRecognizer:
         self._blocks: dict[tuple[int, int], torch.Tensor] = {}
         self._rows_idx: dict[int, np.ndarray] = {}
         self._plans: dict[tuple[int, int], list[tuple]] = {}
-        # the gate's Mahalanobis score reads the pooled features: the head's ring then carries
-        # them too (C more columns in the same per-frame matmul, pooled by the same frame weights)
+        # the gate's Mahalanobis score reads the pooled features: a ring of each frame's node-summed
+        # last-layer activations, filled beside the head term and pooled by the same frame weights
         self._n_pooled = gate.n_features if gate is not None else 0
         self._fold(model)
         self.reset()
@@ -155,11 +155,9 @@ class StreamingRecognizer:
         # pool then linear head = sum over frames of weight * (frame's V*C activations) @ (head tiled V
         # times) / V: the per-frame part is cached, so pooling is a weighted sum of N small rows
         hw = model.head.weight.t().contiguous()  # [C, K]
-        if self._n_pooled:  # identity columns: the frame's node-summed activations beside its head term
-            if self._n_pooled != hw.shape[0]:
-                raise ValueError(f"the gate reads {self._n_pooled} features, the model pools {hw.shape[0]}")
-            hw = torch.cat([hw, torch.eye(hw.shape[0])], 1)
-        self._head_rep = hw.repeat(N_NODES, 1).contiguous().clone()  # [V*C, K (+C)]
+        if self._n_pooled and self._n_pooled != hw.shape[0]:
+            raise ValueError(f"the gate reads {self._n_pooled} features, the model pools {hw.shape[0]}")
+        self._head_rep = hw.repeat(N_NODES, 1).contiguous().clone()  # [V*C, K]
         self.head_b = model.head.bias.numpy().copy()
         # the position pool weighs the frames' cached head terms; the mean pool sums them / N_w
         w = model.frame_weights()
@@ -169,6 +167,7 @@ class StreamingRecognizer:
         self._frame_w = (
             np.full(n, 1.0 / n, dtype=np.float32) if w is None else w.numpy().astype(np.float32)
         ) / np.float32(N_NODES)
+        self._frame_wt = torch.from_numpy(self._frame_w)  # the same weights, for torch's one-thread mv
 
     def reset(self) -> None:
         """Forget the window (e.g. after a pause or a camera switch)."""
@@ -184,9 +183,10 @@ class StreamingRecognizer:
         hid = [int(w.shape[1]) for w, _ in self.layers]
         # per frame: activated output H_l of layers 1..L-1, then Z_l = H_{l-1} W_l of layers 2..L (computed
         # once when H_{l-1} changes, not for every frame a range reads), then the last layer's head term
-        shapes = (
-            [(v, c) for c in hid[:-1]] + [(v, c) for c in hid[1:]] + [(len(self.classes) + self._n_pooled,)]
-        )
+        shapes = [(v, c) for c in hid[:-1]] + [(v, c) for c in hid[1:]] + [(len(self.classes),)]
+        self._head_i = len(shapes) - 1
+        if self._n_pooled:
+            shapes.append((hid[-1],))  # index _head_i + 1: the frame's node-summed activations
         self._rings = _Rings(n, shapes)
         self._last = torch.zeros((n, v, hid[-1]))  # scratch for the last layer's recomputed frames
         # The slide plans hold views of the buffers just replaced: built again on the new ones.
@@ -224,9 +224,7 @@ class StreamingRecognizer:
         else:
             why = self._why()
             recomputed = self._layers_on([(0, head), (n - 1, n)], slide=True)
-        head = self._frame_w @ self._rings.view(-1).numpy()
-        k_out = len(self.classes)
-        logits = head[:k_out] + self.head_b
+        logits = self._frame_w @ self._rings.view(self._head_i).numpy() + self.head_b
         e = np.exp(logits - logits.max())
         probs = (e / e.sum()).astype(np.float32)
         if not why and not np.all(np.isfinite(probs)):
@@ -236,7 +234,10 @@ class StreamingRecognizer:
         k = int(probs.argmax())
         out = StreamOutput(1.0, True, probs, self.classes[k], float(probs[k]), "", recomputed)
         if self.gate is not None:
-            out.familiarity = float(self.gate.score(logits, head[k_out:] if self._n_pooled else None))
+            pooled = (
+                torch.mv(self._rings.view(self._head_i + 1).t(), self._frame_wt) if self._n_pooled else None
+            )
+            out.familiarity = float(self.gate.score(logits, pooled))
             out.familiar = self.gate.passes(out.familiarity)
         return out
 
@@ -344,13 +345,15 @@ class StreamingRecognizer:
             grown, plan = [[(0, n)]] * len(self.layers), None
         if plan is not None and plan[1] is not None:  # the usual slide: small ranges, every view prepared
             slope = self.slope
-            for blk, inp, w, b, out, post_in, post_w, post_out in plan[1]:
+            for blk, inp, w, b, out, post_in, post_w, post_out, pooled in plan[1]:
                 if w is not None:
                     torch.addmm(b, blk.mm(inp), w, out=out)
                 else:
                     torch.addmm(b, blk, inp, out=out)
                 torch.nn.functional.leaky_relu_(out, slope)
                 torch.mm(post_in, post_w, out=post_out)
+                if pooled is not None:
+                    torch.sum(out.view(pooled.shape[0], N_NODES, -1), dim=1, out=pooled)
         else:
             for li, rs in enumerate(grown):
                 for a, c in rs:
@@ -371,9 +374,10 @@ class StreamingRecognizer:
 
     def _views(
         self, li: int, a: int, c: int
-    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
-        """Layer li at frames [a, c): its input window (X, or Z_l), its output rows [(c-a)V, C] and
-        the step after it (rows @ W_{l+1} into Z_{l+1}, or the head term into the last ring)."""
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor | None]:
+        """Layer li at frames [a, c): its input window (X, or Z_l), its output rows [(c-a)V, C],
+        the step after it (rows @ W_{l+1} into Z_{l+1}, or the head term into the head ring) and,
+        for the last layer with a Mahalanobis gate, where its node sums go."""
         last, r = len(self.layers) - 1, self._rings
         src = self._xt if li == 0 else r.view(last + li - 1)
         if li < last:
@@ -385,8 +389,10 @@ class StreamingRecognizer:
             )
         else:
             out = self._last[: c - a].view(-1, self.layers[li][0].shape[1])
-            post_in, post_w, post_out = out.view(c - a, -1), self._head_rep, r.view(-1)[a:c]
-        return src, out, post_in, post_w, post_out
+            post_in, post_w, post_out = out.view(c - a, -1), self._head_rep, r.view(self._head_i)[a:c]
+            if self._n_pooled:
+                return src, out, post_in, post_w, post_out, r.view(self._head_i + 1)[a:c]
+        return src, out, post_in, post_w, post_out, None
 
     def _plan(self, grown: list[list[tuple[int, int]]]) -> tuple[list, list[tuple] | None]:
         """The blocks and views of one slide at the current ring start (None past the dense size)."""
@@ -396,10 +402,20 @@ class StreamingRecognizer:
         for li, rs in enumerate(grown):
             w, b = self.layers[li]
             for a, c in rs:
-                src, out, post_in, post_w, post_out = self._views(li, a, c)
+                src, out, post_in, post_w, post_out, pooled = self._views(li, a, c)
                 inp = src[max(a - 1, 0) : min(c + 1, n)].reshape(-1, src.shape[-1])
                 plan.append(
-                    (self._block(a, c), inp, w if li == 0 else None, b, out, post_in, post_w, post_out)
+                    (
+                        self._block(a, c),
+                        inp,
+                        w if li == 0 else None,
+                        b,
+                        out,
+                        post_in,
+                        post_w,
+                        post_out,
+                        pooled,
+                    )
                 )
         return grown, plan
 
@@ -407,7 +423,7 @@ class StreamingRecognizer:
         """Layer li's activated output at frames [a, c) and the step after it (any range length)."""
         w, b = self.layers[li]
         lo, hi = max(a - 1, 0), min(c + 1, self.window_size)
-        src, out, post_in, post_w, post_out = self._views(li, a, c)
+        src, out, post_in, post_w, post_out, pooled = self._views(li, a, c)
         if c - a <= _DENSE_MAX:
             blk, inp = self._block(a, c), src[lo:hi].reshape(-1, src.shape[-1])
             if li == 0:  # aggregate before the (wider) matmul, as forward_windows does
@@ -420,6 +436,8 @@ class StreamingRecognizer:
             torch.add(self._aggregate(src[lo:hi], lo, a, c).view(out.shape), b, out=out)
         torch.nn.functional.leaky_relu_(out, self.slope)
         torch.mm(post_in, post_w, out=post_out)
+        if pooled is not None:
+            torch.sum(out.view(c - a, N_NODES, -1), dim=1, out=pooled)
 
     def _aggregate(self, z: torch.Tensor, lo: int, a: int, c: int) -> torch.Tensor:
         """Rows [a, c) of Â Z, for Z given on frames [lo, lo + len(z)) covering [a-1, c+1) (clipped)."""
