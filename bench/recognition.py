@@ -13,7 +13,7 @@ rules (`services.demo_report.score_starts`): the right action in each segment, f
 Configurations, all in the same run on the same sessions: the paper's FSM (K = 5 on the raw
 argmax, no floor, no smoothing) as the baseline, then the service defaults, then any extra
 `--config k,floor,smooth` given; with a checkpoint that has a fitted unfamiliar-motion gate, the
-service defaults are run with the gate and again without it. `--generator 3d` takes the scripts
+service defaults are run again with the gate switched the other way. `--generator 3d` takes the scripts
 from the 3D operator (a camera per session) instead of the planar one; `--non-action-share` turns
 that share of the rests between actions into non-actions (waving, drinking, ...: starts there are
 false commands like any in idle), and `--non-action-minutes` adds sessions of non-actions only,
@@ -128,11 +128,15 @@ def main() -> int:
     defaults = RecognizerSettings()
     configs = [
         ("paper FSM (K=5)", (5, 0.0, 1, False)),
-        ("service defaults", (defaults.k, defaults.confidence_floor, defaults.smooth_frames, True)),
+        ("service defaults", (defaults.k, defaults.confidence_floor, defaults.smooth_frames, defaults.gate)),
     ]
     if load_checkpoint(a.checkpoint).gate:
+        on = not defaults.gate
         configs.append(
-            ("service, gate off", (defaults.k, defaults.confidence_floor, defaults.smooth_frames, False))
+            (
+                f"service, gate {'on' if on else 'off'}",
+                (defaults.k, defaults.confidence_floor, defaults.smooth_frames, on),
+            )
         )
     for spec in a.config:
         k, floor, smooth = spec.split(",")

@@ -86,7 +86,7 @@ class RecognitionPipeline:
             self.classes,
             settings.k,
             settings.confidence_floor,
-            "unfamiliar-motion gate off (--no-gate)"
+            "unfamiliar-motion gate fitted but off (--gate turns it on)"
             if gate is not None and not settings.gate
             else f"unfamiliar-motion gate: {gate.score_name} >= {gate.threshold:.3f}"
             if gate is not None

@@ -42,9 +42,11 @@ class RecognizerSettings(TeleopSettings):
         description="average the class probabilities of this many frames before the FSM (1 = off)",
     )
     gate: bool = Field(
-        True,
-        description="unfamiliar-motion gate: a window unlike the training windows (the checkpoint's "
-        "fitted energy threshold) never counts toward an action; --no-gate turns it off",
+        False,
+        description="unfamiliar-motion gate: a window unlike the checkpoint's training windows "
+        "(Mahalanobis distance of its pooled features past the fitted threshold) never counts toward "
+        "an action. Off by default: with the shipped model it stops 10.7 robot starts a minute of "
+        "non-action motion but misses 13 percent of actions and adds 0.55 s (docs/model.md)",
     )
     command_hz: float = Field(
         10.0, gt=0, le=200, description="rate at which the desired action is re-published"

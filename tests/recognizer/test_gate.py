@@ -91,13 +91,13 @@ def _run(settings: RecognizerSettings, nodes: np.ndarray) -> tuple[list[str], Re
 def test_a_gate_nothing_passes_keeps_the_robot_still_and_counts_unsure(tmp_path: Path) -> None:
     torch.set_num_threads(1)
     nodes = synthesize([Segment(None, 2.0), Segment("stab", 5.0)], seed=3).nodes
-    starts, pipe, unsure = _run(RecognizerSettings(checkpoint=_gated(tmp_path, 1e9)), nodes)
+    starts, pipe, unsure = _run(RecognizerSettings(checkpoint=_gated(tmp_path, 1e9), gate=True), nodes)
     assert starts == [] and unsure > 0 and pipe.unsure_windows == unsure
-    # the same stream with the gate switched off by setting acts
+    # the same stream with the gate switched off (the default) acts
     starts, _, unsure = _run(RecognizerSettings(checkpoint=_gated(tmp_path, 1e9), gate=False), nodes)
     assert starts == ["stab"] and unsure == 0
     # and a gate everything passes changes nothing
-    starts, _, unsure = _run(RecognizerSettings(checkpoint=_gated(tmp_path, -1e9)), nodes)
+    starts, _, unsure = _run(RecognizerSettings(checkpoint=_gated(tmp_path, -1e9), gate=True), nodes)
     assert starts == ["stab"] and unsure == 0
 
 
