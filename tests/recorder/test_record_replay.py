@@ -94,6 +94,7 @@ def run(tmp_path_factory) -> Run:
             + ["--wait-for", "recognizer,robot", "--wait-timeout-s", "600"],
             env=a,
         )
+        output_of(procs["operator"])  # read as it runs, so a full pipe never blocks it
         assert procs["operator"].wait(900) == 0, output_of(procs["operator"])[-3000:]
         procs["killed"].send_signal(signal.SIGKILL)
         killed_at = time.time()
@@ -103,7 +104,9 @@ def run(tmp_path_factory) -> Run:
         wait_for_line(procs["recognizer_b"], "recognizer ready", timeout=600)
         replay = spawn(["-m", "services.cli", "replay", str(paths["clean"]), "--only", "operator"], env=b)
         procs["replay"] = replay
+        output_of(replay)  # start reading its output now: a reader started after it exits finds nothing yet
         assert replay.wait(400) == 0, output_of(replay)[-3000:]
+        wait_for_line(replay, "replay done", timeout=30)
         time.sleep(1.2)
         for name in ("recognizer_b", "rec_b"):
             assert stop_proc(procs[name], timeout=60) == 0, output_of(procs[name])[-3000:]
@@ -167,9 +170,10 @@ def test_counts_equal_what_the_services_published(run: Run) -> None:
     )
     # publishers that never stop: between two heartbeats of theirs
     for service, stream in (("robot", keys.STATE), ("robot", keys.CAMERA), ("recognizer", keys.COMMAND)):
-        beats = _heartbeats(s, service)
-        (t1, h1), (t2, h2) = beats[0], beats[-1]
         name = stream.replace("/", "_") + "_published"
+        # a counter appears with the stream's first message: heartbeats from before it lack it
+        beats = [(t, hb) for t, hb in _heartbeats(s, service) if name in hb.counters]
+        (t1, h1), (t2, h2) = beats[0], beats[-1]
         got = sum(1 for t, _, _ in s[stream] if t1 < t <= t2)
         _nothing_but_transport_loss(got, h2.counters[name] - h1.counters[name], stream, crossing=1)
         assert got > 50, (stream, got)
