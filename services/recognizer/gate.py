@@ -108,14 +108,6 @@ class FamiliarityGate:
         return cls(**table)
 
 
-def mahalanobis(features: np.ndarray, means: np.ndarray, precision: np.ndarray) -> Any:
-    """-min_k (f - mu_k)^T P (f - mu_k) over the last axis of `features` [..., C]."""
-    d = features[..., None, :] - means  # [..., K, C]
-    dist = ((d @ precision) * d).sum(-1)  # a matmul: einsum's three-operand path was ~3 ms a frame
-    out = -dist.min(axis=-1)
-    return float(out) if np.ndim(out) == 0 else out
-
-
 def fit_mahalanobis(
     features: np.ndarray, labels: np.ndarray, n_classes: int, ridge: float = 1e-3
 ) -> tuple[np.ndarray, np.ndarray]:
