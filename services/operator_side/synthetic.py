@@ -23,6 +23,7 @@ import logging
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
+from typing import Protocol
 
 import numpy as np
 
@@ -141,7 +142,14 @@ def _smooth_noise(n: int, fps: float, rng: np.random.Generator, corr_s: float) -
     return (x - x.mean()) / (x.std() + 1e-9) if n > 1 else np.zeros(n)
 
 
-def _phase(n: int, fps: float, freq: float, prof: OperatorProfile, rng: np.random.Generator) -> np.ndarray:
+class Tempo(Protocol):
+    """What `_phase` reads of an operator: both generators' profiles have it."""
+
+    speed: float
+    rhythm: float
+
+
+def _phase(n: int, fps: float, freq: float, prof: Tempo, rng: np.random.Generator) -> np.ndarray:
     """Cycle count over time for a tempo `freq` (Hz) with the operator's speed and rhythm noise."""
     inst = freq * prof.speed * (1.0 + prof.rhythm * _smooth_noise(n, fps, rng, 0.8))
     return rng.uniform(0, 1) + np.cumsum(np.clip(inst, 0.05 * freq, None)) / fps

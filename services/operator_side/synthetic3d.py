@@ -35,7 +35,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from services.operator_side.styles import NON_ACTIONS
+from services.operator_side.styles import NON_ACTIONS, STYLES
 from services.operator_side.synthetic import (
     TRANSITION_S,
     OperatorProfile,
@@ -43,6 +43,7 @@ from services.operator_side.synthetic import (
     _corrupt,
     _keyframed,
     _kind,
+    _phase,
     _smooth_noise,
     _smoothstep,
     resolve_style,
@@ -150,11 +151,6 @@ class _Path:
     pitch: np.ndarray  # [n] pointing down from horizontal
     roll: np.ndarray  # [n] about the pointing direction: 0 palm down, pi turned over
     obj: np.ndarray  # [n, 3] sponge centre
-
-
-def _phase(n: int, fps: float, freq: float, body: Body3D, rng: np.random.Generator) -> np.ndarray:
-    inst = freq * body.speed * (1.0 + body.rhythm * _smooth_noise(n, fps, rng, 0.8))
-    return rng.uniform(0, 1) + np.cumsum(np.clip(inst, 0.05 * freq, None)) / fps
 
 
 def _planar_dir(angle: float) -> np.ndarray:
@@ -539,8 +535,6 @@ def synthesize(
     paths: list[_Path] = []
     labels: list[np.ndarray] = []
     used: list[str | None] = []
-    from services.operator_side.styles import STYLES
-
     for idx, seg in enumerate(script):
         n = max(1, int(round(seg.duration_s * fps)))
         style = resolve_style(seg, styles if styles is not None else STYLES, style_rng)
