@@ -358,6 +358,21 @@ class Watch:
         self.session.close()
 
 
+#: the robot executor's counters the run reports beside the bad counts
+EXECUTOR_COUNTERS = ("stale", "future", "duplicate", "out_of_order", "old_epoch", "applied", "api_refused")
+
+
+def reported(service: str, counters: dict[str, int]) -> dict[str, int]:
+    """The counters of `service` this run reports: what it counted bad per key, and for the
+    robot its executor's verdicts."""
+    names = {
+        ctr for _, receivers, _, _ in TARGETS.values() for svc, ctr in receivers.items() if svc == service
+    }
+    if service == "robot":
+        names |= set(EXECUTOR_COUNTERS)
+    return {n: counters.get(n, 0) for n in sorted(names)}
+
+
 def plan(count: int, services: tuple[str, ...], only: tuple[str, ...] = ()) -> list[str]:
     """The keys to fuzz (those some running service reads), and how many payloads each gets."""
     live = {k: v for k, v in TARGETS.items() if any(r in services for r in v[1]) and (not only or k in only)}
@@ -490,14 +505,18 @@ def main() -> int:
             return "RSS MB " + " ".join(f"{n} {v:.0f}" for n, v in trace[-1].items())
 
         stats = fuzz(system.endpoint, order, args.max_s, progress=True, on_tick=rss_tick)
-        # until every receiver's counters have settled (a loaded receiver may still be working
-        # through its queue): unchanged over two heartbeats, at most 60 s
+        # until every receiver's counters that this run reports have settled (a loaded receiver
+        # may still be working through its queue): unchanged between two heartbeats, at most
+        # 60 s. Only those counters: the ones that grow by themselves (states and heartbeats
+        # published) never settle, and comparing all of them always waited out the 60 s.
         seqs = {s: watch.seq(s) for s in services}
         last_seen, deadline = None, time.monotonic() + 60
         while time.monotonic() < deadline:
             time.sleep(1.5)
-            now_seen = {s: watch.counters(s) for s in services}
-            if now_seen == last_seen:
+            now_seen = {s: (watch.seq(s), reported(s, watch.counters(s))) for s in services}
+            if last_seen is not None and all(
+                now_seen[s][1] == last_seen[s][1] and now_seen[s][0] > last_seen[s][0] for s in services
+            ):
                 break
             last_seen = now_seen
         after = {s: watch.counters(s) for s in services}
@@ -531,7 +550,7 @@ def main() -> int:
         print(f"{k:24s} {s['sent']:7d} {s['expect_bad']:10d}  {json.dumps(counted)}{extra}")
     print("(status/* keys: the operator's console reads all of them into one counter, status_*_bad)")
     rob = {c: after.get("robot", {}).get(c, 0) - before.get("robot", {}).get(c, 0)
-           for c in ("stale", "future", "duplicate", "out_of_order", "old_epoch", "applied", "api_refused")}  # fmt: skip
+           for c in EXECUTOR_COUNTERS}  # fmt: skip
     print(f"robot executor during the run: {json.dumps(rob)}")
     print(f"crashes: {len(crashes)} {crashes if crashes else ''}")
     print(
