@@ -22,6 +22,7 @@ import re
 import tomllib
 import types
 import typing
+import warnings
 from pathlib import Path
 from typing import Any, ClassVar, Literal, TypeVar
 
@@ -29,9 +30,9 @@ from pydantic import Field, ValidationError, field_validator, model_validator
 from pydantic.fields import FieldInfo
 from pydantic_settings import (
     BaseSettings,
-    InitSettingsSource,
     PydanticBaseSettingsSource,
     SettingsConfigDict,
+    TomlConfigSettingsSource,
 )
 
 from shared.keys import SESSION_PATTERN
@@ -40,11 +41,11 @@ log = logging.getLogger(__name__)
 
 S = TypeVar("S", bound="TeleopSettings")
 
-#: The --config file's [table] for the model load_settings is building, read by that model's
-#: TOML source (below the environment, above the defaults). A context variable, not a class
-#: attribute: two threads or tasks loading the same model at once never see each other's file.
-_TOML_TABLE: contextvars.ContextVar[dict[str, Any] | None] = contextvars.ContextVar(
-    "teleop_toml_table", default=None
+#: The --config file's source for the model load_settings is building (below the environment,
+#: above the defaults). A context variable, not a class attribute: two threads or tasks loading
+#: the same model at once never see each other's file.
+_CONFIG_SOURCE: contextvars.ContextVar[ConfigFileSource | None] = contextvars.ContextVar(
+    "teleop_config_source", default=None
 )
 
 DEFAULT_ROUTER_ENDPOINT = "tcp/127.0.0.1:7447"
@@ -101,7 +102,19 @@ class FieldError(ValueError):
 _NONE_TEXT = ("", "none")
 
 
-class TeleopSettings(BaseSettings):
+class _SettingsMeta(type(BaseSettings)):  # type: ignore[misc]
+    """A field may be named `json` (a command's --json flag): it shadows BaseModel.json(),
+    pydantic's deprecated serialiser, which nothing here calls, so that one warning is not shown."""
+
+    def __new__(mcs, *args: Any, **kwargs: Any) -> Any:
+        with warnings.catch_warnings():
+            warnings.filterwarnings(
+                "ignore", message=r'Field name "json" in ".*" shadows', category=UserWarning
+            )
+            return super().__new__(mcs, *args, **kwargs)
+
+
+class TeleopSettings(BaseSettings, metaclass=_SettingsMeta):
     """Base for every service's settings: env prefix TELEOP_, unknown keys rejected."""
 
     model_config = SettingsConfigDict(
@@ -142,8 +155,10 @@ class TeleopSettings(BaseSettings):
         dotenv_settings: PydanticBaseSettingsSource,
         file_secret_settings: PydanticBaseSettingsSource,
     ) -> tuple[PydanticBaseSettingsSource, ...]:
-        toml = InitSettingsSource(settings_cls, init_kwargs=dict(_TOML_TABLE.get() or {}))
-        return (init_settings, env_settings, toml)
+        config = _CONFIG_SOURCE.get()
+        if config is None or config.settings_cls is not settings_cls:  # a model built from code
+            return (init_settings, env_settings)
+        return (init_settings, env_settings, config)
 
 
 class NetworkSettings(TeleopSettings):
@@ -274,7 +289,8 @@ def _flag(name: str) -> str:
 
 
 def _is_list(annotation: Any) -> bool:
-    return typing.get_origin(annotation) in (list, tuple)
+    """A list or tuple field, optional or not (flags and env give it as 'a,b')."""
+    return any(typing.get_origin(a) in (list, tuple) for a in _union_parts(annotation)[0])
 
 
 def _union_parts(annotation: Any) -> tuple[list[Any], bool]:
@@ -298,7 +314,7 @@ def _default_text(info: FieldInfo) -> str:
         value = info.default_factory()  # type: ignore[call-arg]
     else:
         value = info.default
-    if isinstance(value, list):
+    if isinstance(value, list | tuple):
         return ",".join(map(str, value)) or "none"
     if isinstance(value, Path):
         return str(value)
@@ -314,7 +330,8 @@ def add_settings_arguments(parser: argparse.ArgumentParser, model: type[TeleopSe
     for name, info in model.model_fields.items():
         env = (prefix + name).upper()
         unset = "; 'none' unsets it" if _is_optional(info.annotation) else ""
-        helptext = f"{info.description or name} (default: {_default_text(info)}{unset}; env {env})"
+        default = "required" if info.is_required() else f"default: {_default_text(info)}"
+        helptext = f"{info.description or name} ({default}{unset}; env {env})"
         helptext = helptext.replace("%", "%%")
         dest = f"{model.__name__}.{name}"
         if _is_bool(info.annotation):
@@ -322,8 +339,9 @@ def add_settings_arguments(parser: argparse.ArgumentParser, model: type[TeleopSe
                 _flag(name), dest=dest, action=argparse.BooleanOptionalAction, default=None, help=helptext
             )
         else:
-            metavar = "A,B" if _is_list(info.annotation) else name.upper()
-            group.add_argument(_flag(name), dest=dest, default=None, metavar=metavar, help=helptext)
+            extra = info.json_schema_extra if isinstance(info.json_schema_extra, dict) else {}
+            metavar = extra.get("metavar") or ("A,B" if _is_list(info.annotation) else name.upper())
+            group.add_argument(_flag(name), dest=dest, default=None, metavar=str(metavar), help=helptext)
 
 
 def add_config_argument(parser: argparse.ArgumentParser) -> None:
@@ -332,8 +350,7 @@ def add_config_argument(parser: argparse.ArgumentParser) -> None:
         type=Path,
         default=None,
         metavar="FILE.toml",
-        help="TOML file with [network], [router], [robot], [recognizer], [perception], [operator], "
-        "[detector_synth], [detector_train] tables",
+        help="TOML file with a table per settings model: " + ", ".join(f"[{t}]" for t in TOML_TABLES),
     )
 
 
@@ -360,27 +377,48 @@ TOML_TABLES = (
     "recorder",
     "replay",
     "intera_run",
+    # the offline jobs (services/recognizer/training/settings.py, services/operator_side/settings.py)
+    "train",
+    "calibrate",
+    "eval",
+    "gate",
+    "ablate",
+    "robustness",
+    "synth",
+    "demo",
 )
 
 
-def _read_toml(path: Path | None, table: str) -> dict[str, Any]:
-    if path is None or not table:
-        return {}
-    try:
-        data = tomllib.loads(Path(path).read_text(encoding="utf-8"))
-    except FileNotFoundError as exc:
-        raise SettingsError(f"config file {path} not found") from exc
-    except (OSError, UnicodeDecodeError) as exc:  # a directory, no permission, not UTF-8
-        raise SettingsError(f"config file {path} cannot be read ({exc})") from exc
-    except tomllib.TOMLDecodeError as exc:
-        raise SettingsError(f"config file {path}: {exc}") from exc
-    unknown = sorted(set(data) - set(TOML_TABLES))
-    if unknown:
-        raise SettingsError(f"config file {path}: unknown table(s) {unknown}; tables are {list(TOML_TABLES)}")
-    section = data.get(table, {})
-    if not isinstance(section, dict):
-        raise SettingsError(f"config file {path}: [{table}] must be a table")
-    return section
+class ConfigFileSource(TomlConfigSettingsSource):
+    """pydantic-settings' TOML source on one [table] of the --config file, with what it does not do:
+    a file that is missing or unreadable, or holds a table no model has (a typo such as
+    [operater]), is refused naming the file, where the library would read nothing and go on."""
+
+    def __init__(self, settings_cls: type[TeleopSettings], path: Path) -> None:
+        self.path, self.table = Path(path), settings_cls.toml_table
+        if not self.path.exists():
+            raise SettingsError(f"config file {path} not found")
+        if not self.path.is_file():  # the library skips what is not a file
+            raise SettingsError(f"config file {path} cannot be read (not a file)")
+        super().__init__(settings_cls, toml_file=self.path)
+
+    def _read_file(self, file_path: Path | Any) -> dict[str, Any]:
+        path, table = self.path, self.table
+        try:
+            data = tomllib.loads(Path(file_path).read_text(encoding="utf-8"))
+        except (OSError, UnicodeDecodeError) as exc:  # no permission, not UTF-8
+            raise SettingsError(f"config file {path} cannot be read ({exc})") from exc
+        except tomllib.TOMLDecodeError as exc:
+            raise SettingsError(f"config file {path}: {exc}") from exc
+        unknown = sorted(set(data) - set(TOML_TABLES))
+        if unknown:
+            raise SettingsError(
+                f"config file {path}: unknown table(s) {unknown}; tables are {list(TOML_TABLES)}"
+            )
+        section = data.get(table, {}) if table else {}
+        if not isinstance(section, dict):
+            raise SettingsError(f"config file {path}: [{table}] must be a table")
+        return section
 
 
 def _env_prefix(model: type[TeleopSettings]) -> str:
@@ -410,6 +448,12 @@ def _layer(
     return ""
 
 
+def _missing(model: type[TeleopSettings], name: str) -> str:
+    """Where a required field can be given: its flag, its variable or its key in the file."""
+    table = f" or {name} in [{model.toml_table}] of --config" if model.toml_table else ""
+    return f"required: give {_flag(name)}, env {_env_prefix(model)}{name.upper()}{table}"
+
+
 def _describe_errors(
     model: type[TeleopSettings],
     exc: ValidationError,
@@ -425,6 +469,9 @@ def _describe_errors(
             loc = (cause.field,)
             value = value.get(cause.field) if isinstance(value, dict) else getattr(value, cause.field, value)
         name = ".".join(map(str, loc)) or "?"
+        if e["type"] == "missing" and len(loc) == 1:
+            problems.append(f"{name}: {_missing(model, name)}")
+            continue
         layer = _layer(model, str(loc[0]), flags, toml, config_path) if loc else ""
         problems.append(f"{name}{layer}: {e['msg']} (got {value!r})")
     return "; ".join(problems)
@@ -467,20 +514,21 @@ def _warn_unknown_env(model: type[TeleopSettings]) -> None:
 def load_settings(model: type[S], args: argparse.Namespace | None = None, **overrides: Any) -> S:
     """Build `model` from defaults, the TOML file named by --config, TELEOP_* env and CLI flags."""
     config_path = getattr(args, "config", None) if args is not None else None
-    toml = _read_toml(config_path, model.toml_table)
+    config = ConfigFileSource(model, config_path) if config_path is not None else None
+    toml = config.toml_data if config is not None else {}
     cli = _cli_overrides(model, args) if args is not None else {}
     flags = set(cli)  # `overrides` come from code, not from a layer a user could fix
     cli.update(overrides)
     flags -= set(overrides)
     _warn_unknown_env(model)
-    token = _TOML_TABLE.set(toml)
+    token = _CONFIG_SOURCE.set(config)
     try:
         return model(**cli)
     except ValidationError as exc:
         problems = _describe_errors(model, exc, flags, toml, config_path)
         raise SettingsError(f"invalid {model.__name__}: {problems}") from None
     finally:
-        _TOML_TABLE.reset(token)
+        _CONFIG_SOURCE.reset(token)
 
 
 def dump_settings(settings: TeleopSettings) -> str:

@@ -10,18 +10,26 @@ from pathlib import Path
 from services.cli import build_parser
 from services.recognizer.perception.training.settings import TrainSettings
 from services.recognizer.perception.training.train import TrainConfig as DetectorTrainConfig
+from services.recognizer.training.settings import (
+    AblateSettings,
+    EvalSettings,
+    RecognizerTrainSettings,
+    RobustnessSettings,
+)
 from services.recognizer.training.train_config import TrainConfig
+from shared.settings import SettingsError, load_settings
 
 REPO = Path(__file__).resolve().parents[1]
 
 
 def test_teleop_train_flags_default_to_the_train_config() -> None:
-    args = build_parser().parse_args(["train", "--data", "d", "--out", "o"])
+    s = load_settings(
+        RecognizerTrainSettings, build_parser().parse_args(["train", "--data", "d", "--out", "o"])
+    )
     cfg = TrainConfig(data=Path("d"), out=Path("o"))
-    shared = [f.name for f in fields(TrainConfig) if hasattr(args, f.name) and f.name not in ("data", "out")]
-    assert {"epochs", "onset_frames", "window", "schedule", "threads"} <= set(shared)
-    for name in shared:
-        assert getattr(args, name) == getattr(cfg, name), name
+    shared = [f.name for f in fields(TrainConfig) if f.name in RecognizerTrainSettings.model_fields]
+    assert {"epochs", "onset_frames", "window", "schedule", "threads", "pool", "augment"} <= set(shared)
+    assert s.train_config() == cfg
 
 
 def test_detector_train_settings_default_to_the_detector_train_config() -> None:
@@ -49,19 +57,28 @@ def test_counts_and_strides_must_be_positive() -> None:
     import pytest
 
     p = build_parser()
-    for argv in (
-        ["robustness", "--data", "d", "--stride", "0"],
-        ["eval", "--data", "d", "--stride", "-3"],
-        ["ablate", "--data", "d", "--windows", "4,x"],
-        ["ablate", "--data", "d", "--windows", "0,5"],
-        ["ablate", "--data", "d", "--windows", ","],
-        ["train", "--data", "d", "--out", "o", "--train-stride", "0"],
-        ["train", "--data", "d", "--out", "o", "--epochs", "0"],
+
+    def load(argv: list[str]):
+        args = p.parse_args(argv)
+        model = {
+            c.toml_table: c
+            for c in (RobustnessSettings, EvalSettings, AblateSettings, RecognizerTrainSettings)
+        }
+        return load_settings(model[args.command], args)
+
+    for argv, flag in (
+        (["robustness", "--data", "d", "--stride", "0"], "stride"),
+        (["eval", "--data", "d", "--stride", "-3"], "stride"),
+        (["ablate", "--data", "d", "--windows", "4,x"], "windows.1"),
+        (["ablate", "--data", "d", "--windows", "0,5"], "windows"),
+        (["ablate", "--data", "d", "--windows", ","], "windows"),
+        (["train", "--data", "d", "--out", "o", "--train-stride", "0"], "train_stride"),
+        (["train", "--data", "d", "--out", "o", "--epochs", "0"], "epochs"),
     ):
-        with pytest.raises(SystemExit):
-            p.parse_args(argv)
-    assert p.parse_args(["ablate", "--data", "d", "--windows", "1, 5,40"]).windows == [1, 5, 40]
-    assert p.parse_args(["ablate", "--data", "d"]).windows == [1, 2, 5, 10, 20, 40, 60, 80, 150]
+        with pytest.raises(SettingsError, match=rf"{flag} \(flag --"):
+            load(argv)
+    assert load(["ablate", "--data", "d", "--windows", "1, 5,40"]).windows == [1, 5, 40]
+    assert load(["ablate", "--data", "d"]).windows == [1, 2, 5, 10, 20, 40, 60, 80, 150]
 
 
 def _teleop(args: list[str], cwd: Path = REPO, timeout: float = 60.0) -> subprocess.CompletedProcess:

@@ -35,6 +35,8 @@ from services.demo.fleet import run_json
 from services.demo.outcome import Outcome
 from services.demo.output import Output, fail, finish
 from services.demo.run import run as _run
+from services.demo.settings import DemoSettings
+from shared.settings import SettingsError, add_settings_command, load_settings
 
 __all__ = ["register", "run_json"]
 
@@ -52,36 +54,13 @@ exit codes:
 """
 
 
-def _session_id(text: str) -> str:
-    from shared import keys
-
-    try:
-        return keys.check_session(text)
-    except ValueError as exc:
-        raise argparse.ArgumentTypeError(str(exc)) from None
-
-
-def _non_negative(text: str) -> int:
-    value = int(text)
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be >= 0, got {value}")
-    return value
-
-
-def _port_number(text: str) -> int:
-    value = int(text)
-    if not 0 <= value <= 65535:
-        raise argparse.ArgumentTypeError(f"must be a port number, 0 to 65535, got {value}")
-    return value
-
-
 def _absolute(path: str | None) -> str | None:
     """A path flag as the user meant it: relative to the demo's working directory, since the
     services run with the repository root as theirs."""
     return None if path is None else str(Path(path).expanduser().resolve())
 
 
-def _check_inputs(args: argparse.Namespace) -> str | None:
+def _check_inputs(args: DemoSettings) -> str | None:
     """What is wrong with --session / --script / --impair / --checkpoint, or None: checked before
     any process starts (a bad one used to surface as a service dying after the router was up)."""
     from services.operator_side.settings import OperatorSettings
@@ -124,7 +103,7 @@ def _port_problem(flag: str, port: int) -> str | None:
     return None
 
 
-def _check_ports(args: argparse.Namespace) -> str | None:
+def _check_ports(args: DemoSettings) -> str | None:
     if args.port and args.console and args.port == args.console_port:
         return f"--port and --console-port are both {args.port}"
     flags = [("--port", args.port), ("--console-port", args.console_port if args.console else 0)]
@@ -139,7 +118,7 @@ def _check_ports(args: argparse.Namespace) -> str | None:
 SERVICE_LOGS = ("router.log", "robot.log", "recognizer.log", "operator.log", "recorder.log")
 
 
-def _prepare_outputs(args: argparse.Namespace) -> tuple[Path, Path] | str:
+def _prepare_outputs(args: DemoSettings) -> tuple[Path, Path] | str:
     """The log folder (created) and the timeline path, or what is wrong with them (exit 2).
 
     The previous run's summary.json, timeline and service logs are removed here: a run
@@ -170,10 +149,15 @@ def _prepare_outputs(args: argparse.Namespace) -> tuple[Path, Path] | str:
     return log_dir, timeline
 
 
-def _cmd(args: argparse.Namespace) -> int:
+def _cmd(argv: argparse.Namespace) -> int:
+    try:
+        args = load_settings(DemoSettings, argv)
+    except SettingsError as exc:  # with --json, stdout is still one JSON object
+        return fail(Output(bool(getattr(argv, "DemoSettings.json", False))), f"demo: {exc}", 2)
     o = Output(args.json)
-    args.session, args.checkpoint = _absolute(args.session), _absolute(args.checkpoint)
-    args.record = _absolute(args.record)
+    args = args.model_copy(
+        update={name: _absolute(getattr(args, name)) for name in ("session", "checkpoint", "record")}
+    )
     problem = _check_inputs(args) or _check_ports(args)
     prepared = _prepare_outputs(args) if problem is None else problem
     if isinstance(prepared, str):
@@ -204,69 +188,12 @@ def _cmd(args: argparse.Namespace) -> int:
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser(
+    p = add_settings_command(
+        sub,
         "demo",
         help="run router, robot, recognizer and a scripted operator; score the run",
         description=__doc__,
-        epilog=EXIT_CODES,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
+        groups=[(DemoSettings, "demo")],
+        func=_cmd,
     )
-    p.add_argument(
-        "--session",
-        default=None,
-        metavar="FILE.npz",
-        help="a recorded keypoint session as the operator (labels from the file)",
-    )
-    p.add_argument(
-        "--script", default="demo", help="synthetic script: demo or 'idle:3,stab:5,...' (default: demo)"
-    )
-    p.add_argument("--seed", type=_non_negative, default=0, help="synthetic operator seed (default: 0)")
-    p.add_argument(
-        "--record",
-        default=None,
-        metavar="FILE.mcap",
-        help="also record the run into this MCAP file: teleop record beside the services, from before "
-        "they start to after they stop (docs/recording.md)",
-    )
-    p.add_argument("--json", action="store_true", help="print only the summary as one JSON object")
-    p.add_argument(
-        "--impair", default="", help="impairment spec passed to every service (see docs/protocol.md)"
-    )
-    p.add_argument("--k", type=int, default=5, help="FSM consecutive recognitions (default: 5)")
-    p.add_argument("--checkpoint", default=None, help="S-ST-GCN checkpoint (default: the shipped one)")
-    p.add_argument("--speed-ratio", type=float, default=None, help="robot joint speed ratio")
-    p.add_argument("--port", type=_port_number, default=0, help="router port (default: a free one)")
-    p.add_argument(
-        "--session-id",
-        type=_session_id,
-        default="demo",
-        help="network session id, [a-z0-9_-]+ (default: demo)",
-    )
-    p.add_argument(
-        "--console",
-        action=argparse.BooleanOptionalAction,
-        default=True,
-        help="serve the operator console during the run and print its URL (default: on)",
-    )
-    p.add_argument("--console-port", type=_port_number, default=0, help="console port (default: a free one)")
-    p.add_argument(
-        "--keep-console",
-        action="store_true",
-        help="keep everything running after the script ends, until Ctrl-C (no score) or "
-        "--max-duration (then the script and its --tail-s are scored, as without this flag)",
-    )
-    p.add_argument(
-        "--log-dir", default="runs/demo", help="service logs, timeline and summary (default: runs/demo)"
-    )
-    p.add_argument("--timeline", default=None, help="timeline PNG path (default: LOG_DIR/timeline.png)")
-    p.add_argument("--startup-timeout", type=float, default=120.0, help="seconds to wait for the services")
-    p.add_argument(
-        "--tail-s", type=float, default=1.5, help="seconds to keep recording after the operator ends"
-    )
-    p.add_argument("--max-duration", type=float, default=600.0, help="stop the run after this many seconds")
-    p.add_argument(
-        "--secure",
-        action="store_true",
-        help="secure mode: certificates in a temporary folder, tls/ router with mutual TLS and its ACL",
-    )
-    p.set_defaults(func=_cmd)
+    p.epilog = EXIT_CODES

@@ -3,7 +3,6 @@ the timeline figure and summary.json."""
 
 from __future__ import annotations
 
-import argparse
 import json
 import logging
 import sys
@@ -16,6 +15,7 @@ from shared.logs import silence_stream
 if TYPE_CHECKING:
     from services.demo.outcome import LateSignals, Outcome
     from services.demo.recording import Recording
+    from services.demo.settings import DemoSettings
     from services.demo_report import Report
 
 log = logging.getLogger("teleop.demo")
@@ -66,9 +66,7 @@ def fail(o: Output, message: str, rc: int = 1) -> int:
     return rc
 
 
-def draw(
-    args: argparse.Namespace, timeline: Path, rec: Recording, report: Report, signals: LateSignals
-) -> bool:
+def draw(args: DemoSettings, timeline: Path, rec: Recording, report: Report, signals: LateSignals) -> bool:
     """The timeline figure, a by-product: a failure or a Ctrl-C skips it, never the verdict."""
     from services.demo_report import plot_timeline
 
@@ -101,7 +99,7 @@ def write_summary(path: Path, summary: dict) -> bool:
     return True
 
 
-def finish(args: argparse.Namespace, o: Output, outcome: Outcome, log_dir: Path, timeline: Path) -> int:
+def finish(args: DemoSettings, o: Output, outcome: Outcome, log_dir: Path, timeline: Path) -> int:
     """Score the recorded run, draw its timeline, print the verdict once, write summary.json."""
     from services.demo_report import score
 

@@ -6,7 +6,6 @@ the event loop is gone (see `Outcome`).
 
 from __future__ import annotations
 
-import argparse
 import asyncio
 import contextlib
 import logging
@@ -23,12 +22,13 @@ from services.demo.output import Output
 from services.demo.recording import RECORDED, live_line, truth
 
 if TYPE_CHECKING:
+    from services.demo.settings import DemoSettings
     from shared.transport import Subscription, Transport
 
 log = logging.getLogger("teleop.demo")
 
 
-async def run(args: argparse.Namespace, o: Output, outcome: Outcome, log_dir: Path) -> None:
+async def run(args: DemoSettings, o: Output, outcome: Outcome, log_dir: Path) -> None:
     """Start the fleet, record the run into outcome.recording, stop the fleet."""
     await DemoRun(args, o, outcome, log_dir).run()
 
@@ -36,7 +36,7 @@ async def run(args: argparse.Namespace, o: Output, outcome: Outcome, log_dir: Pa
 class DemoRun:
     """The steps of one run, sharing the fleet, the endpoint and the connect-retry stop."""
 
-    def __init__(self, args: argparse.Namespace, o: Output, outcome: Outcome, log_dir: Path) -> None:
+    def __init__(self, args: DemoSettings, o: Output, outcome: Outcome, log_dir: Path) -> None:
         from shared.settings import NetworkSettings
 
         self.args, self.o, self.outcome, self.log_dir = args, o, outcome, log_dir
