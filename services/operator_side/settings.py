@@ -1,7 +1,8 @@
-"""Settings of the operator side (`teleop operator`)."""
+"""Settings of the operator side (`teleop operator`) and of its synthetic operator's sessions (`teleop synth`)."""
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import ClassVar, Literal
 
 from pydantic import Field, field_validator
@@ -90,3 +91,56 @@ class OperatorSettings(TeleopSettings):
                 f"unknown service {', '.join(unknown)}: known are {', '.join(WAITABLE_SERVICES)}"
             )
         return names
+
+
+class SynthSettings(TeleopSettings):
+    """`teleop synth`: the synthetic operator's keypoint sessions (the recognizer's training data)."""
+
+    model_config = SettingsConfigDict(env_prefix="TELEOP_SYNTH_")
+    toml_table: ClassVar[str] = "synth"
+
+    out: Path = Field(description="output directory")
+    sessions: int = Field(280, ge=0, description="single-action clips, classes balanced")
+    frames: int = Field(150, ge=1, description="frames per clip (150 = 7.5 s at 20 fps)")
+    fps: float = Field(20.0, gt=0, allow_inf_nan=False, description="frame rate")
+    idle_sessions: int = Field(0, ge=0, description="idle-only clips of the same length")
+    scripted_sessions: int = Field(
+        0, ge=0, description="scripted sessions: several actions with idle stretches and transitions"
+    )
+    generator: str = Field(
+        "planar",
+        description="planar (body drawn in the image plane) or 3d (a 3D body seen by a per-session "
+        "pinhole camera)",
+    )
+    styles: str = Field(
+        "all",
+        description="which ways of doing each action: all, first (each action's first style: the planar "
+        "data written before styles existed) or a list such as push:edge,cut:depth (actions not named "
+        "keep all their styles)",
+    )
+    non_action_sessions: int = Field(
+        0,
+        ge=0,
+        description="clips of motions that are none of the four actions (waving, drinking, ...), labelled -1",
+    )
+    non_action_share: float = Field(
+        0.0, ge=0, le=1, description="share of the rests between a script's actions made non-actions"
+    )
+    seed: int = Field(0, description="seed")
+    plot: Path | None = Field(None, description="also write a PNG of a few generated sessions")
+
+    @field_validator("generator")
+    @classmethod
+    def _known_generator(cls, name: str) -> str:
+        from services.operator_side.styles import check_generator
+
+        return check_generator(name)
+
+    @field_validator("styles")
+    @classmethod
+    def _known_styles(cls, text: str) -> str:
+        from services.operator_side.styles import parse_styles
+
+        if text not in ("all", "first"):
+            parse_styles(text)  # a ValueError naming the unknown style and the valid ones
+        return text

@@ -164,6 +164,6 @@ def test_results_are_strict_json() -> None:
 
 @pytest.mark.parametrize("flags", [["--fps", "0"], ["--frames", "0"], ["--fps", "-5"]])
 def test_synth_refuses_a_rate_or_length_that_cannot_be(flags, tmp_path: Path, capsys) -> None:
-    with pytest.raises(SystemExit) as info:
-        main(["synth", "--out", str(tmp_path / "d"), "--sessions", "4", *flags])
-    assert info.value.code == 2 and flags[0] in capsys.readouterr().err
+    assert main(["synth", "--out", str(tmp_path / "d"), "--sessions", "4", *flags]) == 2
+    assert f"(flag {flags[0]})" in capsys.readouterr().err
+    assert not (tmp_path / "d").exists()

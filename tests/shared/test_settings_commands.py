@@ -149,3 +149,20 @@ def test_help_names_every_lab_and_demo_variable() -> None:
             assert (
                 "--" + name.replace("_", "-") in text and f"TELEOP_{command.upper()}_{name.upper()}" in text
             )
+
+
+def test_synth_layers_and_its_checks(tmp_path: Path, monkeypatch) -> None:
+    from services.operator_side.settings import SynthSettings
+
+    cfg = tmp_path / "synth.toml"
+    cfg.write_text('[synth]\nout = "runs/data/x"\ngenerator = "3d"\nsessions = 8\n')
+    s = _load(SynthSettings, "synth", "--config", str(cfg), "--sessions", "4")
+    assert (s.out, s.generator, s.sessions, s.styles) == (Path("runs/data/x"), "3d", 4, "all")
+    monkeypatch.setenv("TELEOP_SYNTH_STYLES", "stab:wobble")
+    with pytest.raises(
+        SettingsError, match=r"styles \(env TELEOP_SYNTH_STYLES\): .*unknown style 'stab:wobble'"
+    ):
+        _load(SynthSettings, "synth", "--config", str(cfg))
+    monkeypatch.delenv("TELEOP_SYNTH_STYLES")
+    with pytest.raises(SettingsError, match=r"non_action_share \(flag --non-action-share\): "):
+        _load(SynthSettings, "synth", "--config", str(cfg), "--non-action-share", "1.5")
