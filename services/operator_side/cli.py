@@ -59,19 +59,8 @@ def _synth(args: argparse.Namespace) -> int:
 
     styles = None if s.styles == "first" else dict(STYLES) if s.styles == "all" else parse_styles(s.styles)
     try:
-        paths = generate_dataset(
-            s.out,
-            sessions=s.sessions,
-            frames=s.frames,
-            fps=s.fps,
-            idle_sessions=s.idle_sessions,
-            scripted_sessions=s.scripted_sessions,
-            seed=s.seed,
-            generator=s.generator,
-            styles=styles,
-            non_action_sessions=s.non_action_sessions,
-            non_action_share=s.non_action_share,
-        )
+        # every other field is generate_dataset's keyword of the same name
+        paths = generate_dataset(s.out, styles=styles, **s.model_dump(exclude={"out", "styles", "plot"}))
         print(f"wrote {len(paths)} {s.generator} sessions to {s.out}")
         if s.plot:
             from services.operator_side.plots import plot_sessions

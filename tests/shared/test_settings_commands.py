@@ -166,3 +166,24 @@ def test_synth_layers_and_its_checks(tmp_path: Path, monkeypatch) -> None:
     monkeypatch.delenv("TELEOP_SYNTH_STYLES")
     with pytest.raises(SettingsError, match=r"non_action_share \(flag --non-action-share\): "):
         _load(SynthSettings, "synth", "--config", str(cfg), "--non-action-share", "1.5")
+
+
+def _parameters(path: str, function: str) -> set[str]:
+    """A function's parameter names read from its source (importing the trainer costs torch)."""
+    import ast
+
+    tree = ast.parse((REPO / path).read_text(encoding="utf-8"))
+    node = next(n for n in tree.body if isinstance(n, ast.FunctionDef) and n.name == function)
+    return {a.arg for a in (*node.args.args, *node.args.kwonlyargs)}
+
+
+def test_settings_passed_whole_match_the_jobs_arguments() -> None:
+    """`teleop ablate` and `teleop synth` pass their settings on as keywords: a field the job
+    does not take (or a renamed argument) must fail here, not after a parse."""
+    from services.operator_side.settings import SynthSettings
+    from services.recognizer.training.settings import AblateSettings
+
+    ablate = _parameters("services/recognizer/training/ablate.py", "run_ablation")
+    assert set(AblateSettings.model_fields) == ablate
+    synth = set(SynthSettings.model_fields) - {"out", "styles", "plot"}
+    assert synth <= _parameters("services/operator_side/synthetic.py", "generate_dataset")

@@ -99,16 +99,7 @@ def _ablate(args: argparse.Namespace) -> int:
     s = load_settings(AblateSettings, args)
     from services.recognizer.training.ablate import run_ablation
 
-    run_ablation(
-        s.data,
-        s.out,
-        s.windows,
-        epochs=s.epochs,
-        idle=s.idle,
-        seed=s.seed,
-        train_stride=s.train_stride,
-        max_minutes=s.max_minutes,
-    )
+    run_ablation(**s.model_dump())  # the fields are run_ablation's arguments
     return 0
 
 

@@ -65,6 +65,26 @@ def ensure_path_to_file_exists(file_name: str) -> str:
     return path
 
 
+class _MessageForm:
+    """to_msg / to_dict / to_string / to_yaml_file of the SDK's message wrappers, over the one
+    message each holds (named by `_message`)."""
+
+    _message: str
+
+    def to_msg(self) -> Any:
+        return copy.deepcopy(getattr(self, self._message))
+
+    def to_dict(self) -> dict[str, Any]:
+        return m.message_to_dict(getattr(self, self._message))
+
+    def to_string(self) -> str:
+        return yaml.dump(self.to_dict(), default_flow_style=False)
+
+    def to_yaml_file(self, file_name: str) -> None:
+        with open(ensure_path_to_file_exists(file_name), "w") as f:
+            yaml.dump(self.to_dict(), f, default_flow_style=False)
+
+
 # ---------------------------------------------------------------- MotionWaypointOptions
 
 ACCEL_PRESETS = {
@@ -75,8 +95,10 @@ ACCEL_PRESETS = {
 }
 
 
-class MotionWaypointOptions:
+class MotionWaypointOptions(_MessageForm):
     """A WaypointOptions message with the SDK's defaults and input checks."""
+
+    _message = "_data"
 
     default_speed_ratio = 0.7
     default_joint_tolerance = 0.05
@@ -185,27 +207,16 @@ class MotionWaypointOptions:
         if v is not None:
             self._data.corner_distance = v
 
-    def to_msg(self) -> m.WaypointOptions:
-        return copy.deepcopy(self._data)
-
-    def to_dict(self) -> dict[str, Any]:
-        return m.message_to_dict(self._data)
-
-    def to_string(self) -> str:
-        return yaml.dump(self.to_dict(), default_flow_style=False)
-
-    def to_yaml_file(self, file_name: str) -> None:
-        with open(ensure_path_to_file_exists(file_name), "w") as f:
-            yaml.dump(self.to_dict(), f, default_flow_style=False)
-
 
 # ---------------------------------------------------------------- MotionWaypoint
 
 DEFAULT_JOINT_ANGLES = [0.0, -0.9, 0.0, 1.8, 0.0, -0.9, 0.0]
 
 
-class MotionWaypoint:
+class MotionWaypoint(_MessageForm):
     """A Waypoint message: joint angles and/or a Cartesian pose, an end point and options."""
+
+    _message = "_data"
 
     @staticmethod
     def get_default_joint_angles() -> list[float]:
@@ -283,19 +294,6 @@ class MotionWaypoint:
         self._data.joint_positions = [float(a) for a in (joint_angles or [])]
         self._data.active_endpoint = active_endpoint or self.get_default_active_endpoint()
 
-    def to_msg(self) -> m.Waypoint:
-        return copy.deepcopy(self._data)
-
-    def to_dict(self) -> dict[str, Any]:
-        return m.message_to_dict(self._data)
-
-    def to_string(self) -> str:
-        return yaml.dump(self.to_dict(), default_flow_style=False)
-
-    def to_yaml_file(self, file_name: str) -> None:
-        with open(ensure_path_to_file_exists(file_name), "w") as f:
-            yaml.dump(self.to_dict(), f, default_flow_style=False)
-
 
 # ---------------------------------------------------------------- the result
 
@@ -349,8 +347,10 @@ def _options_dict(o: m.WaypointOptions) -> dict[str, Any]:
 # ---------------------------------------------------------------- MotionTrajectory
 
 
-class MotionTrajectory:
+class MotionTrajectory(_MessageForm):
     """A Trajectory message, sent to the robot's motion controller (the project's planner)."""
+
+    _message = "_traj"
 
     def __init__(
         self,
@@ -418,12 +418,6 @@ class MotionTrajectory:
         )
 
     # -- messages and files
-    def to_msg(self) -> m.Trajectory:
-        return copy.deepcopy(self._traj)
-
-    def to_dict(self) -> dict[str, Any]:
-        return m.message_to_dict(self._traj)
-
     def from_dict(self, dictionary: Any) -> bool:
         from . import ros
 
@@ -433,13 +427,6 @@ class MotionTrajectory:
             ros.logerr("Could not convert string to trajectory message: %s", exc)
             return False
         return True
-
-    def to_string(self) -> str:
-        return yaml.dump(self.to_dict(), default_flow_style=False)
-
-    def to_yaml_file(self, file_name: str) -> None:
-        with open(ensure_path_to_file_exists(file_name), "w") as f:
-            yaml.dump(self.to_dict(), f, default_flow_style=False)
 
     def load_yaml_file(self, file_name: str) -> bool:
         from . import ros

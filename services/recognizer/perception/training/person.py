@@ -91,7 +91,11 @@ def training_photos() -> tuple[np.ndarray, ...]:
 def real_photo(rng: np.random.Generator, h: int, w: int, index: int | None = None) -> np.ndarray:
     """A random crop of a training photograph resized to h x w (mirrored half the time)."""
     photos = training_photos()
-    photo = photos[rng.integers(len(photos)) if index is None else index]
+    return crop_photo(photos[rng.integers(len(photos)) if index is None else index], rng, h, w)
+
+
+def crop_photo(photo: np.ndarray, rng: np.random.Generator, h: int, w: int) -> np.ndarray:
+    """A random crop of `photo` (30 to 100 % of each side) resized to h x w, mirrored half the time."""
     ph, pw = photo.shape[:2]
     scale = rng.uniform(0.3, 1.0)
     ch, cw = max(8, int(ph * scale)), max(8, int(pw * scale))

@@ -19,7 +19,12 @@ import cv2
 import numpy as np
 
 from services.recognizer.perception.detector.sponge import draw_sponge, mask_box, random_style
-from services.recognizer.perception.training.person import draw_person, paste_real_person, real_photo
+from services.recognizer.perception.training.person import (
+    crop_photo,
+    draw_person,
+    paste_real_person,
+    real_photo,
+)
 
 # scikit-image images that ship inside the wheel (no download); astronaut is held out. Recipe v1
 # only (the shipped detector's data): it holds colour photographs of the evaluation set
@@ -94,15 +99,8 @@ class Scene:
 
 
 def _photo_crop(rng: np.random.Generator, h: int, w: int) -> np.ndarray:
-    photo = _photos()[rng.integers(len(_photos()))]
-    ph, pw = photo.shape[:2]
-    scale = rng.uniform(0.3, 1.0)
-    ch, cw = max(8, int(ph * scale)), max(8, int(pw * scale))
-    y, x = rng.integers(0, ph - ch + 1), rng.integers(0, pw - cw + 1)
-    crop = cv2.resize(photo[y : y + ch, x : x + cw], (w, h), interpolation=cv2.INTER_LINEAR)
-    if rng.random() < 0.5:
-        crop = crop[:, ::-1]
-    return np.ascontiguousarray(crop)
+    photos = _photos()
+    return crop_photo(photos[rng.integers(len(photos))], rng, h, w)
 
 
 def _wood(rng: np.random.Generator, h: int, w: int) -> np.ndarray:
