@@ -15,6 +15,12 @@ import argparse
 import logging
 import sys
 from pathlib import Path
+from typing import ClassVar
+
+from pydantic import Field
+from pydantic_settings import SettingsConfigDict
+
+from shared.settings import TeleopSettings, add_settings_command, load_settings
 
 log = logging.getLogger("teleop.certs")
 
@@ -40,40 +46,35 @@ def run_certs(out: Path, days: float, force: bool, renew: list[str]) -> int:
     return 0
 
 
+class CertsSettings(TeleopSettings):
+    """`teleop certs`: defaults < TOML [certs] < TELEOP_CERTS_* < flags, as every command's."""
+
+    model_config = SettingsConfigDict(env_prefix="TELEOP_CERTS_")
+    toml_table: ClassVar[str] = "certs"
+
+    out: Path = Field(json_schema_extra={"metavar": "DIR"}, description="folder to write (made if missing)")
+    days: float = Field(365.0, gt=0, lt=36500, description="validity of every certificate, days")
+    force: bool = Field(False, description="replace an existing CA (and every certificate)")
+    renew: list[str] = Field(
+        default_factory=list,
+        description="re-issue only these identities' keys and certificates with the existing CA (rotation)",
+    )
+
+
 def _cmd(args: argparse.Namespace) -> int:
-    renew = [n.strip() for n in (args.renew or "").split(",") if n.strip()]
-    return run_certs(args.out, args.days, args.force, renew)
-
-
-def _days(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"--days must be a number, got {text!r}") from None
-    if not 0 < value < 36500:
-        raise argparse.ArgumentTypeError(f"--days must be in (0, 36500), got {text!r}")
-    return value
+    s = load_settings(CertsSettings, args)
+    return run_certs(s.out, s.days, s.force, s.renew)
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser(
+    add_settings_command(
+        sub,
         "certs",
-        help="make the CA, keys and certificates of the secure mode",
-        description=__doc__,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
+        "make the CA, keys and certificates of the secure mode",
+        __doc__,
+        [(CertsSettings, "certs")],
+        _cmd,
     )
-    p.add_argument("--out", type=Path, required=True, metavar="DIR", help="folder to write (made if missing)")
-    p.add_argument(
-        "--days", type=_days, default=365.0, help="validity of every certificate, days (default: 365)"
-    )
-    p.add_argument("--force", action="store_true", help="replace an existing CA (and every certificate)")
-    p.add_argument(
-        "--renew",
-        default="",
-        metavar="A,B",
-        help="re-issue only these identities' keys and certificates with the existing CA (rotation)",
-    )
-    p.set_defaults(func=_cmd)
 
 
 if __name__ == "__main__":

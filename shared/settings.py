@@ -377,7 +377,7 @@ TOML_TABLES = (
     "recorder",
     "replay",
     "intera_run",
-    # the offline jobs (services/recognizer/training/settings.py, services/operator_side/settings.py)
+    # the offline jobs and tools (their settings.py; services/certs.py)
     "train",
     "calibrate",
     "eval",
@@ -386,6 +386,7 @@ TOML_TABLES = (
     "robustness",
     "synth",
     "demo",
+    "certs",
 )
 
 
