@@ -387,6 +387,10 @@ TOML_TABLES = (
     "synth",
     "demo",
     "certs",
+    "detector_install",
+    "detector_eval",
+    "detector_negatives",
+    "extract",
 )
 
 

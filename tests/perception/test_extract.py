@@ -124,7 +124,9 @@ def test_extract_errors_are_clear(tmp_path: Path, capsys: pytest.CaptureFixture[
     assert perception_main(["extract", str(tmp_path / "notavideo.mp4"), "--out", str(tmp_path)]) == 2
     assert "not a video" in capsys.readouterr().err
     assert perception_main(["extract", str(tmp_path / "empty"), "--out", str(tmp_path), "--fps", "0"]) == 2
-    assert "fps must be a positive number" in capsys.readouterr().err  # was a ZeroDivisionError
+    assert (
+        "fps (flag --fps): Input should be greater than 0" in capsys.readouterr().err
+    )  # was a ZeroDivisionError
 
 
 def _preview_frames(path: Path) -> int:

@@ -209,17 +209,22 @@ def test_a_model_ultralytics_would_download_is_refused(
 @pytest.mark.parametrize(
     ("flags", "words"),
     [
-        (["--synth-count", "2"], "--synth-count: must be at least 3"),
-        (["--synth-count", "-5"], "--synth-count: must be at least 3"),
-        (["--conf-eval", "2"], "--conf-eval: a score floor is between 0 and 1"),
+        (
+            ["--synth-count", "2"],
+            "synth_count (flag --synth-count): Input should be greater than or equal to 3",
+        ),
+        (
+            ["--synth-count", "-5"],
+            "synth_count (flag --synth-count): Input should be greater than or equal to 3",
+        ),
+        (["--conf-eval", "2"], "conf_eval (flag --conf-eval): Input should be less than or equal to 1"),
     ],
 )
-def test_eval_flags_are_checked_by_argparse(
+def test_eval_flags_are_checked_before_any_work(
     flags: list[str], words: str, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    with pytest.raises(SystemExit) as info:
-        perception_main(["detector", "eval", *flags])
-    assert info.value.code == 2 and words in capsys.readouterr().err
+    assert perception_main(["detector", "eval", *flags]) == 2
+    assert words in capsys.readouterr().err
 
 
 def test_eval_names_a_missing_dataset_or_weights(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

@@ -24,7 +24,17 @@ REPO = Path(__file__).resolve().parents[2]
 @pytest.fixture(autouse=True)
 def _clean_env(monkeypatch) -> None:
     for key in list(os.environ):
-        if key.startswith(("TELEOP_TRAIN_", "TELEOP_EVAL_", "TELEOP_DEMO_", "TELEOP_SYNTH_")):
+        if key.startswith(
+            (
+                "TELEOP_TRAIN_",
+                "TELEOP_EVAL_",
+                "TELEOP_DEMO_",
+                "TELEOP_SYNTH_",
+                "TELEOP_DETECTOR_",
+                "TELEOP_EXTRACT_",
+                "TELEOP_CERTS_",
+            )
+        ):
             monkeypatch.delenv(key)
 
 
@@ -187,3 +197,21 @@ def test_settings_passed_whole_match_the_jobs_arguments() -> None:
     assert set(AblateSettings.model_fields) == ablate
     synth = set(SynthSettings.model_fields) - {"out", "styles", "plot"}
     assert synth <= _parameters("services/operator_side/synthetic.py", "generate_dataset")
+
+
+def test_detector_eval_extract_and_certs_layers(tmp_path: Path, monkeypatch) -> None:
+    from services.certs import CertsSettings
+    from services.recognizer.perception.training.settings import DetectorEvalSettings as DetectorEval
+    from services.recognizer.perception.training.settings import ExtractSettings
+
+    cfg = tmp_path / "lab.toml"
+    cfg.write_text('[detector_eval]\nsplit = "val"\n[extract]\nfps = 15.0\n[certs]\ndays = 30\n')
+    e = _load(DetectorEval, "detector", "eval", "--config", str(cfg), "--no-progress")
+    assert (e.split, e.progress, e.synth_count) == ("val", False, 500)
+    monkeypatch.setenv("TELEOP_DETECTOR_EVAL_CONF_EVAL", "2")
+    with pytest.raises(SettingsError, match=r"conf_eval \(env TELEOP_DETECTOR_EVAL_CONF_EVAL\): "):
+        _load(DetectorEval, "detector", "eval", "--config", str(cfg))
+    x = _load(ExtractSettings, "extract", "clip.mp4", "--config", str(cfg), "--out", "o")
+    assert (x.fps, x.out, x.progress) == (15.0, Path("o"), True)
+    c = _load(CertsSettings, "certs", "--config", str(cfg), "--out", "c", "--renew", "robot,router")
+    assert (c.days, c.renew) == (30.0, ["robot", "router"])

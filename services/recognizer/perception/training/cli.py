@@ -19,12 +19,20 @@ import argparse
 import json
 import logging
 import sys
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 from services.recognizer.perception.settings import WEIGHTS_DIR, PerceptionSettings
-from services.recognizer.perception.training.settings import SynthSettings, TrainSettings
-from shared.argtypes import fraction, int_at_least
-from shared.settings import SettingsError, add_config_argument, add_settings_arguments, load_settings
+from services.recognizer.perception.training.settings import (
+    DetectorEvalSettings,
+    DetectorInstallSettings,
+    DetectorNegativesSettings,
+    ExtractSettings,
+    SynthSettings,
+    TrainSettings,
+)
+from shared.settings import SettingsError, add_settings_command, load_settings
 
 log = logging.getLogger(__name__)
 
@@ -34,9 +42,7 @@ def _synth(args: argparse.Namespace) -> int:
 
     s = load_settings(SynthSettings, args)
     try:
-        path = synthesize(
-            s.out, s.count, s.seed, s.width, s.height, progress=not args.no_progress, recipe=s.recipe
-        )
+        path = synthesize(s.out, s.count, s.seed, s.width, s.height, progress=s.progress, recipe=s.recipe)
     except FileExistsError as exc:
         print(f"teleop detector synth: {exc}", file=sys.stderr)
         return 2
@@ -45,7 +51,7 @@ def _synth(args: argparse.Namespace) -> int:
 
 
 def _train(args: argparse.Namespace) -> int:
-    from services.recognizer.perception.training.train import DetectorJobError, TrainConfig, install, train
+    from services.recognizer.perception.training.train import DetectorJobError, TrainConfig, train
 
     s = load_settings(TrainSettings, args)
     cfg = TrainConfig(
@@ -73,24 +79,26 @@ def _train(args: argparse.Namespace) -> int:
         if split in result.metrics:
             m = result.metrics[split]
             print(f"{split}: mAP50 {m['map50']:.3f}  mAP50-95 {m['map50_95']:.3f}")
-    if s.install:
-        try:
-            print(f"installed {install(result, WEIGHTS_DIR)}")
-        except (FileNotFoundError, DetectorJobError) as exc:
-            print(f"teleop detector train: trained, but not installed: {exc}", file=sys.stderr)
-            return 2
+    return _installed(lambda: result, WEIGHTS_DIR, "train: trained, but not installed") if s.install else 0
+
+
+def _installed(result: Callable[[], Any], target: Path, what: str) -> int:
+    """Install the detector of `result()` into `target`; exit 2 naming the step if it cannot be."""
+    from services.recognizer.perception.training.train import DetectorJobError, install
+
+    try:
+        print(f"installed {install(result(), target)}")
+    except (FileNotFoundError, DetectorJobError) as exc:
+        print(f"teleop detector {what}: {exc}", file=sys.stderr)
+        return 2
     return 0
 
 
 def _install(args: argparse.Namespace) -> int:
-    from services.recognizer.perception.training.train import DetectorJobError, install, load_result
+    from services.recognizer.perception.training.train import load_result
 
-    try:
-        print(f"installed {install(load_result(args.run), args.target)}")
-    except (FileNotFoundError, DetectorJobError) as exc:
-        print(f"teleop detector install: {exc}", file=sys.stderr)
-        return 2
-    return 0
+    s = load_settings(DetectorInstallSettings, args)
+    return _installed(lambda: load_result(s.run), s.target, "install")
 
 
 def _eval(args: argparse.Namespace) -> int:
@@ -103,32 +111,33 @@ def _eval(args: argparse.Namespace) -> int:
     )
 
     s = load_settings(PerceptionSettings, args)
-    if args.negatives is not None:
-        return _eval_negatives(args, s)
-    if args.data is not None:
+    e = load_settings(DetectorEvalSettings, args)
+    if e.negatives is not None:
+        return _eval_negatives(e, s)
+    if e.data is not None:
         try:
-            split_items(args.data, args.split)  # the yaml and the split's folder, before any work
+            split_items(e.data, e.split)  # the yaml and the split's folder, before any work
         except ValueError as exc:
             print(f"teleop detector eval: {exc}", file=sys.stderr)
             return 2
     detector = make_detector(
         s.backend,
         s.weights,
-        s.conf if args.conf_eval is None else args.conf_eval,
+        e.conf_eval,
         s.imgsz,
         s.threads,
         s.color_low,
         s.color_high,
         s.color_min_area,
     )
-    if args.data is not None:
-        samples = dataset_samples(args.data, args.split, s.target_class)
-        where = f"{args.data} [{args.split}]"
+    if e.data is not None:
+        samples = dataset_samples(e.data, e.split, s.target_class)
+        where = f"{e.data} [{e.split}]"
     else:
-        samples = synthetic_samples(args.synth_count, args.synth_seed, args.split, args.synth_recipe)
+        samples = synthetic_samples(e.synth_count, e.synth_seed, e.split, e.synth_recipe)
         where = (
-            f"synthetic dataset count={args.synth_count} seed={args.synth_seed} recipe={args.synth_recipe} "
-            f"[{args.split}], made in memory"
+            f"synthetic dataset count={e.synth_count} seed={e.synth_seed} recipe={e.synth_recipe} "
+            f"[{e.split}], made in memory"
         )
     result = evaluate(detector, samples, s.target_class, node_conf=s.conf)
     print(f"{detector.name} on {where}")
@@ -136,19 +145,19 @@ def _eval(args: argparse.Namespace) -> int:
     return 0
 
 
-def _eval_negatives(args: argparse.Namespace, s: PerceptionSettings) -> int:
+def _eval_negatives(e: DetectorEvalSettings, s: PerceptionSettings) -> int:
     """`eval --negatives DIR`: false positives on sponge-free photographs (training/negatives.py)."""
     from services.recognizer.perception.training.negatives import evaluate_negatives, load_folder
 
     try:
-        images = load_folder(args.negatives)
+        images = load_folder(e.negatives)
     except ValueError as exc:
         print(f"teleop detector eval: {exc}", file=sys.stderr)
         return 2
     if "detect_every" not in s.model_fields_set:  # as teleop extract: every frame offline
         s = s.model_copy(update={"detect_every": 1})
-    result = evaluate_negatives(images, s, frames=args.frames_per_image, progress=not args.no_progress)
-    print(f"{s.backend} detector {s.weights} on {args.negatives}: {result.summary()}")
+    result = evaluate_negatives(images, s, frames=e.frames_per_image, progress=e.progress)
+    print(f"{s.backend} detector {s.weights} on {e.negatives}: {result.summary()}")
     print(json.dumps(result.as_dict(), indent=2))
     return 0
 
@@ -156,12 +165,13 @@ def _eval_negatives(args: argparse.Namespace, s: PerceptionSettings) -> int:
 def _negatives(args: argparse.Namespace) -> int:
     from services.recognizer.perception.training.negatives import write_evaluation_set
 
+    out = load_settings(DetectorNegativesSettings, args).out
     try:
-        written = write_evaluation_set(args.out)
+        written = write_evaluation_set(out)
     except (OSError, FileNotFoundError) as exc:
         print(f"teleop detector negatives: {exc}", file=sys.stderr)
         return 2
-    print(f"wrote {len(written)} photographs without a sponge to {args.out}")
+    print(f"wrote {len(written)} photographs without a sponge to {out}")
     return 0
 
 
@@ -169,11 +179,12 @@ def _extract(args: argparse.Namespace) -> int:
     from services.recognizer.perception.training.extract import ExtractError, extract
 
     s = load_settings(PerceptionSettings, args)
+    x = load_settings(ExtractSettings, args)
     if "detect_every" not in s.model_fields_set:
         # offline there is no frame budget: detect on every frame unless flag, env or config says otherwise
         s = s.model_copy(update={"detect_every": 1})
     try:
-        written = extract(args.inputs, args.out, s, args.label, args.fps, args.preview, not args.no_progress)
+        written = extract(args.inputs, x.out, s, x.label, x.fps, x.preview, x.progress)
     except ExtractError as exc:
         print(f"teleop extract: {exc}", file=sys.stderr)
         return 2
@@ -186,99 +197,50 @@ def register(sub: argparse._SubParsersAction) -> None:
     det = sub.add_parser("detector", help="object detector: synthetic dataset, YOLO11n training, evaluation")
     dsub = det.add_subparsers(dest="detector_command", metavar="STEP")
     dsub.required = True
+    perception = (PerceptionSettings, "perception")
+    for name, help_line, groups, func in (
+        (
+            "synth",
+            "write a synthetic sponge dataset in YOLO format (70/20/10 split)",
+            [(SynthSettings, "dataset")],
+            _synth,
+        ),
+        (
+            "train",
+            "train YOLO11n from yolo11n.yaml offline (paper's settings), report mAP",
+            [(TrainSettings, "training")],
+            _train,
+        ),
+        (
+            "install",
+            "copy a finished training's detector (and metrics) into the package",
+            [(DetectorInstallSettings, "install")],
+            _install,
+        ),
+        (
+            "eval",
+            "mAP50/mAP50-95, hit rate and speed of a run-time detector backend",
+            [(DetectorEvalSettings, "evaluation"), perception],
+            _eval,
+        ),
+        (
+            "negatives",
+            "write the evaluation photographs (scikit-image's colour ones, ultralytics' two; no sponge)",
+            [(DetectorNegativesSettings, "negatives")],
+            _negatives,
+        ),
+    ):
+        add_settings_command(dsub, name, help_line, None, groups, func)
 
-    p = dsub.add_parser("synth", help="write a synthetic sponge dataset in YOLO format (70/20/10 split)")
-    add_config_argument(p)
-    add_settings_arguments(p, SynthSettings, "dataset")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
-    p.set_defaults(func=_synth)
-
-    p = dsub.add_parser(
-        "train", help="train YOLO11n from yolo11n.yaml offline (paper's settings), report mAP"
-    )
-    add_config_argument(p)
-    add_settings_arguments(p, TrainSettings, "training")
-    p.set_defaults(func=_train)
-
-    p = dsub.add_parser("install", help="copy a finished training's detector (and metrics) into the package")
-    p.add_argument(
-        "--run", type=Path, default=Path("runs/detector/train"), help="--out folder of the training"
-    )
-    p.add_argument(
-        "--target", type=Path, default=WEIGHTS_DIR, help=f"where to put it (default {WEIGHTS_DIR})"
-    )
-    p.set_defaults(func=_install)
-
-    p = dsub.add_parser("eval", help="mAP50/mAP50-95, hit rate and speed of a run-time detector backend")
-    add_config_argument(p)
-    add_settings_arguments(p, PerceptionSettings, "perception")
-    p.add_argument(
-        "--data", type=Path, default=None, help="YOLO dataset yaml (default: the synthetic one, in memory)"
-    )
-    p.add_argument(
-        "--split", default="test", choices=("train", "val", "test"), help="split to score (default test)"
-    )
-    p.add_argument(
-        "--synth-count",
-        type=int_at_least(3),
-        default=500,
-        help="count of the synthetic dataset, at least 3 (default 500)",
-    )
-    p.add_argument(
-        "--synth-seed", type=int_at_least(0), default=0, help="seed of the synthetic dataset (default 0)"
-    )
-    p.add_argument(
-        "--synth-recipe",
-        default="v1",
-        choices=("v1", "v2"),
-        help="scene recipe of the synthetic dataset (default v1: the split the shipped figures are on)",
-    )
-    p.add_argument(
-        "--conf-eval",
-        type=fraction,
-        default=0.001,
-        help="score floor for mAP, 0-1 (default 0.001, as ultralytics)",
-    )
-    p.add_argument(
-        "--negatives",
-        type=Path,
-        default=None,
-        metavar="DIR",
-        help="instead: false-positive rate per image and per frame on the sponge-free photographs in DIR "
-        "(`teleop detector negatives` writes the evaluation set)",
-    )
-    p.add_argument(
-        "--frames-per-image",
-        type=int_at_least(1),
-        default=20,
-        help="--negatives: frames each photograph plays for through the full perception (default 20)",
-    )
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
-    p.set_defaults(func=_eval)
-
-    p = dsub.add_parser(
-        "negatives",
-        help="write the evaluation photographs (scikit-image's colour ones, ultralytics' two; no sponge)",
-    )
-    p.add_argument("--out", type=Path, default=Path("runs/detector/negatives"), help="folder to write")
-    p.set_defaults(func=_negatives)
-
-    p = sub.add_parser(
-        "extract", help="run perception over videos / image folders and write keypoint sessions"
+    p = add_settings_command(
+        sub,
+        "extract",
+        "run perception over videos / image folders and write keypoint sessions",
+        None,
+        [(ExtractSettings, "extract"), perception],
+        _extract,
     )
     p.add_argument("inputs", nargs="+", type=Path, metavar="VIDEO_OR_IMAGE_DIR")
-    p.add_argument("--out", type=Path, required=True, help="folder for the .npz sessions")
-    p.add_argument(
-        "--label", default=None, help="action of every frame: cut, stab, flip or push (default: -1)"
-    )
-    p.add_argument("--fps", type=float, default=20.0, help="frame rate of image folders (default 20)")
-    p.add_argument(
-        "--preview", type=Path, default=None, help="write the video with the 8-node graph drawn on it"
-    )
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
-    add_config_argument(p)
-    add_settings_arguments(p, PerceptionSettings, "perception")
-    p.set_defaults(func=_extract)
 
 
 def main(argv: list[str] | None = None) -> int:

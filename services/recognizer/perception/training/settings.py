@@ -1,4 +1,4 @@
-"""Settings of the detector's dataset and training jobs (`teleop detector synth` / `train`).
+"""Settings of the detector's lab (`teleop detector synth/train/install/eval/negatives`) and of `teleop extract`.
 
 They have their own tables ([detector_synth], env TELEOP_DETECTOR_SYNTH_*; [detector_train], env
 TELEOP_DETECTOR_TRAIN_*) so a config file's run-time [perception] settings never collide with
@@ -13,6 +13,7 @@ from typing import ClassVar, Literal
 from pydantic import Field
 from pydantic_settings import SettingsConfigDict
 
+from services.recognizer.perception.settings import WEIGHTS_DIR
 from services.recognizer.perception.training.train import TrainConfig
 from shared.settings import TeleopSettings
 
@@ -33,6 +34,7 @@ class SynthSettings(TeleopSettings):
         description="scene recipe: v2 adds a person, more sponge-free scenes and real photographs "
         "(never the evaluation set); v1 is the shipped detector's data",
     )
+    progress: bool = Field(True, description="show a progress bar")
 
 
 # the training job's defaults are the trainer's (torch-free to import): one place for them
@@ -70,3 +72,66 @@ class TrainSettings(TeleopSettings):
     )
     export_onnx: bool = Field(_TRAIN.export_onnx, description="export a static ONNX model after training")
     install: bool = Field(False, description="copy the detector into the package's weights/ folder")
+
+
+class DetectorInstallSettings(TeleopSettings):
+    """`teleop detector install`: copy a finished training's detector into the package."""
+
+    model_config = SettingsConfigDict(env_prefix="TELEOP_DETECTOR_INSTALL_")
+    toml_table: ClassVar[str] = "detector_install"
+
+    run: Path = Field(Path("runs/detector/train"), description="--out folder of the training")
+    target: Path = Field(WEIGHTS_DIR, description="where to put it")
+
+
+class DetectorEvalSettings(TeleopSettings):
+    """`teleop detector eval`: mAP, hit rate and speed of a run-time backend, or its false positives
+    on sponge-free photographs (the backend itself: the [perception] settings)."""
+
+    model_config = SettingsConfigDict(env_prefix="TELEOP_DETECTOR_EVAL_")
+    toml_table: ClassVar[str] = "detector_eval"
+
+    data: Path | None = Field(None, description="YOLO dataset yaml (none: the synthetic one, in memory)")
+    split: Literal["train", "val", "test"] = Field(
+        "test", json_schema_extra={"metavar": "{train,val,test}"}, description="split to score"
+    )
+    synth_count: int = Field(500, ge=3, description="count of the synthetic dataset, at least 3")
+    synth_seed: int = Field(0, ge=0, description="seed of the synthetic dataset")
+    synth_recipe: Literal["v1", "v2"] = Field(
+        "v1",
+        json_schema_extra={"metavar": "{v1,v2}"},
+        description="scene recipe of the synthetic dataset (v1: the split the shipped figures are on)",
+    )
+    conf_eval: float = Field(0.001, ge=0, le=1, description="score floor for mAP, 0-1 (0.001 as ultralytics)")
+    negatives: Path | None = Field(
+        None,
+        json_schema_extra={"metavar": "DIR"},
+        description="instead: false-positive rate per image and per frame on the sponge-free photographs "
+        "in DIR (`teleop detector negatives` writes the evaluation set)",
+    )
+    frames_per_image: int = Field(
+        20, ge=1, description="--negatives: frames each photograph plays for through the full perception"
+    )
+    progress: bool = Field(True, description="show a progress bar")
+
+
+class DetectorNegativesSettings(TeleopSettings):
+    """`teleop detector negatives`: write the sponge-free evaluation photographs."""
+
+    model_config = SettingsConfigDict(env_prefix="TELEOP_DETECTOR_NEGATIVES_")
+    toml_table: ClassVar[str] = "detector_negatives"
+
+    out: Path = Field(Path("runs/detector/negatives"), description="folder to write")
+
+
+class ExtractSettings(TeleopSettings):
+    """`teleop extract`: keypoint sessions from videos / image folders (perception: [perception])."""
+
+    model_config = SettingsConfigDict(env_prefix="TELEOP_EXTRACT_")
+    toml_table: ClassVar[str] = "extract"
+
+    out: Path = Field(description="folder for the .npz sessions")
+    label: str | None = Field(None, description="action of every frame: cut, stab, flip or push (none: -1)")
+    fps: float = Field(20.0, gt=0, allow_inf_nan=False, description="frame rate of image folders")
+    preview: Path | None = Field(None, description="write the video with the 8-node graph drawn on it")
+    progress: bool = Field(True, description="show a progress bar")
