@@ -17,10 +17,15 @@ The chain, for a window of raw nodes [N_w, 8, 2] (normalised image x, y; NaN = n
 4. `scale` (optional, on by default): divide by that frame's shoulder width, so operators of
    different size and distance from the camera give the same features.
 5. `velocity` (optional, on by default): append each node's change since the previous frame of
-   the window (0 in the first frame). GCN aggregation is a positive weighted average, a low-pass
+   the window (0 in the first frame), or with `velocity_lag` k > 1 its change over k frames
+   divided by k (frames before the k-th look back to the window's first), times
+   `velocity_gain`. GCN aggregation is a positive weighted average, a low-pass
    filter, so frame-to-frame differences are hard for three layers to form from positions alone;
    with them the model separates sawing from stabbing in a few epochs.
-6. features per node: (dx, dy[, vx, vy][, present]), float32.
+6. `object_relative` (optional, off in older files): append each node's position minus the
+   object node's, scaled like the positions.
+7. features per node: (dx, dy[, vx, vy][, rx, ry][, present]), float32; velocity multiplied by
+   `velocity_gain`.
 
 The paper's features are (dx, dy) only: `PreprocessConfig(scale=False, velocity=False,
 present_feature=False)` reproduces them. Every step is frame-local or looks one frame back, so
@@ -54,12 +59,25 @@ class PreprocessConfig:
     velocity: bool = True
     scale_node: int = 1  # right shoulder: scale = |right shoulder - left shoulder| of the frame
     min_scale: float = 0.02
+    #: Velocity features are multiplied by this. At 20 fps a node moves ~0.04 shoulder widths a
+    #: frame, positions spread ~0.4: at gain 1 the first layer's weights on velocity learn ten
+    #: times slower than those on position (docs/model.md, *Feature scale*). 1 in older files.
+    velocity_gain: float = 1.0
+    #: Velocity is the displacement over this many frames (divided by it): at 20 fps landmark
+    #: jitter is as large as a hand's motion between two frames, over 5 frames (0.25 s) the motion
+    #: is some five times the jitter (docs/model.md, *Feature scale*). 1 in older files.
+    velocity_lag: int = 1
+    #: Append each node's position relative to the object node (frame-local). What an action is
+    #: defined by (the hand on, above or beside the object; the object moving with it) without
+    #: where the camera put the object relative to the shoulder. False in older files.
+    object_relative: bool = False
+    object_node: int = len(FRAME_LAYOUT.nodes) - 1
 
     def __post_init__(self) -> None:
         # Checked here, not on the 40th frame: a checkpoint with center_node 9 loaded, reported
         # ready, and died in a numpy broadcast error once its window was full.
         n = len(FRAME_LAYOUT.nodes)
-        for name in ("center_node", "scale_node"):
+        for name in ("center_node", "scale_node", "object_node"):
             v = getattr(self, name)
             if not isinstance(v, int) or isinstance(v, bool) or not 0 <= v < n:
                 raise ValueError(f"{name} must be a node index in [0, {n}), got {v!r}")
@@ -67,10 +85,18 @@ class PreprocessConfig:
             raise ValueError(f"max_center_missing must be in [0, 1], got {self.max_center_missing!r}")
         if not self.min_scale > 0:
             raise ValueError(f"min_scale must be > 0, got {self.min_scale!r}")
+        if (
+            isinstance(self.velocity_lag, bool)
+            or not isinstance(self.velocity_lag, int)
+            or self.velocity_lag < 1
+        ):
+            raise ValueError(f"velocity_lag must be an integer >= 1, got {self.velocity_lag!r}")
+        if not (isinstance(self.velocity_gain, int | float) and self.velocity_gain > 0):
+            raise ValueError(f"velocity_gain must be > 0, got {self.velocity_gain!r}")
 
     @property
     def n_features(self) -> int:
-        return 2 + 2 * int(self.velocity) + int(self.present_feature)
+        return 2 + 2 * int(self.velocity) + 2 * int(self.object_relative) + int(self.present_feature)
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -129,18 +155,24 @@ def fill_missing(nodes: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]
 def features_from_centred(x: np.ndarray, present: np.ndarray, cfg: PreprocessConfig) -> np.ndarray:
     """Steps 4-6 on centred positions x [B, T, 8, 2] and present flags [B, T, 8]: features [B, T, 8, F].
 
-    Frame-local except velocity, which looks one frame back (0 in the first frame given): run on
-    frames [a-1, b) of a window, rows 1: equal those of the whole window (the streaming
-    recognizer recomputes only the frames that changed this way).
+    Frame-local except velocity, which looks `velocity_lag` frames back (k), clamped to the first
+    frame given (0 there): run on frames [a-k, b) of a window, rows k: equal those of the whole
+    window (the streaming recognizer recomputes only the frames that changed this way).
     """
     if cfg.scale:
         width = np.linalg.norm(x[:, :, cfg.scale_node, :], axis=-1)  # [B, T]
         x = x / np.maximum(width, cfg.min_scale)[:, :, None, None]
     parts = [x]
     if cfg.velocity:
-        v = np.zeros_like(x)
-        v[:, 1:] = x[:, 1:] - x[:, :-1]
-        parts.append(v)
+        k = cfg.velocity_lag
+        if k == 1:
+            v = np.zeros_like(x)
+            v[:, 1:] = x[:, 1:] - x[:, :-1]
+        else:  # frames before the k-th look back to the first one given
+            v = (x - x[:, np.maximum(np.arange(x.shape[1]) - k, 0)]) / np.float32(k)
+        parts.append(v * np.float32(cfg.velocity_gain) if cfg.velocity_gain != 1 else v)
+    if cfg.object_relative:
+        parts.append(x - x[:, :, cfg.object_node : cfg.object_node + 1, :])
     if cfg.present_feature:
         parts.append(present[..., None].astype(np.float32))
     x = np.concatenate(parts, axis=-1) if len(parts) > 1 else x

@@ -296,14 +296,16 @@ class StreamingRecognizer:
         self._all_present = bool(pres.all())
         self._ever = ever
         self._x[:-1] = self._x[1:]
-        # velocity looks one frame back: one frame past the changed ones, and the first frame's is 0
-        head = min(changed + 1, n - 1) if self.preprocess.velocity else changed
-        if head >= n - 3:
+        # velocity looks k frames back (clamped to the first frame): k frames past the changed
+        # ones, and frames [0, k), which look back to the new first frame
+        k = self.preprocess.velocity_lag if self.preprocess.velocity else 0
+        head = min(changed + k, n - 1)
+        if head >= n - 3 - k:
             self._x[:] = self._features(slice(None))
-        else:  # frames [0, head) and the new one (with the frame before it, for its velocity) at once
+        else:  # frames [0, head) and the new one (with the k frames before it, for its velocity) at once
             rows = self._rows_idx.get(head)
             if rows is None:
-                rows = np.r_[0:head, [n - 2] if self.preprocess.velocity else [], n - 1].astype(np.intp)
+                rows = np.r_[0:head, n - 1 - k : n].astype(np.intp)
                 self._rows_idx[head] = rows
             x = self._features(rows)
             self._x[:head] = x[:head]
@@ -313,8 +315,9 @@ class StreamingRecognizer:
     def _features(self, rows: np.ndarray | slice) -> np.ndarray:
         """Features of the fill state's frames `rows` as `preprocess_windows` computes them.
 
-        Exact for each frame whose predecessor in `rows` is its predecessor in the window (its
-        velocity), and for the window's first frame (velocity 0) when `rows` starts with it.
+        Exact for each frame preceded in `rows` by the `velocity_lag` frames before it in the
+        window (its velocity), and for the window's first frames (which look back to frame 0)
+        when `rows` starts with them.
         """
         c = self.preprocess.center_node
         f = self._filled[rows]

@@ -755,3 +755,15 @@ async def test_the_console_refuses_other_sites_and_unknown_hosts() -> None:
         assert rebound.status == 403
         assert (await client.get("/api/state", headers={"Host": f"[::1]:{client.port}"})).status == 200
         assert (await client.get("/api/state", headers={"Host": "localhost"})).status == 200
+
+
+def test_a_window_the_gate_held_shows_unsure_not_its_label() -> None:
+    """A gated window's label (often a confident 'stab' on a wave) must not read as counting."""
+    held = rec(label="stab", confidence=0.97, unsure=True, familiarity=-812.5)
+    cue = cue_of(held, recognizer_online=True, age_s=0.1)
+    assert cue["phase"] == "unsure" and "does not count" in str(cue["text"])
+    assert cue_of(rec(label="stab", confidence=0.97, familiarity=-12.0), True, 0.1)["phase"] == "recognising"
+    m = model(Clock())
+    m.on_recognition(held)
+    snap = m._recognition()
+    assert snap is not None and snap["unsure"] is True and snap["familiarity"] == -812.5

@@ -40,3 +40,57 @@ def test_non_finite_scores_are_no_label() -> None:
     for f in synthesize(DEMO_SCRIPT[:1], seed=1).nodes[:6]:
         out = rec.push(f)
     assert out.ready and out.label is None and out.reason == REASON_NONFINITE
+
+
+#: The shipped file's features (docs/model.md, *Feature scale*): velocity over 5 frames, gained,
+#: and each node relative to the object.
+LAGGED = PreprocessConfig(velocity_lag=5, velocity_gain=10.0, object_relative=True)
+
+
+@pytest.mark.parametrize("n_w", [8, 40])
+def test_lagged_velocity_and_object_relative_stream_like_a_batch(n_w: int) -> None:
+    """A frame's velocity now looks 5 frames back, so the first 5 frames change at every slide and
+    the new frame needs the 5 before it: the continual path must still equal a batch window."""
+    from services.recognizer.model import forward_windows
+    from services.recognizer.preprocess import preprocess_windows
+
+    torch.manual_seed(0)
+    model = SSTGCN(ModelConfig(in_channels=LAGGED.n_features, n_classes=5)).eval()
+    nodes = synthesize(DEMO_SCRIPT[:3], seed=5, operator=OperatorProfile(dropout=0.15, burst_rate=0.8)).nodes[
+        :200
+    ]
+    cont = StreamingRecognizer(model, n_w, class_names(True), LAGGED, continual=True)
+    checked = partial = 0
+    for t, f in enumerate(nodes):
+        out = cont.push(f)
+        if out.probabilities is None:
+            continue
+        w = preprocess_windows(nodes[t - n_w + 1 : t + 1], LAGGED)
+        with torch.no_grad():
+            ref = torch.softmax(forward_windows(model, torch.from_numpy(w.x)), -1).numpy()[0]
+        np.testing.assert_allclose(out.probabilities, ref, atol=1e-5)
+        checked += 1
+        partial += out.recomputed_frames < n_w
+    assert checked > 100
+    if n_w == 40:
+        assert partial > checked // 2  # still continual, not a full recompute every frame
+
+
+def test_lagged_velocity_looks_k_frames_back() -> None:
+    from services.recognizer.preprocess import preprocess_windows
+
+    t = np.arange(12, dtype=np.float32)
+    nodes = np.zeros((12, 8, 2), np.float32)
+    nodes[:, 1, 0] = 1.0  # shoulder width 1
+    nodes[:, 5, 0] = 0.1 * t  # the index finger moves 0.1 a frame
+    x = preprocess_windows(
+        nodes, PreprocessConfig(velocity_lag=4, velocity_gain=2.0, object_relative=True)
+    ).x[0]
+    assert x.shape[-1] == 7  # position, velocity, relative to the object, present
+    # frame 8 looks back to frame 4: (0.8 - 0.4) / 4 * 2; frame 2 to frame 0: (0.2 - 0) / 4 * 2
+    assert x[8, 5, 2] == pytest.approx(0.2) and x[2, 5, 2] == pytest.approx(0.1)
+    np.testing.assert_allclose(x[:, 5, 4], x[:, 5, 0] - x[:, 7, 0])
+    with pytest.raises(ValueError, match="velocity_lag"):
+        PreprocessConfig(velocity_lag=0)
+    with pytest.raises(ValueError, match="velocity_gain"):
+        PreprocessConfig(velocity_gain=-1.0)

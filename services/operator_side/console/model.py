@@ -106,6 +106,15 @@ def cue_of(rec: Recognition | None, recognizer_online: bool, age_s: float | None
             "seconds_left": _finite_or_none(round(left, 2)),
             "text": f"get ready: recognition starts in {left:.1f} s{reason}",
         }
+    if rec.unsure:
+        # The unfamiliar-motion gate held this window (docs/model.md): whatever the label says,
+        # nothing counts toward a command, and the operator should see that, not the label.
+        return {
+            "phase": "unsure",
+            "fill": 1.0,
+            "seconds_left": 0.0,
+            "text": "unsure: this motion does not look like a trained action, so it does not count",
+        }
     return {
         "phase": "recognising",
         "fill": 1.0,
@@ -274,6 +283,8 @@ class ConsoleModel:
             "label": rec.label,
             "confidence": round(rec.confidence, 4),
             "window_fill": round(rec.window_fill, 3),  # no label and 1.0: not classifiable, not filling
+            "unsure": rec.unsure,  # the gate held it: the label does not count
+            "familiarity": None if rec.familiarity is None else _finite_or_none(round(rec.familiarity, 2)),
             "classes": list(rec.classes),
             "probabilities": probs,
             "age_s": self.age("recognition"),

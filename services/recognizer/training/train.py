@@ -49,6 +49,11 @@ from services.recognizer.training.train_config import TrainConfig
 from shared.files import atomic_write_text, save_figure
 from shared.layout import FRAME_LAYOUT
 
+#: What a new model is trained on (a fine-tune keeps its checkpoint's): velocity over 5 frames
+#: at 10x, and every node relative to the object. Measured against the older features
+#: (`PreprocessConfig()`) on the cross-generator figures in docs/model.md, *Feature scale*.
+TRAIN_PREPROCESS = PreprocessConfig(velocity_lag=5, velocity_gain=10.0, object_relative=True)
+
 log = logging.getLogger(__name__)
 
 #: What a finished run writes beside its checkpoint, and a new run into the same --out replaces.
@@ -202,7 +207,7 @@ def _train_on_sessions(
     if cfg.pool is None:  # a fine-tune keeps its checkpoint's pool unless told otherwise
         cfg = replace(cfg, pool=start.model.cfg.pool if start is not None else DEFAULT_POOL)
     classes = class_names(cfg.idle)
-    pre = PreprocessConfig()
+    pre = start.preprocess if start is not None else TRAIN_PREPROCESS
     tr_s, va_s, te_s = split_and_augment(cfg, sessions)
     tr, va, te = (WindowSet(s, cfg.window, classes, pre, cfg.onset_frames) for s in (tr_s, va_s, te_s))
     log.info(

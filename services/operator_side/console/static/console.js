@@ -121,7 +121,7 @@ function setCue(cue) {
   if (phases[phases.length - 1] !== cue.phase) phases.push(cue.phase);
   box.dataset.phase = cue.phase;
   $("skeleton").dataset.phase = cue.phase;
-  const title = { offline: "not recognising", get_ready: "get ready", recognising: "recognising" }[cue.phase];
+  const title = { offline: "not recognising", get_ready: "get ready", recognising: "recognising", unsure: "unsure" }[cue.phase];
   setText("cue-title", cue.phase === "get_ready" && cue.seconds_left !== null ? `${title} · ${cue.seconds_left.toFixed(1)} s` : title);
   setText("cue-text", cue.text);
   $("cue-fill").style.width = `${Math.round((cue.fill || 0) * 100)}%`;
@@ -130,8 +130,8 @@ function setCue(cue) {
 function renderRecognition(rec, fsm) {
   const probs = $("probs");
   if (!rec) { setText("label", "–"); setText("confidence", ""); probs.replaceChildren(); setText("fsm", "–"); return; }
-  setText("label", rec.label !== null ? rec.label : rec.window_fill >= 1 ? "(not classifiable)" : "(window filling)");
-  setText("confidence", rec.label === null ? "" : `${(rec.confidence * 100).toFixed(0)} %`);
+  setText("label", rec.label !== null ? (rec.unsure ? `unsure (${rec.label}?)` : rec.label) : rec.window_fill >= 1 ? "(not classifiable)" : "(window filling)");
+  setText("confidence", rec.label === null ? "" : `${(rec.confidence * 100).toFixed(0)} %` + (rec.unsure && rec.familiarity !== null ? ` · familiarity ${rec.familiarity}` : ""));
   markStale(document.querySelector("section.recognition"), "recognition-stale", rec.stale);
   if (rec.probabilities) {
     if (probs.childElementCount !== rec.classes.length * 3) {
