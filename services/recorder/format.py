@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 from pydantic.json_schema import GenerateJsonSchema
 
+from shared.json_ready import json_ready
 from shared.schemas import BY_SCHEMA, CameraFrame, Frame, Message
 
 MESSAGE_ENCODING = "json"
@@ -116,25 +117,6 @@ def json_schema(cls: type[Message]) -> tuple[str, bytes]:
     return name, json.dumps(schema, sort_keys=True).encode()
 
 
-def _plain(value: Any) -> Any:
-    """JSON-ready: arrays to lists, bytes to base64, NaN to null."""
-    if isinstance(value, np.ndarray):
-        if value.dtype.kind == "f":
-            return _plain(value.tolist())
-        return value.tolist()
-    if isinstance(value, float):
-        return value if math.isfinite(value) else None
-    if isinstance(value, bytes | bytearray | memoryview):
-        return base64.b64encode(value).decode("ascii")
-    if isinstance(value, dict):
-        return {k: _plain(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_plain(v) for v in value]
-    if isinstance(value, np.generic):
-        return _plain(value.item())
-    return value
-
-
 def own_time(msg: Message) -> float | None:
     """The message's own timestamp (unix s): its publish time in the recording."""
     for name in TIME_FIELDS:
@@ -146,7 +128,7 @@ def own_time(msg: Message) -> float | None:
 
 def to_json(msg: Message, stream: str) -> bytes:
     """The MCAP message body of `msg` (published on `stream`)."""
-    body = {name: _plain(getattr(msg, name)) for name in type(msg).model_fields}
+    body = {name: json_ready(getattr(msg, name)) for name in type(msg).model_fields}
     if isinstance(msg, IMAGE_TYPES):
         t = own_time(msg) or 0.0
         sec = int(t)
