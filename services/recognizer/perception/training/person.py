@@ -69,8 +69,6 @@ def _package_dir(name: str) -> Path:
 @lru_cache(maxsize=1)
 def training_photos() -> tuple[np.ndarray, ...]:
     """The real training photographs as BGR uint8 (colour files first, then skimage's grey ones)."""
-    import skimage.data as data
-
     out = []
     for package, rel in TRAINING_PHOTOS:
         path = _package_dir(package) / rel
@@ -78,14 +76,21 @@ def training_photos() -> tuple[np.ndarray, ...]:
         if img is None:
             raise FileNotFoundError(f"training photograph {path} is missing or unreadable")
         out.append(img)
-    for name in TRAINING_GREY_SKIMAGE:
-        img = np.asarray(getattr(data, name)())
-        if img.dtype != np.uint8:
-            img = (255 * (img.astype(np.float32) / max(float(img.max()), 1e-6))).astype(np.uint8)
-        if img.ndim == 2:
-            img = np.repeat(img[..., None], 3, axis=2)
-        out.append(np.ascontiguousarray(img[..., :3]))
+    out += [np.ascontiguousarray(skimage_photo(name)) for name in TRAINING_GREY_SKIMAGE]
     return tuple(out)
+
+
+def skimage_photo(name: str) -> np.ndarray:
+    """One of scikit-image's bundled images (in the wheel: no download) as 3-channel uint8, in its
+    own channel order (RGB; a grey one repeated)."""
+    import skimage.data as data
+
+    img = np.asarray(getattr(data, name)())
+    if img.dtype != np.uint8:
+        img = (255 * (img.astype(np.float32) / max(float(img.max()), 1e-6))).astype(np.uint8)
+    if img.ndim == 2:
+        img = np.repeat(img[..., None], 3, axis=2)
+    return img[..., :3]
 
 
 def real_photo(rng: np.random.Generator, h: int, w: int, index: int | None = None) -> np.ndarray:

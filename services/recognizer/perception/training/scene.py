@@ -24,6 +24,7 @@ from services.recognizer.perception.training.person import (
     draw_person,
     paste_real_person,
     real_photo,
+    skimage_photo,
 )
 
 # scikit-image images that ship inside the wheel (no download); astronaut is held out. Recipe v1
@@ -51,17 +52,7 @@ _PHOTOS = (
 
 @lru_cache(maxsize=1)
 def _photos() -> tuple[np.ndarray, ...]:
-    import skimage.data as data
-
-    out = []
-    for name in _PHOTOS:
-        img = np.asarray(getattr(data, name)())
-        if img.dtype != np.uint8:
-            img = (255 * (img.astype(np.float32) / max(float(img.max()), 1e-6))).astype(np.uint8)
-        if img.ndim == 2:
-            img = np.repeat(img[..., None], 3, axis=2)
-        out.append(cv2.cvtColor(img[..., :3], cv2.COLOR_RGB2BGR))
-    return tuple(out)
+    return tuple(cv2.cvtColor(skimage_photo(name), cv2.COLOR_RGB2BGR) for name in _PHOTOS)
 
 
 @dataclass(frozen=True)
