@@ -19,13 +19,12 @@ The chain, for a window of raw nodes [N_w, 8, 2] (normalised image x, y; NaN = n
 5. `velocity` (optional, on by default): append each node's change since the previous frame of
    the window (0 in the first frame), or with `velocity_lag` k > 1 its change over k frames
    divided by k (frames before the k-th look back to the window's first), times
-   `velocity_gain`. GCN aggregation is a positive weighted average, a low-pass
+   `velocity_gain`; `slow_velocity_lag` > 0 appends a second one over that many frames. GCN aggregation is a positive weighted average, a low-pass
    filter, so frame-to-frame differences are hard for three layers to form from positions alone;
    with them the model separates sawing from stabbing in a few epochs.
 6. `object_relative` (optional, off in older files): append each node's position minus the
    object node's, scaled like the positions.
-7. features per node: (dx, dy[, vx, vy][, rx, ry][, present]), float32; velocity multiplied by
-   `velocity_gain`.
+7. features per node: (dx, dy[, vx, vy[, slow vx, slow vy]][, rx, ry][, present]), float32.
 
 The paper's features are (dx, dy) only: `PreprocessConfig(scale=False, velocity=False,
 present_feature=False)` reproduces them. Every step is frame-local or looks one frame back, so
@@ -67,6 +66,10 @@ class PreprocessConfig:
     #: jitter is as large as a hand's motion between two frames, over 5 frames (0.25 s) the motion
     #: is some five times the jitter (docs/model.md, *Feature scale*). 1 in older files.
     velocity_lag: int = 1
+    #: With velocity on, a second velocity over this many frames (0 = none; 0 in older files):
+    #: a push moves the sponge ~0.1 shoulder widths in 15 frames, about three times its
+    #: detector jitter, and less than that in 5 (docs/model.md, *Feature scale*).
+    slow_velocity_lag: int = 0
     #: Append each node's position relative to the object node (frame-local). What an action is
     #: defined by (the hand on, above or beside the object; the object moving with it) without
     #: where the camera put the object relative to the shoulder. False in older files.
@@ -91,12 +94,24 @@ class PreprocessConfig:
             or self.velocity_lag < 1
         ):
             raise ValueError(f"velocity_lag must be an integer >= 1, got {self.velocity_lag!r}")
+        if (
+            isinstance(self.slow_velocity_lag, bool)
+            or not isinstance(self.slow_velocity_lag, int)
+            or self.slow_velocity_lag < 0
+        ):
+            raise ValueError(f"slow_velocity_lag must be an integer >= 0, got {self.slow_velocity_lag!r}")
         if not (isinstance(self.velocity_gain, int | float) and self.velocity_gain > 0):
             raise ValueError(f"velocity_gain must be > 0, got {self.velocity_gain!r}")
 
     @property
     def n_features(self) -> int:
-        return 2 + 2 * int(self.velocity) + 2 * int(self.object_relative) + int(self.present_feature)
+        velocities = int(self.velocity) * (1 + int(self.slow_velocity_lag > 0))
+        return 2 + 2 * velocities + 2 * int(self.object_relative) + int(self.present_feature)
+
+    @property
+    def lookback(self) -> int:
+        """How many frames back a frame's features reach (what streaming must recompute)."""
+        return max(self.velocity_lag, self.slow_velocity_lag) if self.velocity else 0
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -155,7 +170,7 @@ def fill_missing(nodes: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]
 def features_from_centred(x: np.ndarray, present: np.ndarray, cfg: PreprocessConfig) -> np.ndarray:
     """Steps 4-6 on centred positions x [B, T, 8, 2] and present flags [B, T, 8]: features [B, T, 8, F].
 
-    Frame-local except velocity, which looks `velocity_lag` frames back (k), clamped to the first
+    Frame-local except velocity, which looks `cfg.lookback` frames back (k), clamped to the first
     frame given (0 there): run on frames [a-k, b) of a window, rows k: equal those of the whole
     window (the streaming recognizer recomputes only the frames that changed this way).
     """
@@ -164,13 +179,10 @@ def features_from_centred(x: np.ndarray, present: np.ndarray, cfg: PreprocessCon
         x = x / np.maximum(width, cfg.min_scale)[:, :, None, None]
     parts = [x]
     if cfg.velocity:
-        k = cfg.velocity_lag
-        if k == 1:
-            v = np.zeros_like(x)
-            v[:, 1:] = x[:, 1:] - x[:, :-1]
-        else:  # frames before the k-th look back to the first one given
+        lags = (cfg.velocity_lag, cfg.slow_velocity_lag) if cfg.slow_velocity_lag else (cfg.velocity_lag,)
+        for k in lags:  # frames before the k-th look back to the first one given (0 in the first)
             v = (x - x[:, np.maximum(np.arange(x.shape[1]) - k, 0)]) / np.float32(k)
-        parts.append(v * np.float32(cfg.velocity_gain) if cfg.velocity_gain != 1 else v)
+            parts.append(v * np.float32(cfg.velocity_gain) if cfg.velocity_gain != 1 else v)
     if cfg.object_relative:
         parts.append(x - x[:, :, cfg.object_node : cfg.object_node + 1, :])
     if cfg.present_feature:

@@ -298,7 +298,7 @@ class StreamingRecognizer:
         self._x[:-1] = self._x[1:]
         # velocity looks k frames back (clamped to the first frame): k frames past the changed
         # ones, and frames [0, k), which look back to the new first frame
-        k = self.preprocess.velocity_lag if self.preprocess.velocity else 0
+        k = self.preprocess.lookback
         head = min(changed + k, n - 1)
         if head >= n - 3 - k:
             self._x[:] = self._features(slice(None))
@@ -315,7 +315,7 @@ class StreamingRecognizer:
     def _features(self, rows: np.ndarray | slice) -> np.ndarray:
         """Features of the fill state's frames `rows` as `preprocess_windows` computes them.
 
-        Exact for each frame preceded in `rows` by the `velocity_lag` frames before it in the
+        Exact for each frame preceded in `rows` by the `lookback` frames before it in the
         window (its velocity), and for the window's first frames (which look back to frame 0)
         when `rows` starts with them.
         """

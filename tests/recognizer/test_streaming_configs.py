@@ -45,27 +45,29 @@ def test_non_finite_scores_are_no_label() -> None:
 #: The shipped file's features (docs/model.md, *Feature scale*): velocity over 5 frames, gained,
 #: and each node relative to the object.
 LAGGED = PreprocessConfig(velocity_lag=5, velocity_gain=10.0, object_relative=True)
+SLOW = PreprocessConfig(velocity_lag=5, slow_velocity_lag=15, velocity_gain=10.0, object_relative=True)
 
 
+@pytest.mark.parametrize("cfg", [LAGGED, SLOW], ids=["lag5", "lag5+15"])
 @pytest.mark.parametrize("n_w", [8, 40])
-def test_lagged_velocity_and_object_relative_stream_like_a_batch(n_w: int) -> None:
+def test_lagged_velocity_and_object_relative_stream_like_a_batch(n_w: int, cfg: PreprocessConfig) -> None:
     """A frame's velocity now looks 5 frames back, so the first 5 frames change at every slide and
     the new frame needs the 5 before it: the continual path must still equal a batch window."""
     from services.recognizer.model import forward_windows
     from services.recognizer.preprocess import preprocess_windows
 
     torch.manual_seed(0)
-    model = SSTGCN(ModelConfig(in_channels=LAGGED.n_features, n_classes=5)).eval()
+    model = SSTGCN(ModelConfig(in_channels=cfg.n_features, n_classes=5)).eval()
     nodes = synthesize(DEMO_SCRIPT[:3], seed=5, operator=OperatorProfile(dropout=0.15, burst_rate=0.8)).nodes[
         :200
     ]
-    cont = StreamingRecognizer(model, n_w, class_names(True), LAGGED, continual=True)
+    cont = StreamingRecognizer(model, n_w, class_names(True), cfg, continual=True)
     checked = partial = 0
     for t, f in enumerate(nodes):
         out = cont.push(f)
         if out.probabilities is None:
             continue
-        w = preprocess_windows(nodes[t - n_w + 1 : t + 1], LAGGED)
+        w = preprocess_windows(nodes[t - n_w + 1 : t + 1], cfg)
         with torch.no_grad():
             ref = torch.softmax(forward_windows(model, torch.from_numpy(w.x)), -1).numpy()[0]
         np.testing.assert_allclose(out.probabilities, ref, atol=1e-5)
@@ -94,3 +96,11 @@ def test_lagged_velocity_looks_k_frames_back() -> None:
         PreprocessConfig(velocity_lag=0)
     with pytest.raises(ValueError, match="velocity_gain"):
         PreprocessConfig(velocity_gain=-1.0)
+    with pytest.raises(ValueError, match="slow_velocity_lag"):
+        PreprocessConfig(slow_velocity_lag=-2)
+    y = preprocess_windows(nodes, PreprocessConfig(velocity_lag=4, slow_velocity_lag=8, velocity_gain=2.0)).x[
+        0
+    ]
+    assert y.shape[-1] == 7  # position, velocity, slow velocity, present
+    np.testing.assert_allclose(y[..., 2:4], x[..., 2:4])
+    assert y[10, 5, 4] == pytest.approx((1.0 - 0.2) / 8 * 2)  # frame 10 looks back to frame 2
