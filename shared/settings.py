@@ -382,6 +382,7 @@ TOML_TABLES = (
     "calibrate",
     "eval",
     "gate",
+    "adapt",
     "ablate",
     "robustness",
     "synth",

@@ -1,8 +1,9 @@
-"""Recognizer lab commands of `teleop`: train, calibrate, eval, ablate, robustness (model side), plus perception's.
+"""Recognizer lab commands of `teleop`: train, calibrate, eval, adapt, ablate, robustness (model side), plus perception's.
 
     teleop train --data runs/data/train --out runs/train/w40
     teleop calibrate --checkpoint runs/train/w40/checkpoint.pt --data runs/data/train
     teleop eval --data runs/data/test --json
+    teleop adapt --data runs/data/me --out runs/adapt/me
     teleop ablate --data runs/data/train --windows 1,2,5,10,20,40,60,80,150
     teleop robustness --data runs/data/test
 
@@ -17,6 +18,7 @@ import sys
 from collections.abc import Callable
 
 from services.recognizer.training import json_out
+from services.recognizer.training.adapt_settings import AdaptSettings
 from services.recognizer.training.settings import (
     AblateSettings,
     CalibrateSettings,
@@ -95,6 +97,20 @@ def _gate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _adapt(args: argparse.Namespace) -> int:
+    s = load_settings(AdaptSettings, args)
+    from services.recognizer.training.adapt import AdaptConfig, adapt
+
+    rep = adapt(AdaptConfig(**s.model_dump()))  # the fields are AdaptConfig's
+    acc = rep["clip_accuracy"]
+    print(
+        f"adapted on {sum(rep['clips_per_class'].values())} clips in {rep['time_s']:.0f} s: clip windows "
+        f"{100 * acc['base']:.1f} % -> {100 * acc['final']:.1f} %; written to {rep['checkpoint']}\n"
+        f"run it: teleop recognizer --checkpoint {rep['checkpoint']}"
+    )
+    return 0
+
+
 def _ablate(args: argparse.Namespace) -> int:
     s = load_settings(AblateSettings, args)
     from services.recognizer.training.ablate import run_ablation
@@ -122,6 +138,7 @@ _COMMANDS = (
     ),
     ("eval", "evaluate a checkpoint on keypoint sessions", EvalSettings, _eval),
     ("gate", "fit a checkpoint's unfamiliar-motion gate", GateSettings, _gate),
+    ("adapt", "calibrate a checkpoint to one operator from a few labelled clips", AdaptSettings, _adapt),
     ("ablate", "window-size ablation (paper Table I)", AblateSettings, _ablate),
     ("robustness", "accuracy under perturbations (paper Table II layout)", RobustnessSettings, _robustness),
 )
@@ -135,6 +152,9 @@ _DESCRIPTIONS = {
     "that passes --tpr of the checkpoint's correctly recognised action windows of --data (the data "
     "it was trained on), and write the checkpoint with it. The recognizer then never counts a "
     "window below it toward an action.",
+    "adapt": "Fine-tune a checkpoint on a few labelled clips of one operator (about 5 of each action "
+    "and of rest), refit its unfamiliar-motion gate on them, and write --out/checkpoint.pt for "
+    "`teleop recognizer --checkpoint`; docs/calibration.md gives the recording protocol and figures.",
     "ablate": "Train and test one model per window size; writes markdown, JSON and a plot.",
     "robustness": "Camera shift, operator scale, landmark and object dropouts, slower/faster operator.",
 }
