@@ -113,7 +113,7 @@ def run_starts(checkpoint: Path | None, gate: bool, nodes: np.ndarray) -> list:
     return starts
 
 
-def score(checkpoint: Path | None, held: Path) -> dict[str, Any]:
+def score(checkpoint: Path | None, held: Path, n_scripts: int) -> dict[str, Any]:
     from services.recognizer.checkpoint import load_checkpoint
     from services.recognizer.gate import FamiliarityGate
     from services.recognizer.training.dataset import WindowSet, load_sessions
@@ -134,7 +134,7 @@ def score(checkpoint: Path | None, held: Path) -> dict[str, Any]:
     npass = gate.score(nl, nf) >= gate.threshold if gate else np.ones(len(nl), bool)
     res["action_windows_passing_gate"] = float(passes.mean())
     res["non_action_counted_as_action"] = float(((nl.argmax(1) < len(ACTION_CLASSES)) & npass).mean())
-    scripts = load_sessions(held / "scripts")
+    scripts = load_sessions(held / "scripts")[:n_scripts]
     non_action = load_sessions(held / "non_action")
     for gate_on in (False, True):
         right = segs = false = 0
@@ -165,7 +165,12 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--operator", type=int, default=1, help="seed of the operator's body and camera")
     ap.add_argument("--shots", default="0,1,3,5", help="clips per class to calibrate with")
-    ap.add_argument("--scripts", type=int, default=6, help="held-out random scripts")
+    ap.add_argument(
+        "--scripts",
+        type=int,
+        default=6,
+        help="held-out random scripts (written once; fewer scores the first)",
+    )
     ap.add_argument("--checkpoint", type=Path, default=None, help="base (default: the shipped one)")
     ap.add_argument("--out", type=Path, default=Path("runs/bench/adapt"))
     ap.add_argument("--tune", default="all", help="adapt --tune")
@@ -173,6 +178,8 @@ def main() -> int:
     ap.add_argument("--l2sp", type=float, default=None, help="adapt --l2sp (default: adapt's)")
     ap.add_argument("--lr", type=float, default=None, help="adapt --lr (default: adapt's)")
     ap.add_argument("--no-recalibrate", action="store_true", help="adapt without BatchNorm re-estimation")
+    ap.add_argument("--minutes", type=float, default=3.0, help="adapt --minutes (0: no cap)")
+    ap.add_argument("--threads", type=int, default=2, help="adapt --threads")
     ap.add_argument("--base-data", type=Path, default=None, help="adapt --base-data")
     ap.add_argument("--no-fsm", action="store_true", help="window figures only (faster)")
     ap.add_argument("--json", action="store_true", help="print the results as one JSON object too")
@@ -181,7 +188,7 @@ def main() -> int:
     from services.recognizer.training.adapt import AdaptConfig, adapt
 
     out = a.out / f"op{a.operator}"
-    pool, held = write_operator(out, a.operator, a.scripts)
+    pool, held = write_operator(out, a.operator, max(a.scripts, 6))
     overrides = {k: v for k, v in {"steps": a.steps, "l2sp": a.l2sp, "lr": a.lr}.items() if v is not None}
     results = []
     for shots in (int(s) for s in a.shots.split(",")):
@@ -195,6 +202,8 @@ def main() -> int:
                 tune=a.tune,
                 recalibrate=not a.no_recalibrate,
                 base_data=a.base_data,
+                minutes=a.minutes,
+                threads=a.threads,
                 **overrides,
             )
             t0 = time.monotonic()
@@ -205,7 +214,7 @@ def main() -> int:
         if a.no_fsm:
             row.update({k: v for k, v in score_windows_only(ckpt, held).items()})
         else:
-            row.update(score(ckpt, held))
+            row.update(score(ckpt, held, a.scripts))
         results.append(row)
         print(line(row), flush=True)
     if a.json:

@@ -46,7 +46,7 @@ def adapted(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict]:
 def test_adapted_checkpoint_loads_in_the_recognizer_and_differs(adapted: tuple[Path, dict]) -> None:
     root, rep = adapted
     path = root / "out" / "checkpoint.pt"
-    assert Path(rep["checkpoint"]) == path and rep["steps"] == 3
+    assert Path(rep["checkpoint"]) == path and rep["steps"] == 30  # head: 10 x --steps
     assert rep["clips_per_class"] == {"cut": 2, "flip": 2, "idle": 2, "push": 2, "stab": 2}
     base, new = load_checkpoint(), load_checkpoint(path)
     assert (new.window_size, new.classes, new.preprocess) == (base.window_size, base.classes, base.preprocess)
@@ -55,13 +55,15 @@ def test_adapted_checkpoint_loads_in_the_recognizer_and_differs(adapted: tuple[P
         for k, v in base.model.state_dict().items()
         if v.dtype.is_floating_point and not torch.allclose(v, new.model.state_dict()[k])
     ]
-    assert "head.weight" in changed and "convs.0.lin.weight" in changed, changed
+    # the default tunes the head and frame weights on the statistics re-estimated on the clips
+    assert {"head.weight", "time_logits", "norms.0.running_mean"} <= set(changed), changed
+    assert "convs.0.lin.weight" not in changed
     assert new.gate and new.gate["threshold"] != base.gate["threshold"]
     assert new.gate["fitted_windows"] >= 20
     assert (
         new.train["adapt"]["data"] == str(root / "clips") and new.train["onset_frames"] == base.onset_frames
     )
-    assert json.loads((root / "out" / "adapt.json").read_text())["steps"] == 3
+    assert json.loads((root / "out" / "adapt.json").read_text())["steps"] == 30
     rec = StreamingRecognizer.from_checkpoint(path)
     assert rec.gate is not None
     nodes = synthesize([Segment("cut", 2.5)], seed=5).nodes
@@ -80,8 +82,10 @@ def test_a_base_without_a_gate_is_adapted_and_gets_one(adapted: tuple[Path, dict
     ck = load_checkpoint()
     ck.gate = {}
     base = save_checkpoint(tmp_path / "nogate.pt", ck)
-    rep = adapt(_tiny(root / "clips", tmp_path / "out", checkpoint=base, tune="head", steps=2))
-    assert load_checkpoint(rep["checkpoint"]).gate["score_name"] == "mahalanobis"
+    rep = adapt(_tiny(root / "clips", tmp_path / "out", checkpoint=base, tune="all", steps=2))
+    new = load_checkpoint(rep["checkpoint"])
+    assert new.gate["score_name"] == "mahalanobis" and rep["steps"] == 2
+    assert not torch.allclose(new.model.convs[0].lin.weight, ck.model.convs[0].lin.weight)  # all: every layer
 
 
 def _refused(data: Path, out: Path, match: str) -> None:

@@ -5,10 +5,10 @@ A model trained on one population of operators (bodies, cameras, styles) loses a
 operator whose camera angle or way of moving it never saw; a few clips of that operator close most
 of the gap. The recipe, each part chosen by measurement (docs/calibration.md):
 
-- **what is tuned**: every layer (`--tune all`), at a small learning rate, BatchNorm statistics
-  frozen at the base's during the steps and re-estimated on the operator's windows at the end
-  (kept only where that does not lower the clips' own accuracy); `head` (head and frame weights)
-  and `last` (last GCN layer too) are there to compare;
+- **what is tuned**: first the BatchNorm statistics, re-estimated on the operator's windows (AdaBN;
+  kept only where the clips' windows score no worse), then (`--tune head`, the default) the head
+  and the position pool's frame weights on the GCN's frame features, computed once, so a thousand
+  steps cost seconds; `all` tunes every layer (BatchNorm statistics held), `none` only step one;
 - **against forgetting**: L2-SP (Li et al., ICML 2018: a pull of every weight toward the base's,
   `--l2sp`) and few steps (`--steps`, and `--minutes`, at most 3 by default, on `--threads` 2);
   optionally windows of the base's own training data mixed into every batch (`--base-data`);
@@ -75,10 +75,10 @@ class AdaptConfig:
     data: Path
     out: Path
     checkpoint: Path | None = None  # None: the shipped one
-    tune: str = "all"
-    steps: int = 150
+    tune: str = "head"
+    steps: int = 100
     batch_size: int = 32
-    lr: float = 3e-4
+    lr: float = 3e-3
     l2sp: float = 1e-2
     augment: tuple[str, ...] = ("rotate", "scale")
     recalibrate: bool = True
@@ -191,7 +191,13 @@ def frame_features(model: SSTGCN, x: torch.Tensor) -> torch.Tensor:
     norm = window_norm(x.shape[-3])
     h = x
     for conv, bn in zip(model.convs, model.norms, strict=True):
-        h = norm.aggregate(conv.lin(h)) + conv.bias
+        # aggregate first where it is cheaper (the same result; model.pooled_windows does the same)
+        h = (
+            conv.lin(norm.aggregate(h))
+            if conv.in_channels < conv.out_channels
+            else norm.aggregate(conv.lin(h))
+        )
+        h = h + conv.bias
         b, t, v, c = h.shape
         h = model.act(bn(h.reshape(-1, c))).reshape(b, t, v, c)
     return h.mean(dim=2)

@@ -14,10 +14,10 @@ from shared.settings import TeleopSettings
 
 #: adapt.AdaptConfig's defaults, repeated here so this module needs no torch (a test checks they agree).
 DEFAULTS = {
-    "tune": "all",
-    "steps": 150,
+    "tune": "head",
+    "steps": 100,
     "batch_size": 32,
-    "lr": 3e-4,
+    "lr": 3e-3,
     "l2sp": 1e-2,
     "augment": ("rotate", "scale"),
     "recalibrate": True,
@@ -44,10 +44,15 @@ class AdaptSettings(TeleopSettings):
     tune: Literal["all", "head", "none"] = Field(
         DEFAULTS["tune"],  # type: ignore[arg-type]
         json_schema_extra={"metavar": "{all,head,none}"},
-        description="what is fine-tuned: all = every layer (small lr, L2-SP), head = head and frame "
-        "weights, none = only BatchNorm statistics and the gate",
+        description="what is fine-tuned: head = head and frame weights on the GCN's features (the "
+        "measured best, docs/calibration.md), all = every layer (L2-SP), none = only BatchNorm "
+        "statistics and the gate",
     )
-    steps: int = Field(DEFAULTS["steps"], ge=0, description="optimiser steps (tune all; head takes 10x)")
+    steps: int = Field(
+        DEFAULTS["steps"],
+        ge=0,
+        description="optimiser steps of --tune all; head takes 10x as many (cheap ones) at 10x --lr",
+    )
     batch_size: int = Field(DEFAULTS["batch_size"], ge=1, description="windows per step")
     lr: float = Field(DEFAULTS["lr"], gt=0, allow_inf_nan=False, description="Adam learning rate")
     l2sp: float = Field(
