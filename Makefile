@@ -20,9 +20,16 @@ $(STAMP): requirements.lock pyproject.toml
 
 install: $(STAMP)
 
+# TEST_WORKERS=2 (`make test TEST_WORKERS=2`): two pytest-xdist workers, a whole test file each
+# at a time (its module fixtures are set up once), the files with the most multi-process tests
+# first (tests/conftest.py). Most of the suite waits on real processes and real-time scripts.
+# The default stays one process (collection order) until a parallel run has been seen green on
+# an otherwise idle two-core machine: the timing checks of the real-process tests must hold.
+TEST_WORKERS ?= 0
+
 test: $(STAMP)
 	@bash scripts/ensure_chromium.sh || echo "chromium could not be installed: browser tests will be skipped"
-	$(PY) -m pytest -q -ra
+	$(PY) -m pytest -q -ra -n $(TEST_WORKERS) --dist loadfile --no-loadscope-reorder
 
 demo: $(STAMP)
 	$(VENV)/bin/teleop demo
