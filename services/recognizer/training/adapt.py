@@ -14,8 +14,8 @@ of the gap. The recipe, each part chosen by measurement (docs/calibration.md):
   optionally windows of the base's own training data mixed into every batch (`--base-data`);
 - **the gate**: refitted (class means, shared covariance, threshold at `--tpr`) on the adapted
   model's correctly recognised action windows of the clips, plus those of `--base-data` when
-  given, so the operator's actions pass it; the base's gate, fitted on other operators' features,
-  would turn many of them away. Too few windows to fit it refuses the adapt.
+  given, with a covariance shrunk by `--gate-ridge`, so the operator's actions pass it; the base's
+  gate, fitted on other operators' features, turned all of them away. Too few windows to fit it refuses the adapt.
 
 Clips are `.npz` keypoint sessions (`teleop extract --label ACTION` writes them from a video, or
 `teleop synth`): each one action, or rest (a clip with no action frame must say it is rest: a
@@ -85,6 +85,7 @@ class AdaptConfig:
     base_data: Path | None = None
     base_share: float = 0.25
     tpr: float = 0.95
+    gate_ridge: float = 0.1
     minutes: float = 3.0
     threads: int = 2
     seed: int = 0
@@ -210,19 +211,36 @@ def _accuracy(model: SSTGCN, ws: WindowSet, stride: int = 8) -> float:
     return float((predict_windows(model, ws, rows).argmax(1) == ws.labels[rows]).mean())
 
 
-def _fit_gate(ck: Checkpoint, sessions: list[Session], tpr: float) -> dict[str, Any]:
-    from services.recognizer.training.gate_fit import fit_gate
+def _fit_gate(ck: Checkpoint, sessions: list[Session], tpr: float, ridge: float) -> dict[str, Any]:
+    """gate_fit.fit_gate's Mahalanobis gate with a stronger covariance shrinkage (`ridge`): fitted
+    on a few clips of one operator, the default 1e-3 passed 0.2 % of the same operator's other
+    sessions' action windows, 0.1 passed 40 % and no non-action window (docs/calibration.md)."""
+    from services.recognizer.gate import FamiliarityGate, fit_mahalanobis, threshold_at_tpr
+    from services.recognizer.training.gate_fit import N_ACTIONS, window_outputs
 
-    try:
-        gate = fit_gate(ck, sessions, tpr=tpr)
-    except ValueError as exc:
-        raise AdaptInputError(f"the gate cannot be refitted on these clips: {exc}") from None
+    logits, feats, y = window_outputs(ck, sessions, stride=4)
+    ok = (y < N_ACTIONS) & (logits.argmax(1) == y)
+    if ok.sum() < MIN_ACTION_WINDOWS:
+        raise AdaptInputError(
+            f"the gate cannot be refitted on these clips: only {int(ok.sum())} correctly recognised "
+            f"action windows (need >= {MIN_ACTION_WINDOWS}): more labelled action clips are needed"
+        )
+    means, prec = fit_mahalanobis(feats[ok].astype(np.float64), y[ok], N_ACTIONS, ridge=ridge)
+    probe = FamiliarityGate(threshold=0.0, means=means.tolist(), precision=prec.tolist())
+    gate = FamiliarityGate(
+        threshold=threshold_at_tpr(np.asarray(probe.score(logits[ok], feats[ok])), tpr),
+        tpr=tpr,
+        fitted_windows=int(ok.sum()),
+        means=means.tolist(),
+        precision=prec.tolist(),
+    )
     log.info(
-        "gate refitted: %s >= %.3f (passes %.0f %% of %d action windows)",
+        "gate refitted: %s >= %.3f (passes %.0f %% of %d action windows, ridge %g)",
         gate.score_name,
         gate.threshold,
         100 * gate.tpr,
         gate.fitted_windows,
+        ridge,
     )
     return gate.to_dict()
 
@@ -395,7 +413,7 @@ def _adapt(cfg: AdaptConfig) -> dict[str, Any]:
     model.eval()
     final = _accuracy(model, ws)
     some_base = base_sessions[:: max(1, len(base_sessions) // GATE_BASE_SESSIONS)]
-    ck.gate = _fit_gate(ck, clips.sessions + some_base, cfg.tpr)
+    ck.gate = _fit_gate(ck, clips.sessions + some_base, cfg.tpr, cfg.gate_ridge)
     elapsed = time.monotonic() - t0
     info = {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(cfg).items()}
     report: dict[str, Any] = {

@@ -23,6 +23,7 @@ DEFAULTS = {
     "recalibrate": True,
     "base_share": 0.25,
     "tpr": 0.95,
+    "gate_ridge": 0.1,
     "minutes": 3.0,
     "threads": 2,
     "seed": 0,
@@ -77,6 +78,13 @@ class AdaptSettings(TeleopSettings):
     )
     tpr: float = Field(
         DEFAULTS["tpr"], gt=0, le=1, description="share of the clips' action windows the refitted gate passes"
+    )
+    gate_ridge: float = Field(
+        DEFAULTS["gate_ridge"],
+        gt=0,
+        allow_inf_nan=False,
+        description="shrinkage of the gate's covariance toward its mean variance (larger: passes more of "
+        "the operator's other sessions, and more non-actions; docs/calibration.md)",
     )
     minutes: float = Field(DEFAULTS["minutes"], ge=0, description="time limit of the whole adapt (0 = none)")
     threads: int = Field(DEFAULTS["threads"], ge=0, description="torch threads (0 = torch's default)")
