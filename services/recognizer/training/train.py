@@ -49,10 +49,12 @@ from services.recognizer.training.train_config import TrainConfig
 from shared.files import atomic_write_text, save_figure
 from shared.layout import FRAME_LAYOUT
 
-#: What a new model is trained on (a fine-tune keeps its checkpoint's): velocity over 5 frames
-#: at 10x, and every node relative to the object. Measured against the older features
-#: (`PreprocessConfig()`) on the cross-generator figures in docs/model.md, *Feature scale*.
-TRAIN_PREPROCESS = PreprocessConfig(velocity_lag=5, velocity_gain=10.0, object_relative=True)
+#: What a new model is trained on (a fine-tune keeps its checkpoint's): velocity over 5 and over
+#: 15 frames at 10x, and every node relative to the object. Measured against the older features
+#: (`PreprocessConfig()`) and without the 15-frame velocity in docs/model.md, *Feature scale*.
+TRAIN_PREPROCESS = PreprocessConfig(
+    velocity_lag=5, slow_velocity_lag=15, velocity_gain=10.0, object_relative=True
+)
 
 log = logging.getLogger(__name__)
 
