@@ -6,11 +6,20 @@ Helpers (spawn, wait_for_line, RouterProc, ...) live in tests/helpers.py.
 
 from __future__ import annotations
 
+import signal
 from collections.abc import Iterator
 
 import pytest
 
 from tests.helpers import RouterProc, free_port
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    """xdist workers start with SIGINT ignored (the controller handles Ctrl-C), and an ignored
+    signal stays ignored across exec: every service a test starts would then ignore the Ctrl-C
+    the lifecycle tests send it. Give workers Python's own handler back."""
+    if hasattr(config, "workerinput") and signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:

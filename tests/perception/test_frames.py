@@ -195,3 +195,15 @@ def test_a_jpeg_with_an_exif_rotation_decodes_at_its_stored_size() -> None:
         session="s", seq=0, capture_time=0.0, width=200, height=120, encoding="jpeg", data=buf.getvalue()
     )
     assert decode_frame(frame).shape == (120, 200, 3)
+
+
+def test_a_garbage_frame_is_refused_after_ultralytics_patched_pil() -> None:
+    """Importing ultralytics swaps PIL's Image.open for one that tries to pip-install pi-heif on an
+    unidentified image and raises ModuleNotFoundError offline; the header check must not use it."""
+    import ultralytics.utils.patches  # noqa: F401  (the import applies the patch)
+    from PIL import Image
+
+    assert Image.open is not ultralytics.utils.patches._image_open  # the patch is in place
+    with pytest.raises(FrameError) as err:
+        decode_frame(jpeg_frame(np.zeros((48, 64, 3), np.uint8), data=b"garbage"))
+    assert err.value.reason != "internal"

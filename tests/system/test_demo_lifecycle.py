@@ -21,6 +21,8 @@ from services import demo
 from services.cli import build_parser, main
 from services.demo import fleet
 from services.demo.output import Output
+from services.demo.settings import DemoSettings
+from shared.settings import load_settings
 from tests.helpers import ROOT
 
 
@@ -110,6 +112,11 @@ def test_the_exit_codes_are_in_the_help() -> None:
 # --- stale outputs ------------------------------------------------------------------------------
 
 
+def _demo_settings(*argv: str) -> DemoSettings:
+    """What `teleop demo ARGV` runs with: the command line through the settings model, as `_cmd` does."""
+    return load_settings(DemoSettings, build_parser().parse_args(["demo", *argv]))
+
+
 def _stale(log_dir: Path, timeline: Path) -> list[Path]:
     log_dir.mkdir(parents=True, exist_ok=True)
     timeline.parent.mkdir(parents=True, exist_ok=True)
@@ -127,9 +134,7 @@ def test_a_run_removes_the_previous_runs_summary_and_timeline(own_timeline: bool
     timeline = tmp_path / "figs" / "t.png" if own_timeline else log_dir / "timeline.png"
     stale = _stale(log_dir, timeline)
     (log_dir / "notes.txt").write_text("mine")
-    args = build_parser().parse_args(
-        ["demo", "--log-dir", str(log_dir), *(["--timeline", str(timeline)] if own_timeline else [])]
-    )
+    args = _demo_settings("--log-dir", str(log_dir), *(["--timeline", str(timeline)] if own_timeline else []))
     assert demo._prepare_outputs(args) == (log_dir, timeline)
     assert [p for p in stale if p.exists()] == []
     assert (log_dir / "notes.txt").read_text() == "mine"  # not the demo's: left alone
@@ -137,8 +142,7 @@ def test_a_run_removes_the_previous_runs_summary_and_timeline(own_timeline: bool
 
 def test_a_summary_json_that_is_a_folder_is_refused_up_front(tmp_path: Path) -> None:
     (tmp_path / "summary.json").mkdir()
-    args = build_parser().parse_args(["demo", "--log-dir", str(tmp_path)])
-    problem = demo._prepare_outputs(args)
+    problem = demo._prepare_outputs(_demo_settings("--log-dir", str(tmp_path)))
     assert isinstance(problem, str) and "summary.json is a folder" in problem
 
 

@@ -10,8 +10,10 @@ from __future__ import annotations
 
 import io
 import logging
+import sys
 import warnings
 from collections import Counter
+from typing import Any
 
 import cv2
 import numpy as np
@@ -126,12 +128,23 @@ def _encoded_size(data: bytes) -> tuple[int, int] | None:
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", Image.DecompressionBombWarning)
-            with Image.open(io.BytesIO(data), formats=("JPEG", "PNG")) as im:
+            with _pil_open()(io.BytesIO(data), formats=("JPEG", "PNG")) as im:
                 return int(im.size[0]), int(im.size[1])
     except Image.DecompressionBombError:
         return _TOO_LARGE
     except (UnidentifiedImageError, OSError, ValueError, SyntaxError, EOFError):
         return None
+
+
+def _pil_open() -> Any:
+    """PIL's own `Image.open`. Importing ultralytics replaces it with a wrapper that, on an image
+    PIL cannot identify (a corrupt frame), tries to pip-install pi-heif and raises
+    ModuleNotFoundError offline: a download at run time, and a traceback for a frame that should
+    be counted and dropped. The wrapper keeps the original as `_image_open`."""
+    from PIL import Image
+
+    patches = sys.modules.get("ultralytics.utils.patches")
+    return getattr(patches, "_image_open", Image.open)
 
 
 class RejectionCounter:
