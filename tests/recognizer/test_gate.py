@@ -130,6 +130,25 @@ def test_fit_gate_passes_the_asked_share_and_the_report_counts_minus_one_windows
         fit_gate(ck, [s for s in sessions if s.kind == "non_action"])
 
 
+def test_a_larger_ridge_shrinks_the_gate_s_precision(tmp_path: Path) -> None:
+    """`teleop gate --ridge` (and teleop adapt's 0.1): the covariance is pulled toward its mean
+    variance, so the precision's largest eigenvalue falls and more unseen windows pass."""
+    from services.operator_side.synthetic import generate_dataset
+    from services.recognizer.training.dataset import load_sessions
+    from services.recognizer.training.gate_fit import fit_gate
+    from services.recognizer.training.settings import GateSettings
+
+    torch.set_num_threads(1)
+    generate_dataset(tmp_path, sessions=8, frames=80, seed=5, progress=False)
+    sessions = load_sessions(tmp_path)
+    ck = load_checkpoint()
+    tight, loose = (fit_gate(ck, sessions, tpr=0.9, stride=2, ridge=r) for r in (1e-3, 1.0))
+    top = [np.linalg.eigvalsh(np.asarray(g.precision)).max() for g in (tight, loose)]
+    assert top[1] < 0.5 * top[0]
+    with pytest.raises(ValueError, match="ridge"):
+        GateSettings(data=tmp_path, ridge=0)
+
+
 def test_the_streaming_mahalanobis_score_is_the_offline_one(tmp_path: Path) -> None:
     """The live recognizer pools the features in its head ring; the lab pools them in a batch."""
     from services.recognizer.model import pooled_windows

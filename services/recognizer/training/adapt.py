@@ -215,25 +215,12 @@ def _fit_gate(ck: Checkpoint, sessions: list[Session], tpr: float, ridge: float)
     """gate_fit.fit_gate's Mahalanobis gate with a stronger covariance shrinkage (`ridge`): fitted
     on a few clips of one operator, the default 1e-3 passed 0.2 % of the same operator's other
     sessions' action windows, 0.1 passed 40 % and no non-action window (docs/calibration.md)."""
-    from services.recognizer.gate import FamiliarityGate, fit_mahalanobis, threshold_at_tpr
-    from services.recognizer.training.gate_fit import N_ACTIONS, window_outputs
+    from services.recognizer.training.gate_fit import fit_gate
 
-    logits, feats, y = window_outputs(ck, sessions, stride=4)
-    ok = (y < N_ACTIONS) & (logits.argmax(1) == y)
-    if ok.sum() < MIN_ACTION_WINDOWS:
-        raise AdaptInputError(
-            f"the gate cannot be refitted on these clips: only {int(ok.sum())} correctly recognised "
-            f"action windows (need >= {MIN_ACTION_WINDOWS}): more labelled action clips are needed"
-        )
-    means, prec = fit_mahalanobis(feats[ok].astype(np.float64), y[ok], N_ACTIONS, ridge=ridge)
-    probe = FamiliarityGate(threshold=0.0, means=means.tolist(), precision=prec.tolist())
-    gate = FamiliarityGate(
-        threshold=threshold_at_tpr(np.asarray(probe.score(logits[ok], feats[ok])), tpr),
-        tpr=tpr,
-        fitted_windows=int(ok.sum()),
-        means=means.tolist(),
-        precision=prec.tolist(),
-    )
+    try:
+        gate = fit_gate(ck, sessions, tpr=tpr, stride=4, ridge=ridge)
+    except ValueError as e:
+        raise AdaptInputError(f"the gate cannot be refitted on these clips: {e}") from e
     log.info(
         "gate refitted: %s >= %.3f (passes %.0f %% of %d action windows, ridge %g)",
         gate.score_name,

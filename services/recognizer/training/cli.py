@@ -89,7 +89,7 @@ def _gate(args: argparse.Namespace) -> int:
     s = load_settings(GateSettings, args)
     from services.recognizer.training.gate_fit import fit_and_save
 
-    path, gate = fit_and_save(s.checkpoint, s.data, s.out, s.tpr, s.score)
+    path, gate = fit_and_save(s.checkpoint, s.data, s.out, s.tpr, s.score, s.ridge)
     print(
         f"gate: {gate.score_name} >= {gate.threshold:.4f}, passing {100 * gate.tpr:.0f} % of "
         f"{gate.fitted_windows} recognised action windows; written to {path}"

@@ -69,9 +69,18 @@ def _scores(
 
 
 def fit_gate(
-    ck: Checkpoint, sessions: list[Session], tpr: float = 0.95, score: str = "mahalanobis", stride: int = 4
+    ck: Checkpoint,
+    sessions: list[Session],
+    tpr: float = 0.95,
+    score: str = "mahalanobis",
+    stride: int = 4,
+    ridge: float = 1e-3,
 ) -> FamiliarityGate:
-    """The gate whose threshold passes `tpr` of the correctly recognised action windows."""
+    """The gate whose threshold passes `tpr` of the correctly recognised action windows.
+
+    `ridge` shrinks the Mahalanobis covariance toward its mean variance: 1e-3 suits a gate fitted
+    on a whole training set; fitted on a few clips of one operator it passed 0.2 % of that
+    operator's other action windows, where 0.1 passed 40 % (docs/calibration.md)."""
     if score not in SCORES:
         raise ValueError(f"unknown gate score {score!r}; valid: {', '.join(SCORES)}")
     logits, feats, y = window_outputs(ck, sessions, stride)
@@ -83,7 +92,7 @@ def fit_gate(
         )
     extra: dict[str, Any] = {}
     if score == "mahalanobis":
-        means, prec = fit_mahalanobis(feats[ok].astype(np.float64), y[ok], N_ACTIONS)
+        means, prec = fit_mahalanobis(feats[ok].astype(np.float64), y[ok], N_ACTIONS, ridge=ridge)
         extra = {"means": means.tolist(), "precision": prec.tolist()}
     probe = FamiliarityGate(threshold=0.0, score_name=score, **extra)
     s = np.asarray(probe.score(logits[ok], feats[ok]))
@@ -141,12 +150,12 @@ def gate_report(ck: Checkpoint, sessions: list[Session], stride: int = 1) -> dic
 
 
 def fit_and_save(
-    checkpoint: Path | None, data: Path, out: Path | None, tpr: float, score: str
+    checkpoint: Path | None, data: Path, out: Path | None, tpr: float, score: str, ridge: float = 1e-3
 ) -> tuple[Path, FamiliarityGate]:
     """`teleop gate`: fit on `data`, write the checkpoint with its gate (atomically) to `out`."""
     ck = load_checkpoint(checkpoint)
     sessions = load_sessions(data)
-    gate = fit_gate(ck, sessions, tpr=tpr, score=score)
+    gate = fit_gate(ck, sessions, tpr=tpr, score=score, ridge=ridge)
     ck.gate = gate.to_dict()
     target = out or ck.path
     assert target is not None

@@ -154,6 +154,13 @@ class GateSettings(TeleopSettings):
         json_schema_extra={"metavar": "{mahalanobis,energy,msp}"},
         description="familiarity score (docs/model.md compares them)",
     )
+    ridge: float = Field(
+        1e-3,
+        gt=0,
+        allow_inf_nan=False,
+        description="shrinkage of the Mahalanobis covariance (larger passes more windows of an unseen "
+        "operator; teleop adapt uses 0.1)",
+    )
 
 
 class AblateSettings(TeleopSettings):
