@@ -8,7 +8,8 @@ the synthetic operator with its own seed and operator profile, fed frame by fram
 recognizer's `RecognitionPipeline` (streaming S-ST-GCN, probability smoothing, FSM) exactly as
 the service runs it. A robot start is an FSM switch to an action; it is scored with the demo's
 rules (`services.demo_report.score_starts`): the right action in each segment, false commands
-(any start in an idle stretch or of the wrong action), onset-to-start delay.
+(any start in an idle stretch or of the wrong action), onset-to-start delay; "repeated" counts the
+action segments whose right action was started more than once (the robot did it twice).
 
 Configurations, all in the same run on the same sessions: the paper's FSM (K = 5 on the raw
 argmax, no floor, no smoothing) as the baseline, then the service defaults, then any extra
@@ -52,6 +53,8 @@ class Outcome:
     segments: int = 0
     segments_right: int = 0
     false_commands: int = 0
+    # action segments whose right action the robot started more than once (a dip mid-action)
+    repeats: int = 0
     idle_minutes: float = 0.0
     delays: list[float] | None = None
     # wrong actions (expected -> started); every other false command was a start in an idle stretch
@@ -72,7 +75,7 @@ class Outcome:
         text = (
             f"{self.name:28s} scripts ok {self.scripts_ok:3d}/{self.scripts:<3d} "
             f"actions right {self.segments_right:3d}/{self.segments:<3d} "
-            f"false {self.false_commands:3d} ({rate:4.2f}/min idle)  "
+            f"false {self.false_commands:3d} ({rate:4.2f}/min idle)  repeated {self.repeats:3d}  "
             f"delay median {np.nanmedian(d):4.2f} s  p90 {np.nanpercentile(d, 90):4.2f} s"
         )
         if self.non_action_minutes:
@@ -166,6 +169,7 @@ def main() -> int:
                     continue
                 out.segments += 1
                 out.segments_right += bool(s.executed) and all(x == s.expected for x in s.executed)
+                out.repeats += s.executed.count(s.expected) > 1
                 out.wrong.update((s.expected, x) for x in s.executed if x != s.expected)
                 if s.delay_s is not None:
                     out.delays.append(s.delay_s)  # type: ignore[union-attr]

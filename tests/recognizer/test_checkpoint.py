@@ -102,13 +102,18 @@ def test_a_bad_pool_setting_is_named_with_the_file(tmp_path: Path, setting: dict
 
 
 def test_a_preprocess_that_does_not_feed_the_model_is_refused(tmp_path: Path) -> None:
-    """Without velocities the preprocess makes 3 features a node; the model takes 5. It used to
-    load and fail on the first full window, ~2 s into the service."""
+    """Without velocities the preprocess makes fewer features a node than the model takes. It used
+    to load and fail on the first full window, ~2 s into the service."""
     blob = _shipped_blob()
+    takes = PreprocessConfig(**blob["preprocess"]).n_features
     blob["preprocess"] = {**blob["preprocess"], "velocity": False}
+    makes = PreprocessConfig(**blob["preprocess"]).n_features
+    assert makes < takes
     path = tmp_path / "damaged.pt"
     torch.save(blob, path)
-    with pytest.raises(CheckpointError, match=r"damaged.pt: key 'preprocess' makes 3 features .* takes 5"):
+    with pytest.raises(
+        CheckpointError, match=rf"damaged.pt: key 'preprocess' makes {makes} features .* takes {takes}"
+    ):
         load_checkpoint(path)
 
 
