@@ -15,10 +15,12 @@ from tests.helpers import RouterProc, free_port
 
 
 def pytest_configure(config: pytest.Config) -> None:
-    """xdist workers start with SIGINT ignored (the controller handles Ctrl-C), and an ignored
-    signal stays ignored across exec: every service a test starts would then ignore the Ctrl-C
-    the lifecycle tests send it. Give workers Python's own handler back."""
-    if hasattr(config, "workerinput") and signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+    """A pytest started with SIGINT ignored (an xdist worker, whose controller handles Ctrl-C, or
+    a suite run in the background with `&`) passes that on: an ignored signal stays ignored
+    across exec, so every service a test starts would ignore the Ctrl-C the lifecycle tests send
+    it. Give the process Python's own handler back (a caught signal is reset for children)."""
+    del config
+    if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
         signal.signal(signal.SIGINT, signal.default_int_handler)
 
 

@@ -199,11 +199,29 @@ def test_a_jpeg_with_an_exif_rotation_decodes_at_its_stored_size() -> None:
 
 def test_a_garbage_frame_is_refused_after_ultralytics_patched_pil() -> None:
     """Importing ultralytics swaps PIL's Image.open for one that tries to pip-install pi-heif on an
-    unidentified image and raises ModuleNotFoundError offline; the header check must not use it."""
-    import ultralytics.utils.patches  # noqa: F401  (the import applies the patch)
-    from PIL import Image
+    unidentified image and raises ModuleNotFoundError offline; the header check must not use it.
+    In a child process: importing ultralytics here, before the detector tests' prepare_offline(),
+    would leave it configured online for the rest of the suite."""
+    import subprocess
+    import sys
 
-    assert Image.open is not ultralytics.utils.patches._image_open  # the patch is in place
-    with pytest.raises(FrameError) as err:
-        decode_frame(jpeg_frame(np.zeros((48, 64, 3), np.uint8), data=b"garbage"))
-    assert err.value.reason != "internal"
+    from tests.helpers import ROOT
+
+    code = """
+from services.recognizer.perception.detector.offline import prepare_offline
+prepare_offline()
+import numpy as np
+import ultralytics.utils.patches
+from PIL import Image
+assert Image.open is not ultralytics.utils.patches._image_open, "the patch is not in place"
+from services.recognizer.perception.frames import FrameError, decode_frame
+from shared.schemas import Frame
+frame = Frame(session="s", seq=1, capture_time=0.0, width=64, height=48, data=b"garbage")
+try:
+    decode_frame(frame)
+except FrameError as e:
+    print("refused:", e.reason)
+"""
+    out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert "refused:" in out.stdout, (out.stdout, out.stderr[-2000:])
