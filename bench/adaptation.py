@@ -38,6 +38,7 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(1, str(ROOT / "bench"))  # bench/recognition.py
 
 from services.demo_report import score_starts, segments_from_labels  # noqa: E402
 from services.operator_side.styles import NON_ACTIONS, STYLES  # noqa: E402
@@ -96,21 +97,12 @@ def shots_dir(pool: Path, shots: int, out: Path) -> Path:
 
 
 def run_starts(checkpoint: Path | None, gate: bool, nodes: np.ndarray) -> list:
-    from services.demo_report import Start
-    from services.recognizer.service import RecognitionPipeline
-    from services.recognizer.settings import RecognizerSettings
-    from shared.schemas import Observation
+    """bench/recognition.py's run: the service's pipeline frame by frame, the robot's starts."""
+    from recognition import run_script
 
-    pipe = RecognitionPipeline(RecognizerSettings(checkpoint=checkpoint, gate=gate), session="bench")
-    starts, previous = [], None
-    for t in range(len(nodes)):
-        obs = Observation(session="bench", seq=t, frame_time=t / FPS, nodes=nodes[t], source="synthetic")
-        pipe.push(obs, now=t / FPS)
-        current = pipe.fsm.current
-        if current is not None and current != previous:
-            starts.append(Start(current, t / FPS))
-        previous = current
-    return starts
+    from services.recognizer.settings import RecognizerSettings
+
+    return run_script(RecognizerSettings(checkpoint=checkpoint, gate=gate), nodes)
 
 
 def score(checkpoint: Path | None, held: Path, n_scripts: int) -> dict[str, Any]:
