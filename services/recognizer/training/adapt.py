@@ -287,6 +287,16 @@ def _tune_all(
     return steps
 
 
+def _frame_features_of(model: SSTGCN, ws: WindowSet, rows: np.ndarray, batch: int = 256) -> torch.Tensor:
+    """The model's frame features of `ws`'s windows `rows`, `batch` windows at a time."""
+    return torch.cat(
+        [
+            frame_features(model, torch.from_numpy(_features(ws, rows[i : i + batch])))
+            for i in range(0, len(rows), batch)
+        ]
+    )
+
+
 def _tune_head(
     model: SSTGCN,
     cfg: AdaptConfig,
@@ -297,21 +307,13 @@ def _tune_head(
 ) -> int:
     """The head and the frame weights on once-computed frame features (the GCN frozen)."""
     t0 = time.monotonic()
-    rows = np.arange(len(ws))
-    parts = [
-        frame_features(model, torch.from_numpy(_features(ws, rows[i : i + 256])))
-        for i in range(0, len(rows), 256)
-    ]
-    feats, labels = torch.cat(parts), ws.labels
+    feats, labels = _frame_features_of(model, ws, np.arange(len(ws))), ws.labels
     n_own = len(feats)
     if base_ws is not None and cfg.base_share > 0:
         n = min(len(base_ws), int(n_own * cfg.base_share / (1 - cfg.base_share)))
         br = rng.choice(len(base_ws), n, replace=False)
-        extra = [
-            frame_features(model, torch.from_numpy(_features(base_ws, br[i : i + 256])))
-            for i in range(0, n, 256)
-        ]
-        feats = torch.cat([feats, *extra])
+        if n:
+            feats = torch.cat([feats, _frame_features_of(model, base_ws, br)])
         labels = np.concatenate([labels, base_ws.labels[br]])
     weight = _class_weights(labels, len(ws.classes))
     y_all = torch.from_numpy(labels.astype(np.int64))

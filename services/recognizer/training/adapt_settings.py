@@ -10,6 +10,7 @@ from typing import ClassVar, Literal
 from pydantic import Field, field_validator
 from pydantic_settings import SettingsConfigDict
 
+from services.recognizer.training.settings import augment_names
 from shared.settings import TeleopSettings
 
 #: adapt.AdaptConfig's defaults, repeated here so this module needs no torch (a test checks they agree).
@@ -93,9 +94,4 @@ class AdaptSettings(TeleopSettings):
     @field_validator("augment", mode="before")
     @classmethod
     def _augment_names(cls, names: object) -> object:
-        text = ",".join(map(str, names)) if isinstance(names, list | tuple) else names
-        if not isinstance(text, str) or text.strip() in ("", "none"):
-            return () if isinstance(text, str) else names
-        from services.recognizer.training.augment import parse_augments  # the lab: torch
-
-        return parse_augments(text)
+        return augment_names(names)

@@ -27,6 +27,17 @@ _SHIPPED = "checkpoint (none: the shipped one)"
 _POSITIVE = {"ge": 1}
 
 
+def augment_names(names: object) -> object:
+    """An `augment` setting: 'rotate,scale' (split into a list by the flag and env layers), 'all'
+    or 'none' -> the augmentation names; anything else is left for the field's own check."""
+    text = ",".join(map(str, names)) if isinstance(names, list | tuple) else names
+    if not isinstance(text, str) or text.strip() in ("", "none"):
+        return () if isinstance(text, str) else names
+    from services.recognizer.training.augment import parse_augments  # the lab: torch
+
+    return parse_augments(text)
+
+
 class RecognizerTrainSettings(TeleopSettings):
     """`teleop train`: the paper's recipe (AdamW, ReduceLROnPlateau, cross-entropy)."""
 
@@ -100,13 +111,7 @@ class RecognizerTrainSettings(TeleopSettings):
     @field_validator("augment", mode="before")
     @classmethod
     def _augment_names(cls, names: object) -> object:
-        """'rotate,scale' (split into a list by the flag and env layers), 'all' or 'none'."""
-        text = ",".join(map(str, names)) if isinstance(names, list | tuple) else names
-        if not isinstance(text, str) or text.strip() in ("", "none"):
-            return () if isinstance(text, str) else names
-        from services.recognizer.training.augment import parse_augments  # the lab: torch
-
-        return parse_augments(text)
+        return augment_names(names)
 
     def train_config(self) -> TrainConfig:
         """The trainer's configuration: these fields, the rest at the trainer's defaults."""
