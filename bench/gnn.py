@@ -101,7 +101,17 @@ def main() -> int:
         means=rng.normal(size=(4, hidden)).tolist(),
         precision=np.eye(hidden).tolist(),
     )
-    gated_t, _ = run_stream(True, gate)
+    # paired: both recognizers take each frame in turn, so the machine's load hits both alike (two
+    # streams one after the other differed by +-100 us on the shared machine for the same code)
+    recs = [StreamingRecognizer(model, n_w, classes, cfg, continual=True, gate=g) for g in (None, gate)]
+    pair_t: list[list[float]] = [[], []]
+    for t in range(total):
+        for i, rec in enumerate(recs):
+            t0 = time.perf_counter()
+            rec.push(nodes[t])
+            if t >= n_w - 1 + args.warmup:
+                pair_t[i].append(time.perf_counter() - t0)
+    ungated_t, gated_t = (np.array(v) * 1e3 for v in pair_t)
     err = max(float(np.abs(a - b).max()) for a, b in zip(plain_p, cont_p, strict=True) if b is not None)
     base = np.median(plain_t)
     print(f"S-ST-GCN streaming step, N_w={n_w}, {len(cont_t)} steps, 1 thread, model: {source}")
@@ -109,10 +119,10 @@ def main() -> int:
     for name, ts in (("plain PyG", plain_t), ("cached", cached_t), ("continual", cont_t)):
         print(f"{name:<12}{np.median(ts):>9.3f}{np.percentile(ts, 99):>9.3f}{base / np.median(ts):>15.1f}x")
     print(f"max |p_continual - p_plain| = {err:.2e}")
-    extra = np.median(gated_t) - np.median(cont_t)
+    extra = float(np.median(gated_t - ungated_t))
     print(
         f"continual + Mahalanobis gate: p50 {np.median(gated_t):.3f} ms, p99 {np.percentile(gated_t, 99):.3f} ms "
-        f"(gate adds {extra * 1e3:.0f} us a frame at p50; target <= 100 us)"
+        f"(gate adds {extra * 1e3:.0f} us a frame, median of paired steps; target <= 100 us)"
     )
     return 0
 

@@ -74,6 +74,13 @@ class FamiliarityGate:
             # [C, C] product on the loaded 2-core machine (its threads), torch's one thread 0.13 ms
             object.__setattr__(self, "_chol", torch.from_numpy(chol.astype(np.float32)))
             object.__setattr__(self, "_mu_chol", torch.from_numpy((mu @ chol).astype(np.float32)))
+            # One window (the live recognizer, every frame): |f L - mu_k L|^2 = f P f - 2 f P mu_k +
+            # mu_k P mu_k, so one [C + K, C] mat-vec gives f L (whose square is f P f) and the K
+            # products f P mu_k at once; the rest is arithmetic on C + K numbers. The batch form
+            # above took ~10 torch calls a window (~50 us of call overhead), this one 1.
+            stacked = np.concatenate([chol.T, mu @ prec], axis=0)  # [C + K, C]
+            object.__setattr__(self, "_stacked", torch.from_numpy(np.ascontiguousarray(stacked)))
+            object.__setattr__(self, "_mu_p_mu", np.einsum("kc,cd,kd->k", mu, prec, mu))
 
     @property
     def needs_features(self) -> bool:
@@ -88,12 +95,23 @@ class FamiliarityGate:
         if self.needs_features:
             if features is None:
                 raise ValueError("the mahalanobis gate needs the pooled features")
+            if isinstance(features, torch.Tensor) and features.ndim == 1:
+                return self._score_one(features)
             f = torch.as_tensor(np.asarray(features, dtype=np.float32))
             z = f @ self._chol  # type: ignore[attr-defined]
             dist = (z.unsqueeze(-2) - self._mu_chol).square_().sum(-1)  # type: ignore[attr-defined]
             out = -dist.min(dim=-1).values
             return float(out) if out.ndim == 0 else out.double().numpy()
         return familiarity(np.asarray(logits, dtype=np.float64), self.score_name, self.temperature)
+
+    def _score_one(self, features: torch.Tensor) -> float:
+        """The Mahalanobis score of one pooled-feature vector [C] (float64: the expanded square
+        subtracts large terms, which float32 would leave a few units off)."""
+        c = self._stacked.shape[1]  # type: ignore[attr-defined]
+        y = torch.mv(self._stacked, features.double()).numpy()  # type: ignore[attr-defined]
+        z, fpm = y[:c], y[c:]
+        dist = float(z @ z) + (self._mu_p_mu - 2.0 * fpm)  # type: ignore[attr-defined]
+        return -float(dist.min())
 
     def passes(self, score: float) -> bool:
         return bool(score >= self.threshold)

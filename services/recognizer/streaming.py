@@ -125,8 +125,8 @@ class StreamingRecognizer:
         self._blocks: dict[tuple[int, int], torch.Tensor] = {}
         self._rows_idx: dict[int, np.ndarray] = {}
         self._plans: dict[tuple[int, int], list[tuple]] = {}
-        # the gate's Mahalanobis score reads the pooled features: a ring of each frame's node-summed
-        # last-layer activations, filled beside the head term and pooled by the same frame weights
+        # the gate's Mahalanobis score reads the pooled features: the frame weights applied to the
+        # ring of each frame's node-summed last-layer activations, from which the head term is made
         self._n_pooled = gate.n_features if gate is not None else 0
         self._fold(model)
         self.reset()
@@ -152,12 +152,13 @@ class StreamingRecognizer:
             b = (conv.bias - bn.running_mean) * scale + bn.bias
             self.layers.append((w.contiguous().clone(), b.contiguous().clone()))
         self.slope = float(model.act.negative_slope)
-        # pool then linear head = sum over frames of weight * (frame's V*C activations) @ (head tiled V
-        # times) / V: the per-frame part is cached, so pooling is a weighted sum of N small rows
+        # pool then linear head = sum over frames of weight * (frame's node-summed activations [C]) @
+        # head / V: the per-frame part is cached, so pooling is a weighted sum of N small rows; the
+        # node sums are cached too (one ring row a frame), since the gate pools those same rows
         hw = model.head.weight.t().contiguous()  # [C, K]
         if self._n_pooled and self._n_pooled != hw.shape[0]:
             raise ValueError(f"the gate reads {self._n_pooled} features, the model pools {hw.shape[0]}")
-        self._head_rep = hw.repeat(N_NODES, 1).contiguous().clone()  # [V*C, K]
+        self._head_w = hw.clone()
         self.head_b = model.head.bias.numpy().copy()
         # the position pool weighs the frames' cached head terms; the mean pool sums them / N_w
         w = model.frame_weights()
@@ -185,8 +186,7 @@ class StreamingRecognizer:
         # once when H_{l-1} changes, not for every frame a range reads), then the last layer's head term
         shapes = [(v, c) for c in hid[:-1]] + [(v, c) for c in hid[1:]] + [(len(self.classes),)]
         self._head_i = len(shapes) - 1
-        if self._n_pooled:
-            shapes.append((hid[-1],))  # index _head_i + 1: the frame's node-summed activations
+        shapes.append((hid[-1],))  # index _head_i + 1: the frame's node-summed activations
         self._rings = _Rings(n, shapes)
         self._last = torch.zeros((n, v, hid[-1]))  # scratch for the last layer's recomputed frames
         # The slide plans hold views of the buffers just replaced: built again on the new ones.
@@ -354,9 +354,9 @@ class StreamingRecognizer:
                 else:
                     torch.addmm(b, blk, inp, out=out)
                 torch.nn.functional.leaky_relu_(out, slope)
-                torch.mm(post_in, post_w, out=post_out)
-                if pooled is not None:
+                if pooled is not None:  # the last layer: node sums first, the head term reads them
                     torch.sum(out.view(pooled.shape[0], N_NODES, -1), dim=1, out=pooled)
+                torch.mm(post_in, post_w, out=post_out)
         else:
             for li, rs in enumerate(grown):
                 for a, c in rs:
@@ -379,8 +379,8 @@ class StreamingRecognizer:
         self, li: int, a: int, c: int
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor | None]:
         """Layer li at frames [a, c): its input window (X, or Z_l), its output rows [(c-a)V, C],
-        the step after it (rows @ W_{l+1} into Z_{l+1}, or the head term into the head ring) and,
-        for the last layer with a Mahalanobis gate, where its node sums go."""
+        the step after it (rows @ W_{l+1} into Z_{l+1}, or node sums @ head into the head ring) and,
+        for the last layer, where its node sums go (the head term's input)."""
         last, r = len(self.layers) - 1, self._rings
         src = self._xt if li == 0 else r.view(last + li - 1)
         if li < last:
@@ -392,9 +392,8 @@ class StreamingRecognizer:
             )
         else:
             out = self._last[: c - a].view(-1, self.layers[li][0].shape[1])
-            post_in, post_w, post_out = out.view(c - a, -1), self._head_rep, r.view(self._head_i)[a:c]
-            if self._n_pooled:
-                return src, out, post_in, post_w, post_out, r.view(self._head_i + 1)[a:c]
+            pooled = r.view(self._head_i + 1)[a:c]
+            return src, out, pooled, self._head_w, r.view(self._head_i)[a:c], pooled
         return src, out, post_in, post_w, post_out, None
 
     def _plan(self, grown: list[list[tuple[int, int]]]) -> tuple[list, list[tuple] | None]:
@@ -438,9 +437,9 @@ class StreamingRecognizer:
         else:
             torch.add(self._aggregate(src[lo:hi], lo, a, c).view(out.shape), b, out=out)
         torch.nn.functional.leaky_relu_(out, self.slope)
-        torch.mm(post_in, post_w, out=post_out)
         if pooled is not None:
             torch.sum(out.view(c - a, N_NODES, -1), dim=1, out=pooled)
+        torch.mm(post_in, post_w, out=post_out)
 
     def _aggregate(self, z: torch.Tensor, lo: int, a: int, c: int) -> torch.Tensor:
         """Rows [a, c) of Â Z, for Z given on frames [lo, lo + len(z)) covering [a-1, c+1) (clipped)."""
