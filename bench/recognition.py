@@ -2,6 +2,7 @@
 
     .venv/bin/python bench/recognition.py [--scripts 30] [--seed 100] [--checkpoint PATH]
         [--generator planar|3d] [--styles first|all] [--non-action-share 0.3] [--non-action-minutes 10]
+        [--lead-in 0.3,1.5] [--min-frames 12]
 
 Each script is `random_script` (idle, then 3-5 random actions with idle stretches), synthesised by
 the synthetic operator with its own seed and operator profile, fed frame by frame through the
@@ -18,7 +19,10 @@ service defaults are run again with the gate switched the other way. `--generato
 from the 3D operator (a camera per session) instead of the planar one; `--non-action-share` turns
 that share of the rests between actions into non-actions (waving, drinking, ...: starts there are
 false commands like any in idle), and `--non-action-minutes` adds sessions of non-actions only,
-whose starts are reported per minute of non-action. Fast enough (~1 min for 30 scripts) to sweep FSM settings and
+whose starts are reported per minute of non-action. `--lead-in LO,HI` draws each script's opening
+rest from that range instead (an operator who starts before the 2 s window has filled), and
+`--min-frames N` adds the service defaults classifying the first windows from N frames
+(`RecognizerSettings.min_frames`); the first action's delay is reported on its own. Fast enough (~1 min for 30 scripts) to sweep FSM settings and
 compare checkpoints; bench/e2e.py is the same question through the real processes.
 """
 
@@ -27,7 +31,7 @@ from __future__ import annotations
 import argparse
 import sys
 from collections import Counter
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -57,6 +61,7 @@ class Outcome:
     repeats: int = 0
     idle_minutes: float = 0.0
     delays: list[float] | None = None
+    first_delays: list[float] = field(default_factory=list)  # each script's first action segment
     # wrong actions (expected -> started); every other false command was a start in an idle stretch
     wrong: Counter[tuple[str, str]] = field(default_factory=Counter)
     per_action: dict[str, list[float]] = field(default_factory=dict)
@@ -78,6 +83,8 @@ class Outcome:
             f"false {self.false_commands:3d} ({rate:4.2f}/min idle)  repeated {self.repeats:3d}  "
             f"delay median {np.nanmedian(d):4.2f} s  p90 {np.nanpercentile(d, 90):4.2f} s"
         )
+        if self.first_delays:
+            text += f"  first action {np.median(self.first_delays):4.2f} s (n={len(self.first_delays)})"
         if self.non_action_minutes:
             per = self.non_action_starts / self.non_action_minutes
             text += f"\n{'':28s} non-action sessions: {self.non_action_starts} starts in {self.non_action_minutes:.1f} min ({per:.2f}/min)"
@@ -120,7 +127,24 @@ def main() -> int:
     ap.add_argument(
         "--non-action-minutes", type=float, default=0.0, help="minutes of non-action-only sessions"
     )
+    ap.add_argument(
+        "--lead-in",
+        default=None,
+        help="LO,HI: each script's opening rest drawn from [LO, HI] s (default: random_script's 2-3.5 s)",
+    )
+    ap.add_argument(
+        "--min-frames",
+        type=int,
+        default=None,
+        help="add the service defaults classifying the first windows from this many frames",
+    )
     a = ap.parse_args()
+    lead_in = None
+    if a.lead_in:
+        lo, hi = (float(x) for x in a.lead_in.split(","))
+        if not 0 < lo <= hi:
+            ap.error(f"--lead-in must be LO,HI with 0 < LO <= HI, got {a.lead_in!r}")
+        lead_in = (lo, hi)
     import logging
 
     from services.recognizer.checkpoint import load_checkpoint
@@ -129,33 +153,48 @@ def main() -> int:
     synth = synthesizer(a.generator)
     styles = STYLES if (a.styles == "all" or a.generator == "3d") else None
     defaults = RecognizerSettings()
+    service = (
+        defaults.k,
+        defaults.confidence_floor,
+        defaults.smooth_frames,
+        defaults.gate,
+        defaults.min_frames,
+    )
     configs = [
-        ("paper FSM (K=5)", (5, 0.0, 1, False)),
-        ("service defaults", (defaults.k, defaults.confidence_floor, defaults.smooth_frames, defaults.gate)),
+        ("paper FSM (K=5)", (5, 0.0, 1, False, defaults.min_frames)),
+        ("service defaults", service),
     ]
     if load_checkpoint(a.checkpoint).gate:
         on = not defaults.gate
-        configs.append(
-            (
-                f"service, gate {'on' if on else 'off'}",
-                (defaults.k, defaults.confidence_floor, defaults.smooth_frames, on),
-            )
-        )
+        configs.append((f"service, gate {'on' if on else 'off'}", (*service[:3], on, service[4])))
+    if a.min_frames is not None and a.min_frames != defaults.min_frames:
+        configs.append((f"service, from {a.min_frames} frames", (*service[:4], a.min_frames)))
     for spec in a.config:
         k, floor, smooth = spec.split(",")
-        configs.append((f"K={k} floor={floor} smooth={smooth}", (int(k), float(floor), int(smooth), True)))
+        configs.append(
+            (f"K={k} floor={floor} smooth={smooth}", (int(k), float(floor), int(smooth), True, service[4]))
+        )
     outcomes = [Outcome(name, delays=[]) for name, _ in configs]
     for i in range(a.scripts):
         seed = a.seed + i
         script = random_script(np.random.default_rng(seed), non_action_share=a.non_action_share)
+        if lead_in is not None:  # its own draw: the same actions and rests as without --lead-in
+            script[0] = replace(
+                script[0], duration_s=float(np.random.default_rng(seed + 7).uniform(*lead_in))
+            )
         data = synth(script, fps=FPS, seed=seed, styles=styles)
         idle_minutes = (
             sum(s.end_s - s.onset_s for s in segments_from_labels(data.labels, FPS) if s.expected is None)
             / 60
         )
-        for out, (_, (k, floor, smooth, gate)) in zip(outcomes, configs, strict=True):
+        for out, (_, (k, floor, smooth, gate, min_frames)) in zip(outcomes, configs, strict=True):
             settings = RecognizerSettings(
-                checkpoint=a.checkpoint, k=k, confidence_floor=floor, smooth_frames=smooth, gate=gate
+                checkpoint=a.checkpoint,
+                k=k,
+                confidence_floor=floor,
+                smooth_frames=smooth,
+                gate=gate,
+                min_frames=min_frames,
             )
             starts = run_script(settings, data.nodes)
             segments = segments_from_labels(data.labels, FPS)
@@ -164,9 +203,10 @@ def main() -> int:
             out.scripts_ok += rep.ok
             out.false_commands += rep.false_commands
             out.idle_minutes += idle_minutes
-            for s in rep.segments:
-                if s.expected is None:
-                    continue
+            actions = [s for s in rep.segments if s.expected is not None]
+            if actions and actions[0].delay_s is not None:
+                out.first_delays.append(actions[0].delay_s)
+            for s in actions:
                 out.segments += 1
                 out.segments_right += bool(s.executed) and all(x == s.expected for x in s.executed)
                 out.repeats += s.executed.count(s.expected) > 1
@@ -184,9 +224,14 @@ def main() -> int:
         script = non_action_script(np.random.default_rng(seed), minutes=min(2.0, a.non_action_minutes - done))
         data = synth(script, fps=FPS, seed=seed, styles=styles)
         minutes = data.n_frames / FPS / 60
-        for out, (_, (k, floor, smooth, gate)) in zip(outcomes, configs, strict=True):
+        for out, (_, (k, floor, smooth, gate, min_frames)) in zip(outcomes, configs, strict=True):
             settings = RecognizerSettings(
-                checkpoint=a.checkpoint, k=k, confidence_floor=floor, smooth_frames=smooth, gate=gate
+                checkpoint=a.checkpoint,
+                k=k,
+                confidence_floor=floor,
+                smooth_frames=smooth,
+                gate=gate,
+                min_frames=min_frames,
             )
             out.non_action_starts += len(run_script(settings, data.nodes))
             out.non_action_minutes += minutes

@@ -57,7 +57,9 @@ class RecognitionPipeline:
         torch.set_num_threads(settings.torch_threads)
         self.settings = settings
         self.session = session
-        self.recognizer = StreamingRecognizer.from_checkpoint(settings.checkpoint)
+        self.recognizer = StreamingRecognizer.from_checkpoint(
+            settings.checkpoint, min_frames=settings.min_frames
+        )
         self.fsm = ActionFSM(
             FSMConfig(
                 k=settings.k,

@@ -35,6 +35,14 @@ class RecognizerSettings(TeleopSettings):
     lost_timeout_s: float = Field(
         1.0, gt=0, le=10.0, description="FSM: hold after this long without a classifiable window"
     )
+    min_frames: int | None = Field(
+        None,
+        ge=1,
+        le=1000,
+        description="classify a stream's first windows from this many frames on, the missing start "
+        "padded with the first frame, so the first action need not wait for a full window (none = "
+        "wait for the full window)",
+    )
     smooth_frames: int = Field(
         1,
         ge=1,

@@ -101,10 +101,17 @@ class StreamingRecognizer:
         preprocess: PreprocessConfig | None = None,
         continual: bool = True,
         gate: FamiliarityGate | None = None,
+        min_frames: int | None = None,
     ) -> None:
         if len(classes) != model.cfg.n_classes:
             raise ValueError(f"{len(classes)} class names for a model with {model.cfg.n_classes} outputs")
         self.window_size = int(window_size)
+        # Classify before the window is full (the first action sooner): from `min_frames` frames on,
+        # the missing start of the window is the first frame repeated, as if the operator had stood
+        # still before the stream began. The window size (the default) waits for a full window.
+        self.min_frames = self.window_size if min_frames is None else int(min_frames)
+        if not 1 <= self.min_frames <= self.window_size:
+            raise ValueError(f"min_frames must be in [1, {self.window_size}], got {min_frames!r}")
         self.classes = list(classes)
         self.gate = gate
         self.preprocess = preprocess or PreprocessConfig()
@@ -131,11 +138,28 @@ class StreamingRecognizer:
         self._fold(model)
         self.reset()
 
+    @property
+    def ready_fill(self) -> float:
+        """The window fill from which windows are classified (1.0: only full windows)."""
+        return self.min_frames / self.window_size
+
     @classmethod
-    def from_checkpoint(cls, path: str | Path | None = None, continual: bool = True) -> StreamingRecognizer:
+    def from_checkpoint(
+        cls, path: str | Path | None = None, continual: bool = True, min_frames: int | None = None
+    ) -> StreamingRecognizer:
         ck = load_checkpoint(path)
         gate = FamiliarityGate.from_dict(ck.gate)
-        rec = cls(ck.model, ck.window_size, ck.classes, ck.preprocess, continual=continual, gate=gate)
+        if min_frames is not None:
+            min_frames = min(min_frames, ck.window_size)  # a setting above the window: full windows only
+        rec = cls(
+            ck.model,
+            ck.window_size,
+            ck.classes,
+            ck.preprocess,
+            continual=continual,
+            gate=gate,
+            min_frames=min_frames,
+        )
         rec.fps = ck.fps  # the rate the model was trained at (the service warns on another)
         return rec
 
@@ -215,7 +239,9 @@ class StreamingRecognizer:
         self._raw[-1] = nodes
         self._count = min(self._count + 1, n)
         if self._count < n:
-            return StreamOutput(fill=self._count / n, ready=False, reason=REASON_FILLING)
+            if self._count < self.min_frames:
+                return StreamOutput(fill=self._count / n, ready=False, reason=REASON_FILLING)
+            return self._classify_partial()
         head = self._features_update(leaving) if self._primed and self.continual else None
         if head is None:
             why = self._full_features()
@@ -224,15 +250,36 @@ class StreamingRecognizer:
         else:
             why = self._why()
             recomputed = self._layers_on([(0, head), (n - 1, n)], slide=True)
+        return self._output(1.0, why, recomputed)
+
+    def _classify_partial(self) -> StreamOutput:
+        """A partly filled window, its start padded with the first frame, recomputed in full (the
+        padding shrinks every frame, so nothing carries over; at most N_w - min_frames frames of
+        a stream's start pay for it). The kept window is left as it was: the first full window
+        primes the caches from the real frames."""
+        n, m = self.window_size, self._count
+        real = self._raw
+        padded = real.copy()
+        padded[: n - m] = real[n - m]
+        self._raw = padded
+        try:
+            why = self._full_features()
+            recomputed = self._layers_on([(0, n)], slide=False)
+        finally:
+            self._raw = real
+        return self._output(m / n, why, recomputed)
+
+    def _output(self, fill: float, why: str, recomputed: int) -> StreamOutput:
+        """The classified window's StreamOutput (probabilities, label, the gate's verdict)."""
         logits = self._frame_w @ self._rings.view(self._head_i).numpy() + self.head_b
         e = np.exp(logits - logits.max())
         probs = (e / e.sum()).astype(np.float32)
         if not why and not np.all(np.isfinite(probs)):
             why = REASON_NONFINITE
         if why:
-            return StreamOutput(fill=1.0, ready=True, reason=why, recomputed_frames=recomputed)
+            return StreamOutput(fill=fill, ready=True, reason=why, recomputed_frames=recomputed)
         k = int(probs.argmax())
-        out = StreamOutput(1.0, True, probs, self.classes[k], float(probs[k]), "", recomputed)
+        out = StreamOutput(fill, True, probs, self.classes[k], float(probs[k]), "", recomputed)
         if self.gate is not None:
             pooled = (
                 torch.mv(self._rings.view(self._head_i + 1).t(), self._frame_wt) if self._n_pooled else None

@@ -188,3 +188,38 @@ def test_an_idle_operator_with_a_glitched_shoulder_commands_nothing() -> None:
             if d.transition is not None and d.transition.after != "hold":
                 started.append(d.transition.after)
         assert started == [], f"seed {seed}"
+
+
+@pytest.mark.parametrize("continual", [True, False])
+def test_partial_windows_are_the_first_frame_padded_and_leave_the_full_ones_unchanged(
+    continual: bool,
+) -> None:
+    """`min_frames`: from that many frames on, a window padded at its start with the first frame is
+    classified like a batch of that padded window; the full windows after it are bit-for-bit
+    those of a recognizer that waited (the padding never reaches the caches)."""
+    n_w, m = 40, 12
+    model = random_model(position_window=n_w)
+    nodes = synthesize(DEMO_SCRIPT[:3], seed=5, operator=OperatorProfile(dropout=0.1, burst_rate=0.5)).nodes[
+        :120
+    ]
+    early = StreamingRecognizer(model, n_w, class_names(True), continual=continual, min_frames=m)
+    waiting = StreamingRecognizer(model, n_w, class_names(True), continual=continual)
+    assert early.ready_fill == pytest.approx(m / n_w) and waiting.ready_fill == 1.0
+    for t in range(len(nodes)):
+        out, ref = early.push(nodes[t]), waiting.push(nodes[t])
+        if t < m - 1:
+            assert not out.ready and out.reason == REASON_FILLING
+        elif t < n_w - 1:
+            assert not ref.ready
+            padded = np.concatenate([np.repeat(nodes[:1], n_w - t - 1, axis=0), nodes[: t + 1]])
+            assert out.ready and out.fill == pytest.approx((t + 1) / n_w)
+            np.testing.assert_allclose(out.probabilities, _batch_probs(model, padded), atol=1e-5)
+        else:
+            np.testing.assert_array_equal(out.probabilities, ref.probabilities)
+
+
+def test_min_frames_out_of_range_is_refused() -> None:
+    model = random_model(position_window=40)
+    for bad in (0, 41):
+        with pytest.raises(ValueError, match="min_frames must be in"):
+            StreamingRecognizer(model, 40, class_names(True), min_frames=bad)
