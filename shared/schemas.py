@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import math
 import re
-from typing import Annotated, Any, ClassVar, Literal
+from typing import Annotated, Any, ClassVar, Literal, get_args
 
 import numpy as np
 from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, PlainSerializer
@@ -34,6 +34,12 @@ ACTION_CLASSES: tuple[str, ...] = ("cut", "stab", "flip", "push")
 IDLE = "idle"
 ActionName = Literal["cut", "stab", "flip", "push"]
 CommandAction = Literal["cut", "stab", "flip", "push", "hold", "stop", "resume"]
+#: Who issues ActionCommands, a closed set: the robot keeps one id/epoch track per origin (an
+#: open string let any publisher grow that table by one entry per fresh origin, without bound).
+#: The recognizer and third-party clients send on robot/command, the operator's console on
+#: operator/control; the robot refuses an origin on the other's key (counted as bad_origin).
+CommandOrigin = Literal["recognizer", "operator", "client"]
+COMMAND_ORIGINS: tuple[str, ...] = get_args(CommandOrigin)
 
 
 # --------------------------------------------------------------------------- arrays
@@ -218,7 +224,10 @@ class ActionCommand(Message):
     ttl_s: float = Field(0.5, gt=0, le=60)
     recognition_seq: int | None = None
     reason: str = ""
-    origin: str = Field("recognizer", description="who issued it: recognizer | operator | client")
+    origin: CommandOrigin = Field(
+        "recognizer",
+        description="who issued it: recognizer or client (robot/command), operator (operator/control)",
+    )
     epoch: int = Field(0, ge=0, description="issuer's start time in ms; a new epoch resets id ordering")
 
 

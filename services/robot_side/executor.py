@@ -15,6 +15,11 @@ Rules:
   also the watchdog or its liveliness; never for the operator's console). A command older than its
   ttl_s is refused as stale, one stamped more than ttl_s ahead of the robot's clock as future.
   Each verdict is counted in `counters`, and each refusal logged (at most every 5 s per kind).
+- Origins are the wire contract's closed set (`COMMAND_ORIGINS`), one track each, so the table
+  stays three entries whatever arrives. Each has its channel: `on_command` (robot/command) takes
+  the recognizer's and clients', `on_control` (operator/control) the operator's; any other is
+  refused as `bad_origin` before it touches a track (a recognizer-key "operator resume" released
+  the console's latched stop, and an "operator" command naming another origin moved its epoch).
 - The commanded action's preset runs and repeats while that action stays commanded (re-solved
   relative to the sponge's pose at each repeat). A different action preempts at once: the new plan
   starts from the controller's current setpoint and velocity (no jump), lifts the fork to a safe
@@ -38,7 +43,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from shared.logs import RateLimitedLog
-from shared.schemas import ActionCommand, RobotState
+from shared.schemas import COMMAND_ORIGINS, ActionCommand, RobotState
 
 from . import interp
 from .backend import RobotBackend
@@ -57,6 +62,7 @@ COUNTER_NAMES = (
     "old_epoch",
     "stale",
     "future",
+    "bad_origin",
     "preempted",
     "cycles",
     "watchdog",
@@ -67,7 +73,10 @@ COUNTER_NAMES = (
 )
 
 
-REFUSALS = ("duplicate", "out_of_order", "old_epoch", "stale", "future")  # counted verdicts
+REFUSALS = ("duplicate", "out_of_order", "old_epoch", "stale", "future", "bad_origin")  # counted verdicts
+#: which origins each entry point takes: the channel a command came on decides, not its claim
+COMMAND_CHANNEL_ORIGINS = frozenset(o for o in COMMAND_ORIGINS if o != "operator")  # robot/command
+CONTROL_CHANNEL_ORIGINS = frozenset(("operator",))  # operator/control
 
 
 @dataclass
@@ -111,7 +120,8 @@ class Executor:
         self.epoch = -1
         self.last_id = -1
         self.last_origin = ""
-        self._tracks: dict[str, _Track] = {}
+        # one per origin of the closed set, made here: a command never adds an entry
+        self._tracks: dict[str, _Track] = {o: _Track() for o in COMMAND_ORIGINS}
         self.operator_stopped = False
         self.armed = False
         self.tripped = False
@@ -127,13 +137,24 @@ class Executor:
 
     # ---------------------------------------------------------------- inputs
 
-    def _judge(self, cmd: ActionCommand, now: float) -> str:
+    def _judge(self, cmd: ActionCommand, now: float, allowed: frozenset[str]) -> str:
         """Dedup / ordering / TTL verdict for one command, per origin (recognizer, operator, client).
 
-        The origin's track (epoch, last id) changes only when the command is applied: a stale
-        command of a lower epoch must not switch the robot over to that epoch's run.
+        `allowed`: the origins the channel it came on may carry; any other origin (also one
+        outside the wire contract, from a caller that skipped validation) is refused before a
+        track is looked at. The origin's track (epoch, last id) changes only when the command is
+        applied: a stale command of a lower epoch must not switch the robot over to that epoch's run.
         """
-        track = self._tracks.setdefault(cmd.origin, _Track())
+        track = self._tracks.get(cmd.origin) if cmd.origin in allowed else None
+        if track is None:
+            return self._refuse(
+                "bad_origin",
+                "command %d (%s) with origin %.40r ignored: this channel takes %s",
+                cmd.command_id,
+                cmd.action,
+                cmd.origin,
+                " or ".join(sorted(allowed)),
+            )
         if cmd.origin == "operator" and cmd.action == "stop":
             # An operator stop is obeyed whatever its epoch, id or age (or clock skew): a second
             # console (or one restarted after a clock step back) made the first one's STOP an
@@ -241,11 +262,11 @@ class Executor:
         return self._count(verdict)
 
     def on_command(self, cmd: ActionCommand, now: float | None = None) -> str:
-        """Judge one recognizer command; returns its verdict ("applied" or the counter it went to)."""
+        """Judge one robot/command command (the recognizer's or a client's); returns its verdict
+        ("applied" or the counter it went to). An "operator" one is refused: the console's stop
+        and resume come on operator/control (`on_control`), which only its identity may put on."""
         now = self.clock() if now is None else now
-        if cmd.origin == "operator":
-            return self.on_control(cmd, now)
-        verdict = self._judge(cmd, now)
+        verdict = self._judge(cmd, now, COMMAND_CHANNEL_ORIGINS)
         if verdict != "applied":
             return verdict
         self.epoch = cmd.epoch
@@ -263,9 +284,10 @@ class Executor:
         return self._count("applied")
 
     def on_control(self, cmd: ActionCommand, now: float | None = None) -> str:
-        """The operator's console: `stop` latches a stop that only `resume` releases."""
+        """The operator's console (operator/control, origin "operator" only): `stop` latches a
+        stop that only `resume` releases."""
         now = self.clock() if now is None else now
-        verdict = self._judge(cmd, now)
+        verdict = self._judge(cmd, now, CONTROL_CHANNEL_ORIGINS)
         if verdict != "applied":
             return verdict
         if cmd.action == "stop":

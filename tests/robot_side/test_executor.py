@@ -43,7 +43,9 @@ class Script:
         )
 
     def send(self, action: str, **kw) -> str:
-        return self.ex.on_command(self.cmd(action, **kw))
+        """On the channel its origin sends on: the console's operator/control, else robot/command."""
+        cmd = self.cmd(action, **kw)
+        return (self.ex.on_control if cmd.origin == "operator" else self.ex.on_command)(cmd)
 
     def run(self, seconds: float, action: str | None = None, hz: float = 10.0, watch=None) -> None:
         """Tick for `seconds` of sim time, re-sending `action` at `hz` (level-triggered)."""
@@ -425,7 +427,7 @@ def test_the_acknowledged_id_and_origin_belong_to_one_command() -> None:
     ex = Executor(sim, ExecutorConfig(), clock=lambda: now)
     ex.on_command(ActionCommand(session="s", command_id=7, action="hold", issued_time=now, epoch=1))
     assert (ex.state(now).last_command_id, ex.state(now).last_command_origin) == (7, "recognizer")
-    ex.on_command(
+    ex.on_control(
         ActionCommand(session="s", command_id=2, action="stop", issued_time=now, epoch=5, origin="operator")
     )
     assert (ex.state(now).last_command_id, ex.state(now).last_command_origin) == (2, "operator")
@@ -543,3 +545,68 @@ def test_a_preset_whose_path_dips_into_the_board_is_refused_before_it_moves(scri
     # the same sponge pose still takes a stab: the refusal is the flip's, not the robot's
     script.run(1.0, "stab")
     assert script.ex.state().executing == "stab"
+
+
+# ------------------------------------------------------------------ origins: a closed set, one channel each
+
+
+def test_an_origin_outside_the_wire_contract_is_refused_by_the_decoder() -> None:
+    """10^4 fresh origins on the wire: every one a CodecError, none an ActionCommand."""
+    import msgpack
+    from pydantic import ValidationError
+
+    from shared.codec import CodecError, decode, encode
+
+    with pytest.raises(ValidationError, match="origin"):
+        ActionCommand(session="t", command_id=0, action="stab", issued_time=T0, origin="attacker")
+    body = msgpack.unpackb(encode(ActionCommand(session="t", command_id=0, action="stab", issued_time=T0)))
+    assert decode(msgpack.packb(body), ActionCommand).origin == "recognizer"
+    refused = 0
+    for i in range(10_000):
+        body["origin"] = f"fresh-{i}"
+        with pytest.raises(CodecError, match="origin"):
+            decode(msgpack.packb(body), ActionCommand)
+        refused += 1
+    assert refused == 10_000
+
+
+def test_ten_thousand_fresh_origins_keep_the_track_table_bounded_and_never_move_the_arm(script) -> None:
+    """A caller that skips validation (model_copy does not validate) still cannot grow the
+    per-origin table or move the arm with an origin outside the closed set: the executor kept one
+    track per origin it ever saw, and followed each fresh one as a new run."""
+    ex, sim = script.ex, script.sim
+    q0, set0 = sim.joint_state().positions.copy(), sim.setpoint()[0].copy()
+    base = script.cmd("stab", cid=0, epoch=1)
+    for i in range(10_000):
+        forged = base.model_copy(update={"origin": f"fresh-{i}", "issued_time": ex.clock()})
+        handler = ex.on_control if i % 2 else ex.on_command
+        assert handler(forged) == "bad_origin"
+        if i % 100 == 0:
+            ex.tick()
+    assert len(ex._tracks) == 3 and set(ex._tracks) == {"recognizer", "operator", "client"}
+    assert ex.counters["bad_origin"] == 10_000 and ex.counters["applied"] == 0
+    script.run(1.0)
+    st = ex.state()
+    assert st.mode == "idle" and st.executing is None and not ex.armed and ex.desired is None
+    assert np.array_equal(sim.setpoint()[0], set0)  # never commanded anywhere
+    assert np.abs(sim.joint_state().positions - q0).max() < 1e-3  # (the physics settles by ~2 urad)
+    # the contract's origins are still followed afterwards
+    assert script.send("stab") == "applied"
+
+
+def test_each_channel_takes_only_its_own_origins(script) -> None:
+    """An "operator" resume on robot/command (the recognizer's key) cannot release the console's
+    latched stop, and a "recognizer" command on operator/control cannot move the recognizer's run."""
+    ex = script.ex
+    script.run(0.5, "cut")
+    assert ex.on_control(script.cmd("stop", cid=0, epoch=7, origin="operator")) == "control"
+    sneaky = script.cmd("resume", cid=1, epoch=8, origin="operator")
+    assert ex.on_command(sneaky) == "bad_origin" and ex.operator_stopped
+    script.run(1.0, "cut")
+    assert ex.state().mode == "stopped"
+    # a recognizer-origin command on the console's key: its epoch would have locked the real run out
+    hijack = script.cmd("stab", cid=0, epoch=10**12, origin="recognizer")
+    assert ex.on_control(hijack) == "bad_origin" and ex._tracks["recognizer"].epoch == 1
+    assert ex.on_control(script.cmd("resume", cid=2, epoch=7, origin="operator")) == "control"
+    script.run(0.3, "cut")
+    assert ex.state().executing == "cut" and ex.counters["bad_origin"] == 2

@@ -34,7 +34,8 @@ class Script:
             epoch=epoch,
             origin=origin,
         )
-        return self.ex.on_command(cmd)
+        # on the channel its origin sends on: the console's operator/control, else robot/command
+        return (self.ex.on_control if origin == "operator" else self.ex.on_command)(cmd)
 
     def stream(self, action: str, ids: range, epoch: int, origin: str = "client") -> list[str]:
         """Send `action` at 10 Hz with these ids, ticking the sim in between."""
