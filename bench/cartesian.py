@@ -7,8 +7,11 @@ the line and how fast it goes, on go_to_cartesian_pose-style cases (a position, 
 Each case is a CARTESIAN MotionTrajectory with the SDK's default waypoint options (0.6 m/s,
 0.6 m/s^2, 1.57 rad/s, 1.57 rad/s^2, joint speed ratio 1.0), run in real physics (not paced).
 Reported: the largest distance of the measured right_hand position from the start-goal line, the
-measured peak tip speed, and the baseline measured in the same run: the peak speed the line's own
-speed profile allows (its accelerations bound a short line below max_linear_speed).
+measured peak tip speed, and the baseline computed for the same line: the peak tip speed and the
+shortest duration the Cartesian limits alone allow (a trapezoid of the path speed within
+max_linear/rotational speed and accel; on these short lines the accelerations keep it below
+max_linear_speed, and the joint limits can only lower it), and the fastest measured joint speed
+as a share of its limit (velocity limit x max_joint_speed_ratio).
 Targets: deviation <= 5 mm; peak >= 80 % of the allowed speed.
 """
 
@@ -26,7 +29,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from services.robot_side.intera import Limb, MotionTrajectory, MotionWaypoint, MotionWaypointOptions  # noqa: E402
-from services.robot_side.intera.motion import TrajectoryOptions, _line_profile  # noqa: E402
+from services.robot_side.intera.cartesian import cartesian_bound  # noqa: E402
+from services.robot_side.intera.motion import TrajectoryOptions  # noqa: E402
 from services.robot_side.kinematics import NEUTRAL  # noqa: E402
 from services.robot_side.sim import SawyerSim  # noqa: E402
 
@@ -51,12 +55,13 @@ def run_case(target, quat) -> dict:
         )
         traj = MotionTrajectory(limb=limb, trajectory_options=TrajectoryOptions("CARTESIAN"))
         traj.append_waypoint(wp)
-        path, speed = [], []
+        path, speed, joint_speed = [], [], []
 
         def hook() -> None:
             p, _, v, _ = sim.hand_pose()
             path.append(p.copy())
             speed.append(float(np.linalg.norm(v)))
+            joint_speed.append(sim.joint_state().velocities.copy())
 
         sim.add_step_hook(hook)
         result = traj.send_trajectory(timeout=120)
@@ -65,9 +70,10 @@ def run_case(target, quat) -> dict:
         line = (goal - p0) / dist
         deviation = max(float(np.linalg.norm(np.cross(p - p0, line))) for p in path)
         angle = 2 * math.acos(min(1.0, abs(float(np.dot(q0, q1 / np.linalg.norm(q1))))))
-        duration, s_at, _ = _line_profile(dist, angle, opts)
-        ts = np.linspace(0, duration, 400)
-        allowed = max((s_at(t + 1e-3) - s_at(t)) / 1e-3 * dist for t in ts)
+        duration, allowed = cartesian_bound(dist, angle, opts)
+        kin = sim.kin
+        limit = kin.velocity * opts.max_joint_speed_ratio
+        joint_peak = np.max(np.abs(np.array(joint_speed)), axis=0) / limit
         return {
             "ok": bool(result),
             "errorId": result.errorId,
@@ -78,7 +84,8 @@ def run_case(target, quat) -> dict:
             "allowed_peak_m_s": round(allowed, 3),
             "peak_ratio": round(max(speed) / allowed, 3),
             "duration_s": round(result.trajectory_duration, 2),
-            "profile_duration_s": round(duration, 2),
+            "cartesian_bound_s": round(duration, 2),
+            "joint_speed_peak_ratio": round(float(joint_peak.max()), 3),
             "final_error_mm": round(float(np.linalg.norm(sim.hand_pose()[0] - goal)) * 1000, 2),
         }
     finally:
@@ -96,7 +103,8 @@ def main() -> int:
         print(
             f"{name:15s} ok={r['ok']} deviation {r['deviation_mm']:.2f} mm, peak {r['peak_m_s']:.3f} m/s of "
             f"{r['allowed_peak_m_s']:.3f} allowed ({100 * r['peak_ratio']:.0f} %), {r['duration_s']:.2f} s "
-            f"(profile {r['profile_duration_s']:.2f} s), final error {r['final_error_mm']:.2f} mm",
+            f"(Cartesian bound {r['cartesian_bound_s']:.2f} s), fastest joint at "
+            f"{100 * r['joint_speed_peak_ratio']:.0f} % of its limit, final error {r['final_error_mm']:.2f} mm",
             flush=True,
         )
     met = all(r["ok"] and r["deviation_mm"] <= 5.0 for r in rows)

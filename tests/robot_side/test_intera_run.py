@@ -99,9 +99,10 @@ def test_a_cartesian_pose_from_a_mutable_tip_state_is_reached(tmp_path) -> None:
 
 def test_a_cartesian_line_stays_straight_and_fast_under_reorientation(limb, sim) -> None:
     """The tip strayed 89-102 mm from the line with a large re-orientation and ran at 0.06-0.26
-    m/s; sampled on a speed profile it stays within 5 mm and reaches the profile's peak."""
+    m/s; it stays within 5 mm and reaches the peak speed the Cartesian limits allow."""
     from services.robot_side.intera import MotionTrajectory, MotionWaypoint, MotionWaypointOptions
-    from services.robot_side.intera.motion import TrajectoryOptions, _line_profile
+    from services.robot_side.intera.cartesian import cartesian_bound
+    from services.robot_side.intera.motion import TrajectoryOptions
 
     p0 = sim.hand_pose()[0].copy()
     goal = np.array([0.5, -0.2, 0.25])
@@ -121,12 +122,9 @@ def test_a_cartesian_line_stays_straight_and_fast_under_reorientation(limb, sim)
     assert deviation < 0.005
     q0 = sim.kin.fk(NEUTRAL).orientation
     angle = 2 * math.acos(min(1.0, abs(float(np.dot(q0, [0, 1, 0, 0])))))
-    duration, s_at, _ = _line_profile(float(np.linalg.norm(goal - p0)), angle, opts)
-    allowed = max(
-        (s_at(t + 0.01) - s_at(t)) / 0.01 * np.linalg.norm(goal - p0) for t in np.linspace(0, duration, 200)
-    )
+    duration, allowed = cartesian_bound(float(np.linalg.norm(goal - p0)), angle, opts)
     assert 0.8 * allowed <= max(speed) <= 0.6 * 1.05
-    assert result.trajectory_duration < 1.3 * duration
+    assert duration <= result.trajectory_duration < 1.3 * duration
 
 
 def test_the_ik_null_space_goal_pulls_only_the_joints_it_names() -> None:

@@ -231,25 +231,29 @@ class Limb:
         tag: object = (API_TAG, "path"),
         min_durations: list[float] | None = None,
         tight_blends: bool = False,
+        prebuilt: Callable[[np.ndarray, np.ndarray], interp.JointTrajectory | None] | None = None,
     ):
         """Plan from the current setpoint through `waypoints` and hand it to the controller
-        (`tight_blends`: see interp.plan)."""
+        (`tight_blends`: see interp.plan). `prebuilt(q0, v0)`, if given, may return the
+        trajectory itself for that setpoint (a timed Cartesian line); None plans as without it."""
         kin = self.sim.kin
         with self.sim.lock:
             q0, v0 = self.sim.setpoint()
-            traj = interp.plan(
-                q0,
-                waypoints,
-                [kin.velocity * r for r in speed_ratios],
-                accel if accel is not None else kin.accel,
-                v_start=v0,
-                labels=labels,
-                blend=blend,
-                lower=kin.lower,
-                upper=kin.upper,
-                min_durations=min_durations,
-                tight_blends=tight_blends,
-            )
+            traj = prebuilt(q0, v0) if prebuilt is not None else None
+            if traj is None:
+                traj = interp.plan(
+                    q0,
+                    waypoints,
+                    [kin.velocity * r for r in speed_ratios],
+                    accel if accel is not None else kin.accel,
+                    v_start=v0,
+                    labels=labels,
+                    blend=blend,
+                    lower=kin.lower,
+                    upper=kin.upper,
+                    min_durations=min_durations,
+                    tight_blends=tight_blends,
+                )
             # Refused before anything moves if the path dips into the table or the board (or,
             # from a start already that low, any lower than it starts).
             collision = self.sim.path_collision(traj, q0)

@@ -13,8 +13,9 @@
 Each waypoint's options govern the segment that ends at it (as in Intera). Segments are quintic
 (minimum-jerk) profiles timed so no joint exceeds max_joint_speed_ratio x its velocity limit or its
 acceleration limit; the arm stops at each waypoint unless its corner_distance is > 0, in which
-case it passes through. With interpolation_type 'CARTESIAN' the tip follows straight lines
-(the path is sampled every 1 cm and solved by IK). Quirks of the SDK fixed here: integer speed
+case it passes through. With interpolation_type 'CARTESIAN' the tip follows straight lines,
+sampled, solved by IK and timed within the Cartesian and the joint limits together
+(intera/cartesian.py); a line starts and ends at rest. Quirks of the SDK fixed here: integer speed
 ratios and per-joint tolerance lists work, an acceleration ratio scales all seven joints, and
 `send_trajectory` returns a result that is truthy on success (never None); refusals (unknown
 joints, NaN, targets beyond limits, unreachable poses) come back as a failed result with an
@@ -25,14 +26,15 @@ from __future__ import annotations
 
 import copy
 import logging
-import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
-from ..kinematics import MOTION_DEFAULT, NEUTRAL, IKError, matrix_to_quat
+from .. import interp
+from ..kinematics import MOTION_DEFAULT, NEUTRAL, IKError
+from .cartesian import LinePiece, line_geometry, line_path, time_line
 from .errors import (
     CommandRefused,
     InvalidValueError,
@@ -62,9 +64,6 @@ ACCEL_PRESETS: dict[str, tuple[float, ...]] = {
 }
 SPEED_PRESETS = {"slow": 0.25, "medium": 0.6, "fast": 0.9, "express": 1.0}
 N_JOINTS = 7
-CARTESIAN_STEP = 0.01  # m between IK samples on a straight-line segment
-CARTESIAN_ANGLE_STEP = 0.02  # rad of re-orientation between IK samples (a turn about the tip)
-RAMP_SAMPLES = 6  # IK samples at least, in each speed-up and slow-down ramp of a straight line
 SAMPLE_LABEL = "(line sample)"  # label object of the IK samples between two Cartesian waypoints
 SETTLE_S = 1.0  # how long the goal check waits for the arm to settle within its tolerances
 
@@ -407,6 +406,65 @@ class MotionTrajectory:
                 f"pose {np.round(p, 4).tolist()} for {endpoint} is unreachable: {exc}"
             ) from None
 
+    def _line(self, wp: MotionWaypoint, q_start: np.ndarray, rest, tool) -> LinePiece | None:
+        """The straight line from q_start's pose to the waypoint's, sampled and timed; None for a
+        line of no length and no turn (solved as one IK target)."""
+        kin = self.limb.sim.kin
+        p, q = wp.pose
+        *_, dist, angle = line_geometry(kin, q_start, p, q, tool)
+        if dist < 1e-6 and angle < 1e-6:
+            return None
+
+        def solve(p_, q_, seed):
+            return self._ik(p_, q_, wp.active_endpoint, seed, rest, tight=True)
+
+        path, dist, angle = line_path(kin, q_start, p, q, tool, rest, solve)
+        o = wp.options
+        return time_line(
+            path,
+            dist,
+            angle,
+            o,
+            kin.velocity * o.max_joint_speed_ratio,
+            np.minimum(np.array(o.max_joint_accel), kin.accel),
+        )
+
+    def _compose(self, q0, v0, targets, opts, blend, labels, mins) -> interp.JointTrajectory | None:
+        """The whole motion with each straight line as its own timed piece and the joint-space
+        waypoints between them planned by interp.plan (from rest: a line starts and ends at rest),
+        for a start at rest where resolve() started; None otherwise (interp.plan does it all)."""
+        if not self._pieces or np.any(np.abs(v0) > 1e-9) or np.any(np.abs(q0 - self._start) > 1e-9):
+            return None
+        kin = self.limb.sim.kin
+        segments: list[interp.Segment] = []
+        t, i, n, q = 0.0, 0, len(targets), np.asarray(q0, dtype=float)
+        while i < n:
+            piece = self._pieces.get(i)
+            if piece is not None:
+                m = len(piece.q) - 1
+                segments += piece.segments(t, labels[i : i + m])
+                t += float(piece.times[-1])
+            else:
+                m = 1
+                while i + m < n and (i + m) not in self._pieces:
+                    m += 1
+                part = interp.plan(
+                    q,
+                    targets[i : i + m],
+                    [kin.velocity * o.max_joint_speed_ratio for o in opts[i : i + m]],
+                    [np.minimum(np.array(o.max_joint_accel), kin.accel) for o in opts[i : i + m]],
+                    labels=labels[i : i + m],
+                    blend=blend[i : i + m],
+                    lower=kin.lower,
+                    upper=kin.upper,
+                    min_durations=mins[i : i + m],
+                )
+                segments += [interp.Segment(g.coeffs, g.t0 + t, g.duration, g.label) for g in part.segments]
+                t += part.duration
+            i += m
+            q = np.asarray(targets[i - 1], dtype=float)
+        return interp.JointTrajectory(segments, q.copy(), list(labels))
+
     def resolve(
         self,
     ) -> tuple[list[np.ndarray], list[MotionWaypointOptions], list[bool], list[str], list[float]]:
@@ -424,8 +482,9 @@ class MotionTrajectory:
         cartesian = self.trajectory_options.interpolation_type.upper() == "CARTESIAN"
         if self.trajectory_options.interpolation_type.upper() not in ("JOINT", "CARTESIAN"):
             raise CommandRefused(f"unknown interpolation_type {self.trajectory_options.interpolation_type!r}")
-        kin = self.limb.sim.kin
         q_prev = self.limb.sim.setpoint()[0]
+        self._start = q_prev.copy()
+        self._pieces: dict[int, LinePiece] = {}  # first target index -> the timed line from there
         targets, opts, blend, labels, min_times = [], [], [], [], []
         for i, wp in enumerate(self.waypoints):
             step_time = 0.0  # shortest time per segment (only straight-line segments have one)
@@ -435,40 +494,23 @@ class MotionTrajectory:
                 if not np.all(np.isfinite(p)) or (q is not None and not np.all(np.isfinite(q))):
                     raise InvalidValueError(f"waypoint {i}: pose holds NaN or infinity")
                 rest = self._joint_target(wp, base=q_prev) if wp.get_joint_angles() else NEUTRAL
+                line = None
                 if cartesian:
-                    start = kin.fk_matrix(q_prev, tool)
-                    dist = float(np.linalg.norm(p - start[:3, 3]))
-                    q_end = q if q is not None else matrix_to_quat(start[:3, :3])
-                    q0 = matrix_to_quat(start[:3, :3])
-                    unit_end = np.asarray(q_end, dtype=float) / np.linalg.norm(q_end)
-                    angle = 2.0 * math.acos(min(1.0, abs(float(np.dot(q0, unit_end)))))
-                    duration, s_at, t_ramp = _line_profile(dist, angle, wp.options)
-                    # samples evenly spaced in time along the profile: at most CARTESIAN_STEP and
-                    # CARTESIAN_ANGLE_STEP apart where the line cruises, and RAMP_SAMPLES in each
-                    # ramp (coarser, the joint blends overshot the speed limit by 9 % as it slowed)
-                    cruise_rate = max(dist / CARTESIAN_STEP, angle / CARTESIAN_ANGLE_STEP)
-                    rate = cruise_rate * _peak_rate(dist, angle, wp.options)
-                    if t_ramp > 0:
-                        rate = max(rate, RAMP_SAMPLES / t_ramp)
-                    n = max(1, int(math.ceil(duration * rate))) if duration > 0 else 1
-                    step_time = duration / n
-                    for k in range(1, n):
-                        s = s_at(k * step_time)
-                        qi = self._ik(
-                            start[:3, 3] + s * (p - start[:3, 3]),
-                            _slerp(q0, q_end, s),
-                            wp.active_endpoint,
-                            q_prev,
-                            rest,
-                            tight=True,
-                        )
-                        targets.append(qi)
+                    line = self._line(wp, q_prev, rest, tool)
+                if line is not None:
+                    # the line's samples (its last one is the goal), timed as one piece
+                    self._pieces[len(targets)] = line
+                    durations = line.durations
+                    for k in range(1, len(line.q) - 1):
+                        targets.append(line.q[k])
                         opts.append(wp.options)
                         blend.append(True)
                         labels.append(SAMPLE_LABEL)
-                        min_times.append(step_time)
-                        q_prev = qi
-                qt = self._ik(p, q, wp.active_endpoint, q_prev, rest)
+                        min_times.append(durations[k - 1])
+                    step_time = durations[-1]
+                    qt = line.q[-1]
+                else:
+                    qt = self._ik(p, q, wp.active_endpoint, q_prev, rest)
             else:
                 qt = self._joint_target(wp, base=q_prev)
             targets.append(qt)
@@ -514,6 +556,7 @@ class MotionTrajectory:
                 tag=(API_TAG, self.label),
                 min_durations=min_times,
                 tight_blends=any(lab is SAMPLE_LABEL for lab in labels),
+                prebuilt=lambda q0, v0: self._compose(q0, v0, targets, opts, blend, labels, min_times),
             )
         except CommandRefused as exc:  # e.g. a path through the table: refused before it moves
             self._motion = None
@@ -620,62 +663,9 @@ class MotionTrajectory:
         return m.interrupted or ("done" if m.done else "running")
 
 
-def _peak_rate(dist: float, angle: float, o: MotionWaypointOptions) -> float:
-    """The largest ds/dt (path fraction per second) the line's speed limits allow."""
-    limits = [o.max_linear_speed / dist if dist > 1e-9 else math.inf]
-    limits.append(o.max_rotational_speed / angle if angle > 1e-9 else math.inf)
-    return min(limits)
-
-
-def _line_profile(dist: float, angle: float, o: MotionWaypointOptions):
-    """(duration, s(t), ramp time): the speed profile along a straight line of `dist` m and `angle` rad of
-    re-orientation, s running from 0 to 1. It cruises at the waypoint's max_linear_speed /
-    max_rotational_speed (whichever binds) and speeds up and slows down on cosine ramps whose peak
-    acceleration is max_linear_accel / max_rotational_accel; a line too short to reach the top
-    speed peaks lower. The ramps start and end with zero acceleration: with a constant one (a
-    trapezoid) the last sample's stop needed ~3x the acceleration and the joint planner stretched
-    the whole line (0.08 m/s of the 0.33 allowed)."""
-    if dist < 1e-9 and angle < 1e-9:
-        return 0.0, lambda t: 1.0, 0.0
-    v = _peak_rate(dist, angle, o)
-    a = min(
-        o.max_linear_accel / dist if dist > 1e-9 else math.inf,
-        o.max_rotational_accel / angle if angle > 1e-9 else math.inf,
-    )
-    v = min(v, math.sqrt(2.0 * a / math.pi))  # both ramps (pi/2 v^2 / a of s) must fit in 1
-    t_ramp = math.pi / 2.0 * v / a
-    cruise = max(0.0, (1.0 - v * t_ramp) / v)
-    total = 2.0 * t_ramp + cruise
-
-    def ramp(t: float) -> float:  # s covered t into a ramp from rest
-        return 0.5 * v * (t - t_ramp / math.pi * math.sin(math.pi * t / t_ramp))
-
-    def s_at(t: float) -> float:
-        t = min(max(t, 0.0), total)
-        if t < t_ramp:
-            return ramp(t)
-        if t < t_ramp + cruise:
-            return 0.5 * v * t_ramp + v * (t - t_ramp)
-        return 1.0 - ramp(total - t)
-
-    return total, s_at, t_ramp
-
-
 def _released(sim) -> bool:
     """SawyerSim.released, for any sim-like object (one without it is never released)."""
     return bool(getattr(sim, "released", False))
-
-
-def _slerp(q0, q1, s: float) -> np.ndarray:
-    q0, q1 = np.asarray(q0, dtype=float), np.asarray(q1, dtype=float)
-    d = float(np.dot(q0, q1))
-    if d < 0:
-        q1, d = -q1, -d
-    if d > 0.9995:
-        q = q0 + s * (q1 - q0)
-        return q / np.linalg.norm(q)
-    th = math.acos(d)
-    return (math.sin((1 - s) * th) * q0 + math.sin(s * th) * q1) / math.sin(th)
 
 
 __all__ = [

@@ -1,0 +1,249 @@
+"""Straight-line Cartesian segments of a MotionTrajectory: the joint path and its timing.
+
+A line from the arm's pose to a goal pose (the tip moving straight, the orientation slerped, both
+by the same path fraction s in [0, 1]) is sampled on an even grid of s and each sample solved by
+continuation from the previous one: a fixed null-space pull towards the waypoint's bias, then
+Newton steps with the exact pseudo-inverse. The joint path q(s) is therefore smooth (the general
+IK's null-space pull acts per solver iteration, and a varying number of iterations per sample left
+kinks that needed 2-3x the acceleration limits to follow at speed).
+
+The path is then timed time-optimally (a forward-backward pass on x = ds/dt^2 over the grid, as
+in TOPP): at every sample, ds/dt is as high as max_linear_speed / max_rotational_speed, each
+joint's velocity limit x max_joint_speed_ratio and the reachable deceleration allow, and ds/dt^2
+as high as max_linear_accel / max_rotational_accel and each joint's acceleration limit allow.
+Between samples each joint follows the quintic through the samples' positions, velocities and
+accelerations; if any sampled peak of those quintics exceeds a joint limit, the whole line is
+slowed uniformly by the factor that brings it back within the limit.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from .. import interp
+from ..kinematics import matrix_to_quat, quat_to_matrix, rotation_vector
+
+LINE_STEP = 0.005  # m of travel between samples
+LINE_ANGLE_STEP = 0.01  # rad of re-orientation between samples
+MIN_INTERVALS = 16  # a short line still gets this many samples (the speed ramps need them)
+JOINT_MARGIN = 0.97  # the timing aims at this share of each joint limit (the quintics' peaks
+# between samples land a little above the samples' own)
+NULLSPACE_PULL = 1.0  # null-space pull towards the bias per unit of s (e^-1 of the way over a line)
+MAX_SAMPLE_STEP = 0.2  # rad: a continuation step larger than this is solved by the general IK
+
+
+@dataclass
+class LinePiece:
+    """A timed straight line: joint sample q[k] is reached times[k] s after the start, with joint
+    velocity qd[k] and acceleration qdd[k]; row 0 is the start, the last row the goal."""
+
+    q: np.ndarray  # (n + 1, 7) joint samples, q[0] the start
+    times: np.ndarray  # (n + 1,) seconds from the line's start
+    qd: np.ndarray
+    qdd: np.ndarray
+    slowed: float  # the uniform factor the quintic check applied (1.0: none needed)
+
+    @property
+    def durations(self) -> list[float]:
+        return [float(d) for d in np.diff(self.times)]
+
+    def segments(self, t0: float, labels: list[str]) -> list[interp.Segment]:
+        out = []
+        for k in range(1, len(self.q)):
+            T = float(self.times[k] - self.times[k - 1])
+            c = interp.quintic(
+                self.q[k - 1], self.qd[k - 1], self.qdd[k - 1], self.q[k], self.qd[k], self.qdd[k], T
+            )
+            out.append(interp.Segment(c, t0 + float(self.times[k - 1]), T, labels[k - 1]))
+        return out
+
+
+def cartesian_bound(dist: float, angle: float, options) -> tuple[float, float]:
+    """(shortest duration s, peak tip speed m/s) of a line the Cartesian limits alone allow: the
+    trapezoid (or triangle, on a short line) of ds/dt within max_linear / max_rotational speed and
+    accel. The joint limits can only make a line slower than this."""
+    if dist < 1e-9 and angle < 1e-9:
+        return 0.0, 0.0
+    v = min(
+        options.max_linear_speed / dist if dist > 1e-9 else math.inf,
+        options.max_rotational_speed / angle if angle > 1e-9 else math.inf,
+    )
+    a = min(
+        options.max_linear_accel / dist if dist > 1e-9 else math.inf,
+        options.max_rotational_accel / angle if angle > 1e-9 else math.inf,
+    )
+    v = min(v, math.sqrt(a))  # a triangle when the line is too short to reach v
+    return 1.0 / v + v / a, v * dist
+
+
+def line_geometry(
+    kin, q_start, position, orientation, tool
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float, float]:
+    """(start position, start quaternion, goal position, goal quaternion, distance m, turn rad)."""
+    start = kin.fk_matrix(q_start, tool)
+    p0 = start[:3, 3].copy()
+    qa = matrix_to_quat(start[:3, :3])
+    qb = qa if orientation is None else np.asarray(orientation, dtype=float) / np.linalg.norm(orientation)
+    p1 = np.asarray(position, dtype=float)
+    dist = float(np.linalg.norm(p1 - p0))
+    angle = 2.0 * math.acos(min(1.0, abs(float(np.dot(qa, qb)))))
+    return p0, qa, p1, qb, dist, angle
+
+
+def line_path(
+    kin,
+    q_start,
+    position,
+    orientation,
+    tool,
+    rest,
+    solve: Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray],
+) -> tuple[np.ndarray, float, float]:
+    """Joint samples (n + 1, 7) of the straight line from q_start's pose to the goal on an even
+    grid of s, the line's length and its turn. `solve(p, quat, seed)` is the general IK, used
+    where continuation fails (near a joint limit); it raises when a pose is unreachable."""
+    p0, qa, p1, qb, dist, angle = line_geometry(kin, q_start, position, orientation, tool)
+    n = max(MIN_INTERVALS, math.ceil(dist / LINE_STEP), math.ceil(angle / LINE_ANGLE_STEP))
+    rest = np.asarray(rest, dtype=float)
+    qs = [np.asarray(q_start, dtype=float).copy()]
+    for k in range(1, n + 1):
+        s = k / n
+        p, quat = p0 + s * (p1 - p0), _slerp(qa, qb, s)
+        q = _follow(kin, qs[-1], p, quat_to_matrix(quat), tool, rest, NULLSPACE_PULL / n)
+        if q is None:
+            q = solve(p, quat, qs[-1])
+        qs.append(q)
+    return np.array(qs), dist, angle
+
+
+def _follow(kin, q_prev, p, rot, tool, rest, pull) -> np.ndarray | None:
+    """The sample at pose (p, rot) continued from q_prev, or None where Newton does not converge
+    within the joint limits (or jumps)."""
+    jac, _ = kin.jacobian(q_prev, tool)
+    j_pinv = np.linalg.pinv(jac, rcond=1e-4)
+    q = q_prev + (np.eye(7) - j_pinv @ jac) @ (pull * (rest - q_prev))
+    for _ in range(30):
+        jac, tip = kin.jacobian(q, tool)
+        e = np.concatenate([p - tip[:3, 3], rotation_vector(rot @ tip[:3, :3].T)])
+        if np.linalg.norm(e[:3]) < 1e-7 and np.linalg.norm(e[3:]) < 1e-6:
+            if not kin.within_limits(q) or np.max(np.abs(q - q_prev)) > MAX_SAMPLE_STEP:
+                return None
+            return q
+        q = q + np.linalg.pinv(jac, rcond=1e-4) @ e
+    return None
+
+
+def time_line(
+    q: np.ndarray,
+    dist: float,
+    angle: float,
+    options,
+    v_max: np.ndarray,
+    a_max: np.ndarray,
+) -> LinePiece:
+    """Time-optimal timing of the joint samples `q` (even in s) within the options' Cartesian
+    limits and the joint limits `v_max` / `a_max`, from rest to rest."""
+    n = len(q) - 1
+    h = 1.0 / n
+    s = np.linspace(0.0, 1.0, n + 1)
+    dq = np.gradient(q, s, axis=0, edge_order=2)
+    ddq = np.gradient(dq, s, axis=0, edge_order=2)
+    v_cart = min(
+        options.max_linear_speed / dist if dist > 1e-9 else math.inf,
+        options.max_rotational_speed / angle if angle > 1e-9 else math.inf,
+    )
+    a_cart = min(
+        options.max_linear_accel / dist if dist > 1e-9 else math.inf,
+        options.max_rotational_accel / angle if angle > 1e-9 else math.inf,
+    )
+    vm = JOINT_MARGIN * np.asarray(v_max, dtype=float)
+    am = JOINT_MARGIN * np.asarray(a_max, dtype=float)
+
+    def u_range(i: int, x: float) -> tuple[float, float]:
+        """The ds/dt^2 interval the limits allow at sample i moving at ds/dt = sqrt(x)."""
+        lo, hi = -a_cart, a_cart
+        d, dd = dq[i], ddq[i]
+        moving = np.abs(d) > 1e-9
+        if np.any(moving):
+            b1 = (-am[moving] - dd[moving] * x) / d[moving]
+            b2 = (am[moving] - dd[moving] * x) / d[moving]
+            lo = max(lo, float(np.max(np.minimum(b1, b2))))
+            hi = min(hi, float(np.min(np.maximum(b1, b2))))
+        if np.any(~moving) and np.any(np.abs(dd[~moving]) * x > am[~moving]):
+            return 1.0, -1.0  # a joint at rest on the path's curve: too fast for its acceleration
+        return lo, hi
+
+    # velocity caps: the Cartesian speeds and each joint's velocity limit
+    with np.errstate(divide="ignore"):
+        joint_cap = np.min(np.where(np.abs(dq) > 1e-12, (vm / np.abs(dq)) ** 2, math.inf), axis=1)
+    x_cap = np.minimum(joint_cap, v_cart**2)
+
+    def largest(i: int, ok: Callable[[float], bool]) -> float:
+        if ok(x_cap[i]):
+            return float(x_cap[i])
+        lo, hi = 0.0, float(min(x_cap[i], 1e6))
+        for _ in range(50):
+            mid = 0.5 * (lo + hi)
+            lo, hi = (mid, hi) if ok(mid) else (lo, mid)
+        return lo
+
+    # backward: the largest x at each sample from which the rest of the line can still stop
+    reach = np.zeros(n + 1)
+    for i in range(n - 1, 0, -1):
+        nxt = reach[i + 1]
+
+        def can_stop(x: float, i: int = i, nxt: float = nxt) -> bool:
+            lo, hi = u_range(i, x)
+            return max(lo, -x / (2 * h)) <= min(hi, (nxt - x) / (2 * h)) + 1e-12
+
+        reach[i] = largest(i, can_stop)
+    # forward: as fast as the limits allow, staying where the line can still stop
+    x = np.zeros(n + 1)
+    for i in range(n):
+        lo, hi = u_range(i, x[i])
+        u = min(hi, (reach[i + 1] - x[i]) / (2 * h))
+        u = max(u, -x[i] / (2 * h))
+        x[i + 1] = min(max(0.0, x[i] + 2 * h * u), reach[i + 1])
+    x[n] = 0.0
+    sd = np.sqrt(np.maximum(x, 0.0))
+    dt = 2 * h / np.maximum(sd[:-1] + sd[1:], 1e-12)
+    times = np.concatenate([[0.0], np.cumsum(dt)])
+    u_int = np.diff(x) / (2 * h)  # ds/dt^2 on each interval (constant: x is linear in s there)
+    u_node = np.empty(n + 1)
+    u_node[1:-1] = 0.5 * (u_int[:-1] + u_int[1:])
+    u_node[0], u_node[-1] = u_int[0], u_int[-1]
+    qd = dq * sd[:, None]
+    qdd = dq * u_node[:, None] + ddq * x[:, None]
+    qd[0] = qd[-1] = 0.0
+    piece = LinePiece(np.asarray(q, dtype=float), times, qd, qdd, 1.0)
+    # the quintics between samples peak a little above the samples: slow the whole line
+    # uniformly where they break a limit (times x f, velocities / f, accelerations / f^2)
+    f = _overshoot(piece, np.asarray(v_max, dtype=float), np.asarray(a_max, dtype=float))
+    if f > 1.0:
+        f *= 1.0001
+        piece = LinePiece(piece.q, times * f, qd / f, qdd / f**2, f)
+    return piece
+
+
+def _overshoot(piece: LinePiece, v_max: np.ndarray, a_max: np.ndarray) -> float:
+    worst = 1.0
+    for seg in piece.segments(0.0, [""] * (len(piece.q) - 1)):
+        pv, pa, _, _ = interp._peaks(seg.coeffs, seg.duration)
+        worst = max(worst, float(np.max(pv / v_max)), math.sqrt(float(np.max(pa / a_max))))
+    return worst
+
+
+def _slerp(q0, q1, s: float) -> np.ndarray:
+    q0, q1 = np.asarray(q0, dtype=float), np.asarray(q1, dtype=float)
+    d = float(np.dot(q0, q1))
+    if d < 0:
+        q1, d = -q1, -d
+    if d > 0.9995:
+        q = q0 + s * (q1 - q0)
+        return q / np.linalg.norm(q)
+    th = math.acos(d)
+    return (math.sin((1 - s) * th) * q0 + math.sin(s * th) * q1) / math.sin(th)
