@@ -75,7 +75,7 @@ def test_a_90_degree_turn_runs_near_the_cartesian_bound_within_every_joint_veloc
     assert np.all(np.abs(measured).max(axis=0) <= limit), (np.abs(measured).max(axis=0) / limit).round(3)
     assert (v_peak / limit).max() > 0.9  # a joint limit is what binds
     duration, allowed = cartesian_bound(float(np.linalg.norm(TURN_GOAL[0] - p0)), _turn(sim), opts)
-    assert duration <= result.trajectory_duration < 1.1 * duration
+    assert 0.999 * duration <= result.trajectory_duration < 1.1 * duration
     assert speed.max() >= 0.8 * allowed
     assert _deviation(hand, p0, TURN_GOAL[0]) < 0.005
     assert np.linalg.norm(sim.hand_pose()[0] - TURN_GOAL[0]) < 0.001

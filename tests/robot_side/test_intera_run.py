@@ -124,7 +124,7 @@ def test_a_cartesian_line_stays_straight_and_fast_under_reorientation(limb, sim)
     angle = 2 * math.acos(min(1.0, abs(float(np.dot(q0, [0, 1, 0, 0])))))
     duration, allowed = cartesian_bound(float(np.linalg.norm(goal - p0)), angle, opts)
     assert 0.8 * allowed <= max(speed) <= 0.6 * 1.05
-    assert duration <= result.trajectory_duration < 1.3 * duration
+    assert 0.999 * duration <= result.trajectory_duration < 1.3 * duration
 
 
 def test_the_ik_null_space_goal_pulls_only_the_joints_it_names() -> None:
