@@ -5,8 +5,15 @@
     python -m services.recorder --out run.mcap
 
 A service like the others (heartbeat, liveliness token `alive/recorder`, clean stop on Ctrl-C
-or SIGTERM, which closes the file with its summary). One zenoh subscriber takes every sample on
-its callback thread, stamps its receive time and queues the raw payload; a writer thread decodes
+or SIGTERM, which closes the file with its summary). It subscribes over a zenoh session of its
+own for each stream of the wire contract and one for the heartbeats (`--links stream`): every
+stream but the commands is best-effort, and the router drops a best-effort message for a link
+whose send queue (two batches; each express message is a batch) stays full for over 1 ms, which
+a single link carrying every stream hit whenever several streams arrived at once (bench/
+record.py). `--links one` is the single `teleop/<session>/**` subscription, which also records
+streams this version does not know. Each subscriber takes a sample on its callback thread,
+stamps its receive time and queues the raw payload (under one lock, so the queue, and so the
+file, is in receive-time order); a writer thread decodes
 and validates it (a malformed one is counted and dropped, as every subscriber does), turns it
 into JSON and appends it to the file: one channel per key, log time = receive time, publish
 time = the message's own timestamp. A full queue drops and counts (`dropped` in the status line
@@ -32,8 +39,12 @@ from shared import keys
 from shared.codec import CodecError, decode
 from shared.logs import RateLimitedLog
 from shared.service import ServiceContext, print_line
+from shared.transport import open_session
 
 log = logging.getLogger("teleop.recorder")
+
+#: Services whose heartbeats get a link of their own with --links stream (others share one).
+BEATING = (*keys.SERVICES, "recorder", "replay")
 
 
 class WallClock:
@@ -63,7 +74,10 @@ class Recorder:
         self.started = time.monotonic()
         self._queue: queue.Queue[tuple[str, bytes, int] | None] = queue.Queue(maxsize=queue_size)
         self._badlog = RateLimitedLog(log, 5.0)
-        self._sub: Any = None
+        self._subs: list[Any] = []
+        self._sessions: list[zenoh.Session] = []  # the links opened for this recorder (--links stream)
+        self._in = threading.Lock()  # several callback threads: stamp, count and queue in one step
+        self._own_link: frozenset[str] = frozenset()
         self._thread = threading.Thread(target=self._run, name="recorder-writer")
         self._thread.start()
         self._finished = False
@@ -74,32 +88,71 @@ class Recorder:
 
     # zenoh thread ---------------------------------------------------------------------------
     def on_sample(self, sample: zenoh.Sample) -> None:
-        if sample.kind != zenoh.SampleKind.PUT:
-            return
-        t = self.clock()
-        stream = keys.stream_of(self.session, str(sample.key_expr))
-        if not self.wanted(stream):
-            return
-        self.received += 1
-        try:
-            self._queue.put_nowait((stream, sample.payload.to_bytes(), t))
-        except queue.Full:
-            self.dropped += 1
-            self._badlog.warning("recorder queue full (%d): dropped a message on %s", self.dropped, stream)
+        if sample.kind == zenoh.SampleKind.PUT:
+            stream = keys.stream_of(self.session, str(sample.key_expr))
+            if self.wanted(stream):
+                self._take(stream, sample)
 
-    def attach(self, session: zenoh.Session) -> str:
-        """Subscribe to the session's keys; returns the key expression."""
-        expr = keys.key(self.session, "**")
-        self._sub = session.declare_subscriber(expr, zenoh.handlers.Callback(self.on_sample, indirect=True))
-        return expr
+    def _on_other_heartbeat(self, sample: zenoh.Sample) -> None:
+        """The `status/*` link: heartbeats of services without a link of their own."""
+        if sample.kind == zenoh.SampleKind.PUT:
+            stream = keys.stream_of(self.session, str(sample.key_expr))
+            if stream not in self._own_link and self.wanted(stream):
+                self._take(stream, sample)
+
+    def _take(self, stream: str, sample: zenoh.Sample) -> None:
+        payload = sample.payload.to_bytes()
+        with self._in:
+            t = self.clock()
+            self.received += 1
+            try:
+                self._queue.put_nowait((stream, payload, t))
+                return
+            except queue.Full:
+                self.dropped += 1
+        self._badlog.warning("recorder queue full (%d): dropped a message on %s", self.dropped, stream)
+
+    def link_streams(self, links: str) -> list[str]:
+        """The stream expressions to subscribe to, one link each (see the module docstring)."""
+        if links == "one":
+            return ["**"]
+        data = [st for st in keys.STREAMS if st != keys.ROBOT_API and self.wanted(st)]
+        beats = [keys.HEARTBEAT.format(service=name) for name in BEATING]
+        # the heartbeats of other services on one more link (it skips those above)
+        return data + [st for st in beats if self.wanted(st)] + [keys.HEARTBEAT.format(service="*")]
+
+    def attach(self, session: zenoh.Session, streams: list[str], open_link=None) -> list[str]:
+        """Subscribe to `streams` (from link_streams): the first on `session`, each other on a
+        session from `open_link()` (which the recorder closes when it finishes); returns the
+        key expressions."""
+        exprs = []
+        self._own_link = frozenset(streams)
+        for i, stream in enumerate(streams):
+            link = session
+            if i and open_link is not None:
+                link = open_link()
+                self._sessions.append(link)
+            expr = keys.key(self.session, stream)
+            other_beats = stream == keys.HEARTBEAT.format(service="*") and len(streams) > 1
+            callback = self._on_other_heartbeat if other_beats else self.on_sample
+            handler = zenoh.handlers.Callback(callback, indirect=True)
+            self._subs.append(link.declare_subscriber(expr, handler))
+            exprs.append(expr)
+        return exprs
 
     def detach(self) -> None:
-        if self._sub is not None:
+        for sub in self._subs:
             try:
-                self._sub.undeclare()
+                sub.undeclare()
             except zenoh.ZError:
                 pass
-            self._sub = None
+        self._subs = []
+        for link in self._sessions:
+            try:
+                link.close()
+            except zenoh.ZError:
+                pass
+        self._sessions = []
 
     # writer thread --------------------------------------------------------------------------
     def _run(self) -> None:
@@ -189,10 +242,27 @@ def open_recorder(s: RecorderSettings, session: str) -> Recorder:
     return Recorder(sink, session, s.keys, s.queue_size)
 
 
+def _open_link(t) -> zenoh.Session:
+    """Another session to the router on the recorder's network settings (its TLS identity too),
+    listening nowhere (the service's own session holds any --listen endpoint)."""
+    link = open_session(t.settings.model_copy(update={"listen": []}), service=t.service)
+    assert link is not None  # without a stop event it retries until it connects
+    return link
+
+
 async def run_recorder(ctx: ServiceContext, s: RecorderSettings, rec: Recorder) -> None:
     """The service body: record until stopped, then close the file."""
-    expr = rec.attach(ctx.transport.session)
-    log.info("recording %s (streams %s) into %s", expr, ",".join(s.keys), rec.sink.path)
+    t = ctx.transport
+    streams = rec.link_streams(s.links)
+    # the first stream on the service's own session, each other on a link of its own
+    exprs = await asyncio.to_thread(rec.attach, t.session, streams, lambda: _open_link(t))
+    log.info(
+        "recording %s over %d link(s) (streams %s) into %s",
+        ",".join(exprs),
+        len(exprs),
+        ",".join(s.keys),
+        rec.sink.path,
+    )
     print_line(f"recorder ready: {rec.sink.path}")
     try:
         while True:

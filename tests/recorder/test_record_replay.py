@@ -10,12 +10,16 @@ Counts: the recorder's own counters must be exact (it dropped, refused and faile
 wrote all it received), and against each publisher's published counter (its heartbeat) the
 recording may only miss what zenoh dropped on the way: every stream but the commands is
 best-effort (CongestionControl.DROP), and a router or publisher whose send queue for a link
-(2 batches) stays full for over 1 ms drops the message for that link. On this shared 2-core
-machine (load average 10-18) that cost the recorder 2 of 280 observations that the recognizer
-got, and 9 of 280 in a run at load 24; bench/record.py shows that with a second subscriber
-beside the recorder, and that a router waiting 20 ms instead of 1 ms before dropping loses none
-on the recorder's link. So the bound here is that loss, at most 5 % (and never more recorded
-than published); more would be the recorder falling behind, whose own counters must be 0. The operator and
+(2 batches, an express message each) stays full for over 1 ms drops the message for that link.
+The recorder takes each stream over a link of its own (`--links stream`, tests/recorder/
+test_links.py), so the router's queue towards it holds one stream, as towards the recognizer:
+with one link for everything it lost 2 of 280 observations that the recognizer got at load
+10-18, and bench/record.py at load ~5 shows 4-7 of 1180 messages lost on that link and none with
+a link per stream. What a publisher drops before the router is lost for every subscriber and is
+the services' QoS, not the recorder's; on this shared 2-core machine under load it happens
+(bench/record.py: 0-3 of 2360 at load 5). So the bound here is that loss, at most 5 % (and never
+more recorded than published); more would be the recorder falling behind, whose own counters
+must be 0. The operator and
 the recognizer stop publishing before the recorders stop, so their totals are compared with
 their last heartbeat; the robot's state and camera and the recognizer's commands never stop,
 so for those it is the count between the service's first and last recorded heartbeat (a
