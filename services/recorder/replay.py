@@ -13,16 +13,29 @@ the same reason. Heartbeats are never republished (a replayed recognizer heartbe
 robot's watchdog quiet), nor the robot API's requests (the recorder sees none). `--only
 operator` keeps what the operator side published: frames, its keypoint observations (not the
 recognizer's perception output) and the console's stop/resume.
+
+Timing (the target: each message within 5 ms of its recorded offset, p99): one thread publishes
+on a monotonic schedule fixed when a pass starts; it reads and decodes the file ahead, only in
+the time between messages, sleeps to each message's time and spins the last SPIN_S, so a
+wake-up is followed by the publish alone. While it runs, Python's GIL switch interval is
+SWITCH_INTERVAL_S instead of 5 ms (how long another thread may keep a waking thread waiting),
+and the objects that exist when it starts are frozen out of the garbage collector's scans. Each
+stream goes out over a zenoh session of its own (see run_replay). The lateness it reports is
+the wake-up's, against the schedule, just before each publish.
 """
 
 from __future__ import annotations
 
 import asyncio
+import collections
+import contextlib
+import gc
 import logging
 import math
+import sys
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -34,6 +47,7 @@ from shared import keys
 from shared.schemas import ACTION_CLASSES, N_NODES, Message, Observation
 from shared.service import ServiceContext, print_line
 from shared.sessions import SessionData, save_session
+from shared.transport import Publisher, open_transport
 
 log = logging.getLogger("teleop.replay")
 
@@ -46,8 +60,15 @@ SEQ_FIELDS = ("seq", "command_id", "recognition_seq")
 #: The last stretch before a message's time is spun rather than slept: a sleep overshoots by
 #: up to a millisecond or two on a loaded machine (the target is 5 ms at p99).
 SPIN_S = 0.0005
-#: Gap between the last message of a pass and the first of the next (--loop).
-LOOP_GAP_S = 0.05
+#: A pass's first message is due this long after the pass starts (the first messages are
+#: decoded meanwhile); with --loop, also the gap between one pass's last message and the next's first.
+LEAD_S = 0.05
+#: Messages decoded ahead of their time at most, and the least time to the next due message in
+#: which one more is decoded (one takes ~0.1 ms; a new chunk's decompression a little more).
+AHEAD = 512
+DECODE_SLACK_S = 0.003
+#: sys.setswitchinterval while replaying (Python's default is 5 ms).
+SWITCH_INTERVAL_S = 0.0005
 
 
 def from_operator(stream: str, msg: Message) -> bool:
@@ -85,6 +106,14 @@ class ReplayStats:
             f"lateness vs the recorded timing p50 {self.percentile_ms(50):.2f} ms, "
             f"p99 {self.percentile_ms(99):.2f} ms, max {max(self.lateness_s) * 1e3:.2f} ms"
         )
+
+
+@dataclass
+class Upcoming:
+    due: float  # time.monotonic() at which to publish it
+    offset: float  # its recorded offset from the first message, s
+    stream: str
+    msg: Message
 
 
 class Replayer:
@@ -130,25 +159,30 @@ class Replayer:
                 setattr(msg, name, value + k * (hi - lo + 1))
 
     def run(self) -> ReplayStats:
+        """Replay (every pass with --loop) until the end or `stop`; see _pass for the timing."""
         rec0_ns = self.rec.start_ns
         k = 0
-        while not self.stop.is_set():
-            mono0, wall0 = time.monotonic(), time.time()
-            self._pass(k, mono0, wall0, rec0_ns)
-            self.stats.passes += 1
-            if not self.loop or self.stats.published == 0:
-                break
-            k += 1
-            if self.stop.wait(LOOP_GAP_S):
-                break
+        switch = sys.getswitchinterval()
+        # a thread that wants the GIL gets it after at most this long (5 ms by default): another
+        # thread's work (the event loop's heartbeat) must not hold a wake-up for that long
+        sys.setswitchinterval(SWITCH_INTERVAL_S)
+        gc.freeze()  # what exists now (modules, the scan) is never scanned again by a collection
+        try:
+            while not self.stop.is_set():
+                self._pass(k, rec0_ns)
+                self.stats.passes += 1
+                if not self.loop or self.stats.published == 0:
+                    break
+                k += 1
+        finally:
+            gc.unfreeze()
+            sys.setswitchinterval(switch)
         return self.stats
 
-    def _pass(self, k: int, mono0: float, wall0: float, rec0_ns: int) -> None:
+    def _upcoming(self, k: int, mono0: float, wall0: float, rec0_ns: int) -> Iterator[Upcoming]:
+        """The pass's messages, read, decoded, filtered and shifted, with their due times."""
         rec0 = rec0_ns / 1e9
         for info, record in messages(self.rec, self.streams):
-            if self.stop.is_set():
-                return
-            offset = (record.log_time - rec0_ns) / 1e9
             try:
                 msg = info.decode(record.data)
             except ValueError as exc:
@@ -158,13 +192,41 @@ class Replayer:
             if self.only == "operator" and not from_operator(info.stream, msg):
                 continue
             self._shift(msg, wall0, rec0, k)
-            target = mono0 + offset / self.speed
-            if self._wait_until(target):
-                return
-            self.publish(info.stream, msg)
-            self.stats.lateness_s.append(time.monotonic() - target)
-            self.stats.published += 1
-            self.position_s = offset
+            offset = (record.log_time - rec0_ns) / 1e9
+            yield Upcoming(mono0 + offset / self.speed, offset, info.stream, msg)
+
+    def _pass(self, k: int, rec0_ns: int) -> None:
+        """One pass on a monotonic schedule fixed at its start (a late message never moves the
+        next one). Reading and decoding happen ahead, in the time between messages: the next
+        message is decoded only while the first one waiting is at least DECODE_SLACK_S away, so
+        the only work between a wake-up and its publish is the publish itself."""
+        mono0 = time.monotonic() + LEAD_S
+        wall0 = time.time() + LEAD_S
+        upcoming = self._upcoming(k, mono0, wall0, rec0_ns)
+        try:
+            ahead: collections.deque[Upcoming] = collections.deque()
+            more = True
+            while more or ahead:
+                if self.stop.is_set():
+                    return
+                if more and (
+                    not ahead or (len(ahead) < AHEAD and ahead[0].due - time.monotonic() > DECODE_SLACK_S)
+                ):
+                    item = next(upcoming, None)
+                    if item is None:
+                        more = False
+                    else:
+                        ahead.append(item)
+                    continue
+                item = ahead.popleft()
+                if self._wait_until(item.due):
+                    return
+                self.stats.lateness_s.append(time.monotonic() - item.due)
+                self.publish(item.stream, item.msg)
+                self.stats.published += 1
+                self.position_s = item.offset
+        finally:
+            upcoming.close()  # the file, when stopped before the end
 
     def _wait_until(self, target: float) -> bool:
         """Sleep (then spin the last SPIN_S) until `target`; True when stopped meanwhile."""
@@ -177,9 +239,26 @@ class Replayer:
 
 
 async def run_replay(ctx: ServiceContext, s: ReplaySettings, rec: Recording) -> None:
-    """The service body: wait for the services named, replay, linger a moment for delivery."""
+    """The service body: wait for the services named, replay, linger a moment for delivery.
+
+    Each stream is published over a zenoh session (link) of its own, as the services it stands
+    for each have theirs: on one link, messages of several streams due at once would fill its
+    send queue (two batches; every express message is one) and wait for it, or be dropped."""
     t = ctx.transport
-    pubs = {stream: t.publisher(stream, reliable=stream == keys.COMMAND) for stream in DATA_STREAMS}
+    streams = sorted(replay_streams(rec, s.only))
+    links = t.settings.model_copy(update={"listen": []})
+    async with contextlib.AsyncExitStack() as stack:
+        pubs = {}
+        for i, stream in enumerate(streams):
+            link = t
+            if i:
+                link = await stack.enter_async_context(open_transport(links, t.service, alive=False))
+            pubs[stream] = link.publisher(stream, reliable=stream == keys.COMMAND)
+        await _replay(ctx, s, rec, pubs)
+
+
+async def _replay(ctx: ServiceContext, s: ReplaySettings, rec: Recording, pubs: dict[str, Publisher]) -> None:
+    t = ctx.transport
     stop = threading.Event()
     replayer = Replayer(
         rec, lambda stream, msg: pubs[stream].put(msg), t.session_id, s.speed, s.loop, s.only, stop

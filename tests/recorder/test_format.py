@@ -263,10 +263,11 @@ def test_replayer_keeps_the_timing_shifts_times_and_continues_seqs_on_loop(tmp_p
     assert all(m.session == "other" for _, _, m in sent)
     times = [m.frame_time for _, m in obs]
     assert all(b > a for a, b in zip(times, times[1:], strict=False))  # frame times keep increasing
-    gaps = np.diff([t for t, _ in obs[:20]])
-    assert np.allclose(gaps, 0.05 / 4.0, atol=0.01)  # 50 ms apart, at 4x
+    # 50 ms apart, at 4x: never before its time (how soon after is bench/record.py's figure)
+    assert all(t >= i * 0.05 / 4.0 for i, (t, _) in enumerate(obs[:20]))
+    assert len(rp.stats.lateness_s) == rp.stats.published == 42
+    assert min(rp.stats.lateness_s) >= 0.0
     assert abs(obs[0][1].frame_time - time.time()) < 5.0  # re-stamped to now, not the recording's date
-    assert rp.stats.percentile_ms(99) < 20.0  # loose here: bench/record.py measures it
 
 
 def _validate(schema: dict, value, where: str = "$") -> None:
