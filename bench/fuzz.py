@@ -18,7 +18,10 @@ the secure mode's ACL keeps those keys to their owners) get invalid payloads onl
 Per key it prints: sent, expect_bad, counted bad by each receiver (its Heartbeat's `<stream>_bad`
 or `bad_requests`), and at the end crashes (a service that exited or stopped beating), robot motions (RobotStates
 executing a trajectory, or joints moved > 1 mrad), and each service's RSS before and after (and
-every 5 s). Exit 0 when there were no crashes and no motions, 1 otherwise.
+every 5 s). "Before" is after `--warmup` payloads from the same sending session: each new
+session that sends fragmented (> 64 KB) payloads costs zenoh in the router and in every
+receiver ~16 MB that closing it does not return, a cost of the session, not of the payloads.
+Exit 0 when there were no crashes and no motions, 1 otherwise.
 Sending is bounded by `--count` and `--max-s`; congestion control BLOCK, so nothing is lost
 between here and the receivers and counts can be compared exactly.
 """
@@ -170,11 +173,11 @@ BOMBS = [
 ]
 CATEGORIES = (
     "random", "truncated", "bitflip", "other_schema", "wrong_type", "missing_field", "extra_field",
-    "extreme", "bomb", "wrong_session", "oversized",
+    "extreme", "bomb", "wrong_session", "oversized", "fresh_string",
 )  # fmt: skip
 #: Relative frequency of each category: payloads over the limit (up to 4 MiB each) and msgpack
 #: bombs (30k objects) are rarer, so 10^5 payloads stay a few hundred MB of traffic.
-WEIGHTS = (10, 10, 14, 6, 12, 6, 6, 10, 1, 6, 0.4)
+WEIGHTS = (10, 10, 14, 6, 12, 6, 6, 10, 1, 6, 0.4, 6)
 
 
 def _as_dict(msg: Message) -> dict[str, Any]:
@@ -212,6 +215,12 @@ def mutate(category: str, msg_type: type[Message]) -> bytes:
         return random.choice(BOMBS)
     elif category == "wrong_session":
         d = _as_dict(base_message(msg_type, "other", fresh=True))
+    elif category == "fresh_string":
+        # a string field never seen before (a command's origin first): a receiver that keeps
+        # state per distinct value (the robot's per-origin tracks did) grows with every payload
+        strings = [k for k in fields if isinstance(d[k], str) and k != "session"]
+        key = "origin" if "origin" in strings else random.choice(strings or ["zzz"])
+        d[key] = f"fresh-{random.getrandbits(64):016x}"
     elif category == "oversized":
         return (
             os.urandom(msg_type.MAX_BYTES + 1)
@@ -359,7 +368,9 @@ class Watch:
 
 
 #: the robot executor's counters the run reports beside the bad counts
-EXECUTOR_COUNTERS = ("stale", "future", "duplicate", "out_of_order", "old_epoch", "applied", "api_refused")
+EXECUTOR_COUNTERS = (
+    "stale", "future", "duplicate", "out_of_order", "old_epoch", "bad_origin", "applied", "api_refused",
+)  # fmt: skip
 
 
 def reported(service: str, counters: dict[str, int]) -> dict[str, int]:
@@ -385,14 +396,16 @@ def plan(count: int, services: tuple[str, ...], only: tuple[str, ...] = ()) -> l
 
 
 def fuzz(
-    endpoint: str,
+    session: zenoh.Session,
     order: list[str],
     max_s: float,
     progress: bool,
     settle_s: float = 5.5,
     on_tick: Any = None,
 ) -> dict[str, Counter[str]]:
-    session = zenoh.open(zenoh_config("client", connect=[endpoint]))
+    """Send `order`'s payloads from `session` (one session for the warm-up and the run: each
+    new session that sends payloads over 64 KB, zenoh's fragments, costs the router and every
+    receiver ~16 MB that closing it does not give back, docs/protocol.md Security)."""
     stats: dict[str, Counter[str]] = defaultdict(Counter)
     pubs = {
         k: session.declare_publisher(keys.key(SESSION, k), congestion_control=zenoh.CongestionControl.BLOCK)
@@ -447,7 +460,8 @@ def fuzz(
         with lock:
             stats[keys.ROBOT_API]["answered"] = replies["answered"]
     finally:
-        session.close()
+        for pub in pubs.values():
+            pub.undeclare()
     return stats
 
 
@@ -462,6 +476,12 @@ def main() -> int:
         "--keys", default="", help="fuzz only these keys (comma-separated streams, e.g. robot/command)"
     )
     ap.add_argument("--startup-s", type=float, default=240.0, help="how long the services may take to start")
+    ap.add_argument(
+        "--warmup",
+        type=int,
+        default=-1,
+        help="hostile payloads sent before 'RSS before' is read (default: a tenth of --count, 50 to 10^4)",
+    )
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--logs", type=Path, default=ROOT / "runs" / "fuzz", help="folder for the services' logs")
     ap.add_argument("--json", type=Path, default=None, help="also write the results here")
@@ -481,17 +501,20 @@ def main() -> int:
     args.logs.mkdir(parents=True, exist_ok=True)
     system = System(services, args.logs)
     print(f"starting router + {', '.join(services)} (logs in {args.logs}) ...", flush=True)
-    watch = None
+    watch = sender = None
     try:
         system.start(args.startup_s)
         watch = Watch(system.endpoint)
+        sender = zenoh.open(zenoh_config("client", connect=[system.endpoint]))
         time.sleep(3.0)  # warm: heartbeats in, first states, the services past their start-up
         rss_start = system.rss_mb()
         # A warm-up batch of the same kinds first, so "RSS before" already holds the buffers a
         # first large payload makes zenoh and the allocators keep (growth then means a leak).
-        warm = plan(max(50, min(5000, args.count // 20)), services, only)
+        n_warm = args.warmup if args.warmup >= 0 else max(50, min(10_000, args.count // 10))
+        warm = plan(n_warm, services, only) if n_warm else []
         print(f"warm-up: {len(warm)} hostile payloads (not counted below) ...", flush=True)
-        fuzz(system.endpoint, warm, args.max_s, progress=False, settle_s=1.0)
+        if warm:
+            fuzz(sender, warm, args.max_s, progress=False, settle_s=1.0)
         time.sleep(1.0)
         rss0 = system.rss_mb()
         before = {s: watch.counters(s) for s in services}
@@ -504,7 +527,7 @@ def main() -> int:
             trace.append(system.rss_mb())
             return "RSS MB " + " ".join(f"{n} {v:.0f}" for n, v in trace[-1].items())
 
-        stats = fuzz(system.endpoint, order, args.max_s, progress=True, on_tick=rss_tick)
+        stats = fuzz(sender, order, args.max_s, progress=True, on_tick=rss_tick)
         # until every receiver's counters that this run reports have settled (a loaded receiver
         # may still be working through its queue): unchanged between two heartbeats, at most
         # 60 s. Only those counters: the ones that grow by themselves (states and heartbeats
@@ -528,6 +551,8 @@ def main() -> int:
         # motions are what the arm did
         motions = watch.executing_states + (watch.max_dq > 1e-3)
     finally:
+        if sender is not None:
+            sender.close()
         if watch is not None:
             watch.close()
         system.stop()
@@ -562,7 +587,13 @@ def main() -> int:
         print(
             f"RSS {name:10s} {rss0[name]:8.1f} MB -> {rss1[name]:8.1f} MB ({rss1[name] - rss0[name]:+.1f} MB;"
             f" {rss_start[name]:.1f} MB before the warm-up"
-            + (f", {rss1[name] - trace[0][name]:+.1f} MB since 5 s into the run)" if trace else ")")
+            + (f", {rss1[name] - trace[0][name]:+.1f} MB since 5 s into the run" if trace else "")
+            # a leak keeps growing; a high-water mark (buffers, allocator arenas) levels off
+            + (
+                f", {rss1[name] - trace[len(trace) // 2][name]:+.1f} MB over its second half)"
+                if trace
+                else ")"
+            )
         )
     if args.json is not None:
         args.json.write_text(json.dumps({
