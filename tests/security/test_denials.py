@@ -129,7 +129,8 @@ def test_only_the_recognizer_commands_the_robot(secure_router: SecureRouter, rob
         q0 = states[-1].positions.copy()
         # every identity but the recognizer, 10^4 valid commands each on robot/command (and a
         # frame from the robot on operator/frame: a put on a key the identity may not write)
-        denied = [(operator, "operator"), (client, "client"), (robot_id, "robot")]
+        # ("robot" is no command origin: the robot's certificate poses as the recognizer)
+        denied = [(operator, "operator"), (client, "client"), (robot_id, "recognizer")]
         for session, origin in denied:
             pub = session.declare_publisher(cmd_key)
             for i in range(ATTEMPTS):
