@@ -1,27 +1,34 @@
 """The recorder under a demo's load, flat out, and replay's timing.
 
     .venv/bin/python bench/record.py [--seconds 20] [--flat-s 5] [--json out.json]
+    .venv/bin/python bench/record.py --links one,stream --replay-root /tmp/old   # before/after
 
-1. Demo rate: a router process, a `teleop record` process and this process publishing what a
-   demo publishes (observations and recognitions 20 Hz, commands 10 Hz, robot state 50 Hz,
-   the robot camera 10 Hz as real 320x240 JPEGs rendered by the simulated Sawyer, four
-   heartbeats 2 Hz) for --seconds. Prints the recorder's CPU share (utime+stime from /proc
-   over the load window, as a share of one core), the messages it got against those
-   published (what any drop would show), and the file size, extrapolated linearly to a
-   10-minute demo (the rates are constant, so the size is too; labelled as extrapolated).
+1. Demo rate: a router process, a `teleop record --links L` process (once per --links mode) and
+   this process publishing what a demo publishes (observations and recognitions 20 Hz,
+   commands 10 Hz, robot state 50 Hz, the robot camera 10 Hz as real 320x240 JPEGs rendered by
+   the simulated Sawyer, four heartbeats 2 Hz, each a few ms off the data ticks) for --seconds,
+   from one zenoh session per service as in a demo. A witness subscribes to every stream, each
+   over a session of its own. Prints the recorder's CPU share (utime+stime from /proc over the
+   load window, as a share of one core), the messages it got against those published, what
+   the witness got that the recorder did not (lost on the router's link to the recorder, or
+   by the recorder) and what neither got (lost where it was published), and the file size,
+   extrapolated linearly to a 10-minute demo (the rates are constant, so the size is too).
 2. Flat out: the writer alone (decode, JSON, MCAP with zstd: what the recorder's writer thread
    does per message), in this process, on the demo's message mix: messages/s and MB/s of wire
    payload it sustains. And over the network: this process publishing the mix as fast as it
    can for --flat-s into the recorder process, and what that got and wrote per second.
-3. Replay: `teleop replay` of the demo-rate file onto another session, timed by a subscriber
-   here: each message's arrival offset from the first against its recorded offset (p50/p99 of
-   the difference), and replay's own lateness against its schedule (what it logs).
+3. Replay: `teleop replay` of the last demo-rate file onto another session (first from each
+   --replay-root checkout, then from this one), timed by a subscriber here with a session per
+   stream: each message's arrival offset from the first against its recorded offset, matched
+   by identity (p50/p99/max of the difference, less its median: the constant latency), and
+   replay's own lateness against its schedule (what it logs).
 """
 
 from __future__ import annotations
 
 import argparse
 import asyncio
+import contextlib
 import json
 import os
 import signal
@@ -88,10 +95,14 @@ session.close()
 """
 
 
-#: What the second subscriber takes: the recognizer's subscription (a light link, next to the
-#: recorder's, which carries everything): a message it got that the recorder lacks was dropped on
-#: the router's link to the recorder (or by the recorder), one both lack by the publisher.
-WITNESSED = (keys.OBSERVATION, keys.RECOGNITION)
+#: The demo's publishers, one zenoh session each as in a demo (each service is a process of its
+#: own): a burst of the streams due at once leaves each through its own service's link.
+SERVICES = {
+    "operator": (keys.OBSERVATION, "status/operator"),
+    "recognizer": (keys.RECOGNITION, keys.COMMAND, "status/recognizer"),
+    "robot": (keys.STATE, keys.CAMERA, "status/robot"),
+    "router": ("status/router",),
+}
 
 
 def free_port() -> int:
@@ -207,8 +218,14 @@ def wait_line(proc: subprocess.Popen, needle: str, timeout: float) -> None:
 async def publish_for(
     endpoint: str, mix: Mix, seconds: float, flat_out: bool
 ) -> tuple[dict[str, int], dict[str, int]]:
+    """Publish the demo's mix for `seconds`; returns what was published and what a witness got.
+
+    The witness subscribes to every stream, each over a session of its own (so the router's
+    send queue for one of its links never holds more than one stream): a message it got that
+    the recorder lacks was lost on the router's link to the recorder, or by the recorder; one
+    that neither got was lost where it was published."""
     net = NetworkSettings(connect=[endpoint], session_id=SESSION)
-    witnessed = dict.fromkeys(WITNESSED, 0)
+    witnessed = dict.fromkeys(RATES, 0)
 
     def witness(stream: str):
         def count(_msg) -> None:
@@ -216,16 +233,18 @@ async def publish_for(
 
         return count
 
-    async with (
-        open_transport(net, "benchpub", alive=False) as t,
-        open_transport(net, "benchwitness", alive=False) as w,  # another subscriber, its own link
-    ):
-        for s in WITNESSED:
+    async with contextlib.AsyncExitStack() as stack:
+        pubs = {}
+        for service, streams in SERVICES.items():
+            t = await stack.enter_async_context(open_transport(net, f"bench{service}", alive=False))
+            pubs.update({s: t.publisher(s, reliable=s == keys.COMMAND) for s in streams})
+        for s in RATES:
+            w = await stack.enter_async_context(open_transport(net, "benchwitness", alive=False))
             w.on_message(s, None, witness(s))
-        pubs = {s: t.publisher(s, reliable=s == keys.COMMAND) for s in RATES}
         await asyncio.sleep(1.0)  # let the recorder's subscription reach us
         start = time.monotonic()
-        due = {s: start for s in RATES}
+        # a service's heartbeat has a timer of its own: a few ms off its data streams' ticks
+        due = {s: start + (0.003 * i if s.startswith("status/") else 0.0) for i, s in enumerate(RATES)}
         while (now := time.monotonic()) - start < seconds:
             if flat_out:
                 for s in RATES:  # the demo's mix, in proportion
@@ -242,7 +261,9 @@ async def publish_for(
         return {s: p.published for s, p in pubs.items()}, witnessed
 
 
-def record_run(endpoint: str, out: Path, mix: Mix, seconds: float, flat_out: bool) -> dict:
+def record_run(
+    endpoint: str, out: Path, mix: Mix, seconds: float, flat_out: bool, links: str = "stream"
+) -> dict:
     env = {
         **os.environ,
         "TELEOP_NET_CONNECT": endpoint,
@@ -250,7 +271,7 @@ def record_run(endpoint: str, out: Path, mix: Mix, seconds: float, flat_out: boo
         "PYTHONUNBUFFERED": "1",
     }
     rec = subprocess.Popen(
-        [PY, "-m", "services.recorder", "--out", str(out)],
+        [PY, "-m", "services.recorder", "--out", str(out), "--links", links],
         cwd=ROOT,
         env=env,
         stdout=subprocess.PIPE,
@@ -300,18 +321,41 @@ def sink_flat_out(mix: Mix, n: int, path: Path) -> dict:
     return {"messages_per_s": n / dt, "mb_per_s": size / dt / 1e6, "file_mb": path.stat().st_size / 1e6}
 
 
-def replay_timing(endpoint: str, path: Path, seconds: float) -> dict:
-    """Replay `path` onto session benchr; arrival offsets here against the recorded offsets."""
+def _ident(stream: str, msg) -> tuple:
+    """A replayed message's identity: its stream and the field replay leaves alone on a first
+    pass (the robot state's sim time, the others' sequence number or command id)."""
+    for name in ("seq", "command_id", "sim_time"):
+        value = getattr(msg, name, None)
+        if value is not None:
+            return stream, value
+    return stream, None
+
+
+def replay_timing(endpoint: str, path: Path, seconds: float, root: Path = ROOT) -> dict:
+    """Replay `path` onto session benchr; each message's arrival offset here against its recorded
+    offset, matched by identity (a message zenoh dropped on the way drops out of both). `root`:
+    the checkout whose `teleop replay` runs (another commit's, to compare)."""
     rec = scan(path)
-    recorded = [m.log_time / 1e9 for info, m in messages(rec) if not info.stream.startswith("status/")]
-    arrivals: list[float] = []
+    recorded = {
+        _ident(info.stream, info.decode(m.data)): m.log_time / 1e9
+        for info, m in messages(rec)
+        if not info.stream.startswith("status/")
+    }
+    arrivals: dict[tuple, float] = {}
+
+    def arrived(stream: str):
+        def on(msg) -> None:
+            arrivals.setdefault(_ident(stream, msg), time.monotonic())
+
+        return on
 
     async def listen() -> str:
         net = NetworkSettings(connect=[endpoint], session_id="benchr")
-        async with open_transport(net, "benchsub", alive=False) as t:
-            for s in RATES:
+        async with contextlib.AsyncExitStack() as stack:
+            for s in RATES:  # a link per stream, as the witness: the router drops nothing on one
                 if not s.startswith("status/"):
-                    t.on_message(s, None, lambda _m: arrivals.append(time.monotonic()))
+                    t = await stack.enter_async_context(open_transport(net, "benchsub", alive=False))
+                    t.on_message(s, None, arrived(s))
             await asyncio.sleep(1.0)
             env = {**os.environ, "TELEOP_NET_CONNECT": endpoint, "TELEOP_NET_SESSION_ID": "benchr"}
             p = await asyncio.create_subprocess_exec(
@@ -320,7 +364,7 @@ def replay_timing(endpoint: str, path: Path, seconds: float) -> dict:
                 "services.cli",
                 "replay",
                 str(path),
-                cwd=ROOT,
+                cwd=root,
                 env=env,
                 stdout=asyncio.subprocess.PIPE,
                 stderr=asyncio.subprocess.STDOUT,
@@ -331,15 +375,22 @@ def replay_timing(endpoint: str, path: Path, seconds: float) -> dict:
 
     log = asyncio.run(listen())
     done = [ln for ln in log.splitlines() if "replay done:" in ln and "lateness" in ln]
-    n = min(len(arrivals), len(recorded))
-    err = (np.array(arrivals[:n]) - arrivals[0]) - (np.array(recorded[:n]) - recorded[0])
+    both = [k for k in recorded if k in arrivals]
+    got = np.array([arrivals[k] for k in both])
+    want = np.array([recorded[k] for k in both])
+    err = (got - got[0]) - (want - want[0])
     err = np.abs(err - np.median(err))  # a constant offset (the first message's latency) is no timing error
     return {
         "received": len(arrivals),
         "replayed": len(recorded),
         "offset_error_p50_ms": float(np.percentile(err, 50) * 1e3),
         "offset_error_p99_ms": float(np.percentile(err, 99) * 1e3),
+        "offset_error_max_ms": float(err.max() * 1e3),
         "replay_log": done[-1] if done else log[-500:],
+        "errors": [  # (stream, recorded offset s, error ms), for a look at where the worst ones are
+            (k[0], round(float(w - want[0]), 4), round(float(e * 1e3), 3))
+            for k, w, e in zip(both, want, err, strict=True)
+        ],
     }
 
 
@@ -349,7 +400,22 @@ def main() -> int:
     ap.add_argument("--flat-s", type=float, default=5.0, help="length of the flat-out network run, s")
     ap.add_argument("--sink-n", type=int, default=20000, help="messages written in the writer-only run")
     ap.add_argument("--no-replay", action="store_true", help="skip the replay timing")
+    ap.add_argument(
+        "--links",
+        type=lambda v: v.split(","),
+        default=["stream"],
+        help="the recorder's --links for the demo-rate run, comma-separated to run each in turn "
+        "(e.g. one,stream: the single subscription, then a link per stream)",
+    )
     ap.add_argument("--json", type=Path, help="also write the figures here")
+    ap.add_argument(
+        "--replay-root",
+        type=Path,
+        action="append",
+        default=[],
+        help="also time the replay of another checkout (e.g. `git archive` of an older commit "
+        "unpacked there), on the same file, right before this one's; repeatable",
+    )
     ap.add_argument(
         "--router-config",
         default="",
@@ -377,25 +443,29 @@ def main() -> int:
         wait_line(router, "router ready", 30)
         with tempfile.TemporaryDirectory() as tmp:
             tmp_path = Path(tmp)
-            demo = record_run(endpoint, tmp_path / "demo.mcap", mix, args.seconds, flat_out=False)
-            results["demo"] = demo
-            lost = {s: demo["published"][s] - demo["recorded"][s] for s in demo["published"]}
-            ten_min = demo["file_bytes"] / demo["window_s"] * 600
-            print(
-                f"demo rate, {demo['window_s']:.1f} s: recorder CPU {demo['cpu_share'] * 100:.1f} % of one core"
-            )
-            missed = {s: demo["witnessed"][s] - demo["recorded"][s] for s in WITNESSED}
-            print(f"  published per stream: {demo['published']}")
-            print(f"  not recorded: {lost} ({sum(lost.values())} of {sum(demo['published'].values())})")
-            print(
-                f"  got by another subscriber but not recorded: {missed} "
-                f"(the witness, subscribed to {', '.join(WITNESSED)}, got {demo['witnessed']})"
-            )
-            print(f"  recorder counters: {demo['counters']}")
-            print(
-                f"  file {demo['file_bytes'] / 1e6:.2f} MB for {demo['window_s']:.1f} s -> a 10-minute demo "
-                f"≈ {ten_min / 1e6:.0f} MB (extrapolated linearly from this run)"
-            )
+            for i, links in enumerate(args.links):  # the last run's file is the one replayed
+                demo_path = tmp_path / f"demo_{i}_{links}.mcap"
+                demo = record_run(endpoint, demo_path, mix, args.seconds, flat_out=False, links=links)
+                results[f"demo_{i}_links_{links}"] = results["demo"] = demo
+                lost = {s: demo["published"][s] - demo["recorded"][s] for s in demo["published"]}
+                ten_min = demo["file_bytes"] / demo["window_s"] * 600
+                print(
+                    f"demo rate, {demo['window_s']:.1f} s, --links {links}: recorder CPU "
+                    f"{demo['cpu_share'] * 100:.1f} % of one core"
+                )
+                missed = {s: n for s in RATES if (n := demo["witnessed"][s] - demo["recorded"][s])}
+                unseen = {s: n for s in RATES if (n := demo["published"][s] - demo["witnessed"][s])}
+                print(f"  published per stream: {demo['published']}")
+                print(f"  not recorded: {sum(lost.values())} of {sum(demo['published'].values())} {lost}")
+                print(
+                    f"  got by the witness (a link per stream) but not recorded: {sum(missed.values())} "
+                    f"{missed}; got by neither (lost at the publisher): {sum(unseen.values())} {unseen}"
+                )
+                print(f"  recorder counters: {demo['counters']}")
+                print(
+                    f"  file {demo['file_bytes'] / 1e6:.2f} MB for {demo['window_s']:.1f} s -> a 10-minute "
+                    f"demo ≈ {ten_min / 1e6:.0f} MB (extrapolated linearly from this run)"
+                )
             results["ten_minute_mb_extrapolated"] = ten_min / 1e6
             sink = sink_flat_out(mix, args.sink_n, tmp_path / "sink.mcap")
             results["sink"] = sink
@@ -403,7 +473,9 @@ def main() -> int:
                 f"flat out, writer alone: {sink['messages_per_s']:.0f} messages/s, "
                 f"{sink['mb_per_s']:.1f} MB/s of wire payload"
             )
-            flat = record_run(endpoint, tmp_path / "flat.mcap", mix, args.flat_s, flat_out=True)
+            flat = record_run(
+                endpoint, tmp_path / "flat.mcap", mix, args.flat_s, flat_out=True, links=args.links[-1]
+            )
             results["flat"] = flat
             sent = sum(flat["published"].values())
             print(
@@ -413,13 +485,16 @@ def main() -> int:
                 f"{flat['cpu_share'] * 100:.0f} %, counters {flat['counters']}"
             )
             if not args.no_replay:
-                rt = replay_timing(endpoint, tmp_path / "demo.mcap", args.seconds)
-                results["replay"] = rt
-                print(
-                    f"replay timing: {rt['received']}/{rt['replayed']} received, arrival offset vs recorded "
-                    f"p50 {rt['offset_error_p50_ms']:.2f} ms, p99 {rt['offset_error_p99_ms']:.2f} ms"
-                )
-                print(f"  {rt['replay_log'].strip()}")
+                for root in [*args.replay_root, ROOT]:
+                    rt = replay_timing(endpoint, demo_path, args.seconds, root.resolve())
+                    name = "replay" if root == ROOT else f"replay {root}"
+                    results[name] = rt
+                    print(
+                        f"{name} timing: {rt['received']}/{rt['replayed']} received, arrival offset vs "
+                        f"recorded p50 {rt['offset_error_p50_ms']:.2f} ms, p99 {rt['offset_error_p99_ms']:.2f} "
+                        f"ms, max {rt['offset_error_max_ms']:.2f} ms"
+                    )
+                    print(f"  {rt['replay_log'].strip()}")
     finally:
         router.terminate()
         router.wait(10)
