@@ -67,6 +67,9 @@ class Outcome:
     per_action: dict[str, list[float]] = field(default_factory=dict)
     non_action_minutes: float = 0.0
     non_action_starts: int = 0
+    # action segments the robot stopped within while the operator still acted (then restarted or not)
+    interrupted: int = 0
+    stop_delays: list[float] = field(default_factory=list)  # an action segment's end -> the robot stops
 
     def breakdown(self) -> str:
         idle = self.false_commands - sum(self.wrong.values())
@@ -85,13 +88,21 @@ class Outcome:
         )
         if self.first_delays:
             text += f"  first action {np.median(self.first_delays):4.2f} s (n={len(self.first_delays)})"
+        if self.stop_delays:
+            text += (
+                f"\n{'':28s} stopped mid-action in {self.interrupted} segments; end -> stop median "
+                f"{np.median(self.stop_delays):4.2f} s  p90 {np.percentile(self.stop_delays, 90):4.2f} s"
+            )
         if self.non_action_minutes:
             per = self.non_action_starts / self.non_action_minutes
             text += f"\n{'':28s} non-action sessions: {self.non_action_starts} starts in {self.non_action_minutes:.1f} min ({per:.2f}/min)"
         return text
 
 
-def run_script(settings: RecognizerSettings, nodes: np.ndarray) -> list[Start]:
+def run_script(
+    settings: RecognizerSettings, nodes: np.ndarray, stops: list[float] | None = None
+) -> list[Start]:
+    """The robot starts the FSM makes over `nodes`; the times it stops a running action go to `stops`."""
     pipe = RecognitionPipeline(settings, session="bench")
     starts: list[Start] = []
     previous: str | None = None
@@ -101,8 +112,26 @@ def run_script(settings: RecognizerSettings, nodes: np.ndarray) -> list[Start]:
         current = pipe.fsm.current
         if current is not None and current != previous:
             starts.append(Start(current, t / FPS))
+        if current is None and previous is not None and stops is not None:
+            stops.append(t / FPS)
         previous = current
     return starts
+
+
+def score_stops(out: Outcome, segments: list, starts: list[Start], stops: list[float]) -> None:
+    """Per action segment the robot executed: did it stop while the operator still acted (after
+    its first start there, before the segment's end), and how long after the end did it stop."""
+    for i, s in enumerate(segments):
+        if s.expected is None or not s.executed:
+            continue
+        first = min((st.time_s for st in starts if s.onset_s <= st.time_s < s.end_s), default=None)
+        if first is not None and any(first < t < s.end_s for t in stops):
+            out.interrupted += 1
+        following = segments[i + 1] if i + 1 < len(segments) else None
+        if following is not None and following.expected is None:  # a rest follows: when did it stop
+            after = [t for t in stops if s.end_s <= t < following.end_s]
+            if after:
+                out.stop_delays.append(after[0] - s.end_s)
 
 
 def main() -> int:
@@ -133,6 +162,12 @@ def main() -> int:
         help="LO,HI: each script's opening rest drawn from [LO, HI] s (default: random_script's 2-3.5 s)",
     )
     ap.add_argument(
+        "--hold-frames",
+        type=int,
+        default=None,
+        help="add the service defaults stopping a running action after this many idle frames",
+    )
+    ap.add_argument(
         "--min-frames",
         type=int,
         default=None,
@@ -153,26 +188,24 @@ def main() -> int:
     synth = synthesizer(a.generator)
     styles = STYLES if (a.styles == "all" or a.generator == "3d") else None
     defaults = RecognizerSettings()
-    service = (
-        defaults.k,
-        defaults.confidence_floor,
-        defaults.smooth_frames,
-        defaults.gate,
-        defaults.min_frames,
-    )
-    configs = [
-        ("paper FSM (K=5)", (5, 0.0, 1, False, defaults.min_frames)),
-        ("service defaults", service),
+    # each row: its name and what it sets beyond the service defaults (RecognizerSettings fields)
+    configs: list[tuple[str, dict]] = [
+        ("paper FSM (K=5)", {"k": 5, "confidence_floor": 0.0, "smooth_frames": 1, "gate": False}),
+        ("service defaults", {}),
     ]
     if load_checkpoint(a.checkpoint).gate:
-        on = not defaults.gate
-        configs.append((f"service, gate {'on' if on else 'off'}", (*service[:3], on, service[4])))
+        configs.append((f"service, gate {'on' if not defaults.gate else 'off'}", {"gate": not defaults.gate}))
     if a.min_frames is not None and a.min_frames != defaults.min_frames:
-        configs.append((f"service, from {a.min_frames} frames", (*service[:4], a.min_frames)))
+        configs.append((f"service, from {a.min_frames} frames", {"min_frames": a.min_frames}))
+    if a.hold_frames is not None and a.hold_frames != defaults.hold_frames:
+        configs.append((f"service, hold after {a.hold_frames}", {"hold_frames": a.hold_frames}))
     for spec in a.config:
         k, floor, smooth = spec.split(",")
         configs.append(
-            (f"K={k} floor={floor} smooth={smooth}", (int(k), float(floor), int(smooth), True, service[4]))
+            (
+                f"K={k} floor={floor} smooth={smooth}",
+                {"k": int(k), "confidence_floor": float(floor), "smooth_frames": int(smooth), "gate": True},
+            )
         )
     outcomes = [Outcome(name, delays=[]) for name, _ in configs]
     for i in range(a.scripts):
@@ -187,18 +220,13 @@ def main() -> int:
             sum(s.end_s - s.onset_s for s in segments_from_labels(data.labels, FPS) if s.expected is None)
             / 60
         )
-        for out, (_, (k, floor, smooth, gate, min_frames)) in zip(outcomes, configs, strict=True):
-            settings = RecognizerSettings(
-                checkpoint=a.checkpoint,
-                k=k,
-                confidence_floor=floor,
-                smooth_frames=smooth,
-                gate=gate,
-                min_frames=min_frames,
-            )
-            starts = run_script(settings, data.nodes)
+        for out, (_, overrides) in zip(outcomes, configs, strict=True):
+            settings = RecognizerSettings(checkpoint=a.checkpoint, **overrides)
+            stops: list[float] = []
+            starts = run_script(settings, data.nodes, stops)
             segments = segments_from_labels(data.labels, FPS)
             rep = score_starts(segments, starts)
+            score_stops(out, rep.segments, starts, stops)
             out.scripts += 1
             out.scripts_ok += rep.ok
             out.false_commands += rep.false_commands
@@ -224,15 +252,8 @@ def main() -> int:
         script = non_action_script(np.random.default_rng(seed), minutes=min(2.0, a.non_action_minutes - done))
         data = synth(script, fps=FPS, seed=seed, styles=styles)
         minutes = data.n_frames / FPS / 60
-        for out, (_, (k, floor, smooth, gate, min_frames)) in zip(outcomes, configs, strict=True):
-            settings = RecognizerSettings(
-                checkpoint=a.checkpoint,
-                k=k,
-                confidence_floor=floor,
-                smooth_frames=smooth,
-                gate=gate,
-                min_frames=min_frames,
-            )
+        for out, (_, overrides) in zip(outcomes, configs, strict=True):
+            settings = RecognizerSettings(checkpoint=a.checkpoint, **overrides)
             out.non_action_starts += len(run_script(settings, data.nodes))
             out.non_action_minutes += minutes
         done += minutes

@@ -202,6 +202,12 @@ class Recognition(Message):
     confidence: float = Field(0.0, ge=0.0, le=1.0)
     window_fill: float = Field(ge=0.0, le=1.0)
     window_size: int = Field(gt=0)
+    ready_fill: float = Field(
+        1.0,
+        ge=0.0,
+        le=1.0,
+        description="window fill from which windows are classified (1.0: full windows only)",
+    )
     fps: float = Field(20.0, gt=0)
     fsm_state: str = Field("idle", description="idle | confirming | executing | hold")
     fsm_action: str | None = None

@@ -23,7 +23,11 @@ pytestmark = pytest.mark.slow
         ("transport_stages.py", ["--n", "30", "--warmup", "5"], "codec (2 encodes + 2 decodes)"),
         ("gnn.py", ["--steps", "5", "--warmup", "2"], "continual"),
         ("robot.py", ["--sim-s", "1", "--frames", "2", "--json", "{tmp}/robot.json"], "real time"),
-        ("recognition.py", ["--scripts", "1"], "service defaults"),
+        (
+            "recognition.py",
+            ["--scripts", "1", "--lead-in", "0.5,1", "--min-frames", "12", "--hold-frames", "8"],
+            "hold after 8",
+        ),
     ],
 )
 def test_bench_runs(bench: str, args: list[str], expect: str, tmp_path: Path) -> None:

@@ -49,7 +49,7 @@ def recognition_text(rec: Recognition | None) -> str:
     """What the recognizer says now, for one-line status output (operator and demo)."""
     if rec is None:
         return "recognizer -"
-    if rec.label is None and rec.window_fill >= 1.0:  # full, yet not classifiable: not filling
+    if rec.label is None and rec.window_fill >= rec.ready_fill:  # classified yet no label: not filling
         return f"not recognising (window not classifiable: {rec.fsm_reason or 'operator out of view?'})"
     if rec.label is None:
         return f"window {rec.window_fill * 100:3.0f}% ({rec.fsm_reason or 'filling'})"

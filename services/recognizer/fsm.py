@@ -7,8 +7,9 @@ idle). Beyond the paper, so the robot never moves when nobody asks it to:
 
 - a confidence floor: a prediction below it counts as "no confident action" (unless it is the
   action already being executed, which it only confirms);
-- while executing, a run of idle and no-confident-action frames leads to hold once it is K
-  long and at least half of it is idle, once it ends in K idle frames in a row, or once it is
+- while executing, a run of idle and no-confident-action frames leads to hold once it is
+  `hold_k` long (K unless set) and at least half of it is idle, once it ends in `hold_k` idle
+  frames in a row, or once it is
   `uncertain_hold` long (1 s at 20 fps)
   with hardly any idle in it: an operator who stops is seen as idle within K frames, whereas a
   model unsure between two actions mid-action (it happens when an action's rhythm changes) is
@@ -43,10 +44,17 @@ class FSMConfig:
     confidence_floor: float = 0.85  # RecognizerSettings.confidence_floor, the service default
     lost_timeout_s: float = 1.0
     uncertain_hold: int = 20
+    # idle frames that stop a running action (None: k). Longer rides out an operator's brief pause
+    # mid-action (which a model may read as idle) at the price of a later stop.
+    hold_k: int | None = None
 
     def __post_init__(self) -> None:
         if self.k < 1:
             raise ValueError(f"FSM k must be >= 1, got {self.k}")
+        if self.hold_k is not None and not 1 <= self.hold_k <= self.uncertain_hold:
+            raise ValueError(
+                f"FSM hold_k must be in [1, uncertain_hold ({self.uncertain_hold})], got {self.hold_k}"
+            )
         if self.uncertain_hold < self.k:
             raise ValueError(f"FSM uncertain_hold must be >= k ({self.k}), got {self.uncertain_hold}")
         if not 0.0 <= self.confidence_floor <= 1.0:
@@ -120,6 +128,7 @@ class ActionFSM:
         """Feed one recognition (None = no classifiable window this frame); `familiar=False` is the
         gate's "unsure": the window may not count toward starting or switching an action."""
         k = self.config.k
+        hk = k if self.config.hold_k is None else self.config.hold_k
         transition: Transition | None = None
         if label is not None and not math.isfinite(confidence):
             label = None  # a NaN probability is no recognition (and NaN < floor would be False)
@@ -152,15 +161,15 @@ class ActionFSM:
                 if target is not None and self.count >= k:
                     transition = self._switch(now, target, f"{target} recognised {k} times in a row")
                     self.candidate, self.count = None, 0
-                elif target is None and self.idle_streak >= k and self.idle_streak < self.count:
+                elif target is None and self.idle_streak >= hk and self.idle_streak < self.count:
                     # K idle in a row hold whatever uncertainty came before them in the run
                     transition = self._switch(
                         now,
                         None,
-                        f"idle recognised {k} times in a row (after {self.count - self.idle_votes} uncertain)",
+                        f"idle recognised {hk} times in a row (after {self.count - self.idle_votes} uncertain)",
                     )
                     self.candidate, self.count = None, 0
-                elif target is None and self.count >= k and 2 * self.idle_votes >= self.count:
+                elif target is None and self.count >= hk and 2 * self.idle_votes >= self.count:
                     if self.idle_votes == self.count:
                         why = f"idle recognised {self.count} times in a row"
                     else:
@@ -194,6 +203,8 @@ class ActionFSM:
         else:
             state = HOLD if self.held else IDLE
         needed = self.config.k
+        if self.candidate == IDLE and self.config.hold_k is not None:
+            needed = self.config.hold_k
         if self.candidate == IDLE and 2 * self.idle_votes < self.count:
             # a run of mostly uncertain frames holds only at uncertain_hold (or K idle in a
             # row): "confirming idle (12/5)" read as overdue while the robot kept executing

@@ -66,6 +66,7 @@ class RecognitionPipeline:
                 confidence_floor=settings.confidence_floor,
                 lost_timeout_s=settings.lost_timeout_s,
                 uncertain_hold=settings.uncertain_hold,
+                hold_k=settings.hold,
             )
         )
         self.decision: Decision = self.fsm.decision()
@@ -176,6 +177,7 @@ class RecognitionPipeline:
             confidence=float(np.clip(confidence, 0.0, 1.0)),
             window_fill=float(out.fill),
             window_size=self.recognizer.window_size,
+            ready_fill=self.recognizer.ready_fill,
             fps=self.fps,
             fsm_state=d.state,
             fsm_action=d.candidate

@@ -32,6 +32,14 @@ class RecognizerSettings(TeleopSettings):
         description="FSM: while executing, frames of no confident action (mostly not idle) before hold; "
         "at least k (none = max(20, k))",
     )
+    hold_frames: int | None = Field(
+        10,
+        ge=1,
+        le=1000,
+        description="FSM: while executing, idle recognitions (in a row, or half of a run) that stop the "
+        "action; 10 (0.5 s) rides out an operator's brief pause mid-action, which K = 5 stopped and "
+        "restarted, at 0.25 s more to stop (docs/model.md); none = k; at most the uncertain hold",
+    )
     lost_timeout_s: float = Field(
         1.0, gt=0, le=10.0, description="FSM: hold after this long without a classifiable window"
     )
@@ -89,7 +97,18 @@ class RecognizerSettings(TeleopSettings):
                 "uncertain_hold_frames",
                 f"uncertain_hold_frames ({self.uncertain_hold_frames}) must be >= k ({self.k})",
             )
+        # the default (10) yields to a shorter uncertain hold (`hold`); a value asked for is refused
+        if "hold_frames" in self.model_fields_set and (self.hold_frames or 0) > self.uncertain_hold:
+            raise FieldError(
+                "hold_frames",
+                f"hold_frames ({self.hold_frames}) must be <= the uncertain hold ({self.uncertain_hold})",
+            )
         return self
+
+    @property
+    def hold(self) -> int:
+        """Idle frames that stop a running action: hold_frames (k when none), at most the uncertain hold."""
+        return min(self.k if self.hold_frames is None else self.hold_frames, self.uncertain_hold)
 
     @property
     def uncertain_hold(self) -> int:

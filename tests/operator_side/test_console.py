@@ -767,3 +767,56 @@ def test_a_window_the_gate_held_shows_unsure_not_its_label() -> None:
     m.on_recognition(held)
     snap = m._recognition()
     assert snap is not None and snap["unsure"] is True and snap["familiarity"] == -812.5
+
+
+def test_the_get_ready_countdown_ends_where_classification_starts() -> None:
+    """With partial windows (RecognizerSettings.min_frames) recognition starts at ready_fill, not at
+    a full window: the countdown counts to it, and a ready window without a label is no countdown."""
+    from services.operator_side.service import recognition_text
+
+    early = rec(label=None, window_fill=0.1, ready_fill=0.3)
+    cue = cue_of(early, True, 0.1)
+    assert cue["phase"] == "get_ready" and cue["seconds_left"] == pytest.approx(0.2 * 40 / 20.0)
+    lost = rec(label=None, window_fill=0.5, ready_fill=0.3, fsm_reason="left shoulder missing")
+    assert cue_of(lost, True, 0.1)["phase"] == "offline"
+    assert recognition_text(lost).startswith("not recognising")
+    assert (
+        cue_of(rec(label="cut", confidence=0.9, window_fill=0.4, ready_fill=0.3), True, 0.1)["phase"]
+        == "recognising"
+    )
+
+
+def test_a_partly_filled_window_is_recognised_through_the_pipeline() -> None:
+    from services.recognizer.service import RecognitionPipeline
+    from services.recognizer.settings import RecognizerSettings
+    from shared.schemas import Observation
+
+    pipe = RecognitionPipeline(RecognizerSettings(min_frames=10), session="s")
+    nodes = np.tile(
+        np.array(
+            [
+                [0.4, 0.4],
+                [0.6, 0.4],
+                [0.6, 0.6],
+                [0.6, 0.7],
+                [0.62, 0.72],
+                [0.63, 0.73],
+                [0.61, 0.74],
+                [0.6, 0.8],
+            ],
+            np.float32,
+        ),
+        (12, 1, 1),
+    )
+    recs = [
+        pipe.push(Observation(session="s", seq=i, frame_time=i / 20, nodes=n, source="synthetic"), now=i / 20)
+        for i, n in enumerate(nodes)
+    ]
+    assert all(r.ready_fill == pytest.approx(10 / 40) for r in recs)
+    assert (
+        recs[8].label is None and recs[9].label is not None and recs[9].window_fill == pytest.approx(10 / 40)
+    )
+    assert (
+        cue_of(recs[8], True, 0.1)["phase"] == "get_ready"
+        and cue_of(recs[9], True, 0.1)["phase"] == "recognising"
+    )

@@ -206,3 +206,35 @@ def test_a_mostly_uncertain_hold_run_shows_the_count_it_needs() -> None:
     for _ in range(5):
         fresh.step("cut", 0.95, t)
     assert fresh.step("idle", 0.99, t).needed == 5  # idle votes: K
+
+
+def test_hold_k_rides_out_a_short_idle_dip_and_still_stops() -> None:
+    """hold_k: a running action stops after that many idle frames, not K; starting still needs K."""
+    fsm = ActionFSM(FSMConfig(k=5, confidence_floor=0.6, hold_k=10))
+    labels = ["push"] * 5 + ["idle"] * 8 + ["push"] * 3 + ["idle"] * 10
+    out = [fsm.step(lab, 0.9, i * 0.05).desired for i, lab in enumerate(labels)]
+    assert out[4] == "push" and set(out[4:-1]) == {"push"}, "8 idle frames must not stop it"
+    assert out[-1] == "hold" and "idle recognised 10 times in a row" in fsm.transitions[-1].reason
+    assert [t.after for t in fsm.transitions] == ["push", "hold"]
+    d = ActionFSM(FSMConfig(k=5, hold_k=10))
+    for i, lab in enumerate(["cut"] * 5 + ["idle"] * 3):
+        dec = d.step(lab, 0.95, i * 0.05)
+    assert (dec.candidate, dec.count, dec.needed) == ("idle", 3, 10)
+    # the default (None) is K, as before
+    _, out = run_fsm(["push"] * 5 + ["idle"] * 5)
+    assert out[-1] == "hold"
+    with pytest.raises(ValueError, match="hold_k"):
+        FSMConfig(k=5, hold_k=21)
+
+
+def test_recognizer_settings_hold_frames_reach_the_fsm_or_are_refused() -> None:
+    from services.recognizer.service import RecognitionPipeline
+    from services.recognizer.settings import RecognizerSettings
+    from shared.settings import SettingsError, load_settings
+
+    pipe = RecognitionPipeline(RecognizerSettings(hold_frames=12), session="t")
+    assert pipe.fsm.config.hold_k == 12
+    assert RecognizerSettings().hold == 10 and RecognizerSettings(hold_frames=None).hold == 5
+    assert RecognizerSettings(uncertain_hold_frames=8).hold == 8  # the default yields to it
+    with pytest.raises(SettingsError, match=r"hold_frames \(25\) must be <= the uncertain hold \(20\)"):
+        load_settings(RecognizerSettings, hold_frames=25)

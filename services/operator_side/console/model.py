@@ -86,8 +86,8 @@ def cue_of(rec: Recognition | None, recognizer_online: bool, age_s: float | None
         if rec is not None and recognizer_online:
             why = f"no recognition for {age_s:.0f} s"
         return {"phase": "offline", "fill": 0.0, "seconds_left": None, "text": f"{why}: nothing counts yet"}
-    if rec.label is None and rec.window_fill >= 1.0:
-        # A full window without a label cannot be classified (the operator left the view, the
+    if rec.label is None and rec.window_fill >= rec.ready_fill:
+        # A full (or ready: RecognizerSettings.min_frames) window without a label cannot be classified (the operator left the view, the
         # shoulder or the wrist is lost): no countdown, nothing will start by itself. The
         # recognition's reason is the window's own ("left shoulder missing").
         why = rec.fsm_reason or "operator out of view?"
@@ -98,7 +98,7 @@ def cue_of(rec: Recognition | None, recognizer_online: bool, age_s: float | None
             "text": f"not recognising: the window cannot be classified ({why})",
         }
     if rec.label is None:
-        left = max(0.0, (1.0 - rec.window_fill) * rec.window_size / rec.fps)
+        left = max(0.0, (rec.ready_fill - rec.window_fill) * rec.window_size / rec.fps)
         reason = f" ({rec.fsm_reason})" if rec.fsm_reason else ""
         return {
             "phase": "get_ready",
@@ -282,7 +282,8 @@ class ConsoleModel:
             "seq": rec.seq,
             "label": rec.label,
             "confidence": round(rec.confidence, 4),
-            "window_fill": round(rec.window_fill, 3),  # no label and 1.0: not classifiable, not filling
+            "window_fill": round(rec.window_fill, 3),  # no label and >= ready_fill: not classifiable
+            "ready_fill": round(rec.ready_fill, 3),
             "unsure": rec.unsure,  # the gate held it: the label does not count
             "familiarity": None if rec.familiarity is None else _finite_or_none(round(rec.familiarity, 2)),
             "classes": list(rec.classes),

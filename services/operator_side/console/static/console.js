@@ -130,7 +130,7 @@ function setCue(cue) {
 function renderRecognition(rec, fsm) {
   const probs = $("probs");
   if (!rec) { setText("label", "–"); setText("confidence", ""); probs.replaceChildren(); setText("fsm", "–"); return; }
-  setText("label", rec.label !== null ? (rec.unsure ? `unsure (${rec.label}?)` : rec.label) : rec.window_fill >= 1 ? "(not classifiable)" : "(window filling)");
+  setText("label", rec.label !== null ? (rec.unsure ? `unsure (${rec.label}?)` : rec.label) : rec.window_fill >= (rec.ready_fill ?? 1) ? "(not classifiable)" : "(window filling)");
   setText("confidence", rec.label === null ? "" : `${(rec.confidence * 100).toFixed(0)} %` + (rec.unsure && rec.familiarity !== null ? ` · familiarity ${rec.familiarity}` : ""));
   markStale(document.querySelector("section.recognition"), "recognition-stale", rec.stale);
   if (rec.probabilities) {
