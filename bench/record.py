@@ -19,8 +19,8 @@
    can for --flat-s into the recorder process, and what that got and wrote per second.
 3. Replay: `teleop replay` of the last demo-rate file onto another session (first from each
    --replay-root checkout, then from this one), timed by a subscriber here with a session per
-   stream: each message's arrival offset from the first against its recorded offset, matched
-   by identity (p50/p99/max of the difference, less its median: the constant latency), and
+   stream (stamped on zenoh's thread, decoded afterwards): each message's arrival offset from
+   the first against its recorded offset, matched by identity (p50/p99/max of the difference, less its median: the constant latency), and
    replay's own lateness against its schedule (what it logs).
 """
 
@@ -43,6 +43,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 import numpy as np  # noqa: E402
+import zenoh  # noqa: E402
 
 from services.recorder.reading import messages, scan  # noqa: E402
 from services.recorder.writer import McapSink  # noqa: E402
@@ -341,13 +342,13 @@ def replay_timing(endpoint: str, path: Path, seconds: float, root: Path = ROOT) 
         for info, m in messages(rec)
         if not info.stream.startswith("status/")
     }
-    arrivals: dict[tuple, float] = {}
+    raw: list[tuple[float, str, bytes]] = []
 
     def arrived(stream: str):
-        def on(msg) -> None:
-            arrivals.setdefault(_ident(stream, msg), time.monotonic())
+        def on(sample: zenoh.Sample) -> None:  # on zenoh's thread: the time first, decoded later
+            raw.append((time.monotonic(), stream, sample.payload.to_bytes()))
 
-        return on
+        return zenoh.handlers.Callback(on, indirect=False)
 
     async def listen() -> str:
         net = NetworkSettings(connect=[endpoint], session_id="benchr")
@@ -355,7 +356,7 @@ def replay_timing(endpoint: str, path: Path, seconds: float, root: Path = ROOT) 
             for s in RATES:  # a link per stream, as the witness: the router drops nothing on one
                 if not s.startswith("status/"):
                     t = await stack.enter_async_context(open_transport(net, "benchsub", alive=False))
-                    t.on_message(s, None, arrived(s))
+                    t.session.declare_subscriber(t.key(s), arrived(s))
             await asyncio.sleep(1.0)
             env = {**os.environ, "TELEOP_NET_CONNECT": endpoint, "TELEOP_NET_SESSION_ID": "benchr"}
             p = await asyncio.create_subprocess_exec(
@@ -375,6 +376,9 @@ def replay_timing(endpoint: str, path: Path, seconds: float, root: Path = ROOT) 
 
     log = asyncio.run(listen())
     done = [ln for ln in log.splitlines() if "replay done:" in ln and "lateness" in ln]
+    arrivals: dict[tuple, float] = {}
+    for at, stream, payload in raw:
+        arrivals.setdefault(_ident(stream, decode(payload)), at)
     both = [k for k in recorded if k in arrivals]
     got = np.array([arrivals[k] for k in both])
     want = np.array([recorded[k] for k in both])
