@@ -482,15 +482,23 @@ def main() -> int:
         default=-1,
         help="hostile payloads sent before 'RSS before' is read (default: a tenth of --count, 50 to 10^4)",
     )
+    ap.add_argument(
+        "--sessions",
+        type=int,
+        default=1,
+        help="send the run from this many zenoh sessions one after another (what a reconnecting"
+        " sender costs the router and the receivers)",
+    )
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--logs", type=Path, default=ROOT / "runs" / "fuzz", help="folder for the services' logs")
     ap.add_argument("--json", type=Path, default=None, help="also write the results here")
     args = ap.parse_args()
     services = tuple(s for s in args.services.split(",") if s)
     unknown = sorted(set(services) - set(SERVICES))
-    if unknown or not services or args.count <= 0:
+    if unknown or not services or args.count <= 0 or not 1 <= args.sessions <= args.count:
         ap.error(
-            f"--services must name some of {SERVICES}, --count be positive (got {args.services}, {args.count})"
+            f"--services must name some of {SERVICES}, --count be positive, --sessions 1 to --count"
+            f" (got {args.services}, {args.count}, {args.sessions})"
         )
     only = tuple(k for k in args.keys.split(",") if k)
     if set(only) - set(TARGETS):
@@ -527,7 +535,20 @@ def main() -> int:
             trace.append(system.rss_mb())
             return "RSS MB " + " ".join(f"{n} {v:.0f}" for n, v in trace[-1].items())
 
-        stats = fuzz(sender, order, args.max_s, progress=True, on_tick=rss_tick)
+        stats: dict[str, Counter[str]] = defaultdict(Counter)
+        t_run = time.monotonic()
+        for c in range(args.sessions):  # --sessions: a new sending session for each share
+            part = order[c * len(order) // args.sessions : (c + 1) * len(order) // args.sessions]
+            left = args.max_s - (time.monotonic() - t_run)
+            if left <= 0:
+                break
+            if c:
+                sender.close()
+                sender = zenoh.open(zenoh_config("client", connect=[system.endpoint]))
+            for k, v in fuzz(sender, part, left, progress=True, on_tick=rss_tick).items():
+                stats[k] += v
+            if args.sessions > 1:
+                rss_tick()  # after each session's share (what the RSS trace then shows)
         # until every receiver's counters that this run reports have settled (a loaded receiver
         # may still be working through its queue): unchanged between two heartbeats, at most
         # 60 s. Only those counters: the ones that grow by themselves (states and heartbeats
