@@ -6,7 +6,8 @@
 
 A service like the others (heartbeat, liveliness token `alive/recorder`, clean stop on Ctrl-C
 or SIGTERM, which closes the file with its summary). It subscribes over a zenoh session of its
-own for each stream of the wire contract and one for the heartbeats (`--links stream`): every
+own for each stream of the wire contract, for each known service's heartbeats and for other
+services' heartbeats (`--links stream`): every
 stream but the commands is best-effort, and the router drops a best-effort message for a link
 whose send queue (two batches; each express message is a batch) stays full for over 1 ms, which
 a single link carrying every stream hit whenever several streams arrived at once (bench/

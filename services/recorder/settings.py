@@ -46,9 +46,10 @@ class RecorderSettings(TeleopSettings):
     links: Literal["stream", "one"] = Field(
         "stream",
         description="'stream': a zenoh session (link to the router) for each stream of the wire "
-        "contract and one for the heartbeats, so that no link's send queue on the router overflows "
-        "when several streams arrive at once; 'one': a single subscription on teleop/<session>/**, "
-        "which also records streams this version does not know",
+        "contract, for each known service's heartbeats and one for other services' heartbeats, so "
+        "that no link's send queue on the router overflows when several streams arrive at once; "
+        "'one': a single subscription on teleop/<session>/**, which also records streams this "
+        "version does not know",
     )
     status_period_s: float = Field(
         1.0, ge=0.1, le=3600, allow_inf_nan=False, description="period of the status log line, s"
