@@ -51,6 +51,12 @@ M = TypeVar("M", bound=Message)
 Policy = Literal["latest", "fifo"]
 MSGPACK = zenoh.Encoding("application/msgpack")
 RECONNECT = {"period_init_ms": 200, "period_max_ms": 1000, "period_increase_factor": 1.5}
+# Keep-alives per lease (zenoh: 4, i.e. one every 2.5 s of a 10 s lease). zenoh also bounds the
+# flush of a closing link's queue by that interval: after a link drop longer than the lease
+# the queue is stuck behind a dead TCP connection, and the session is only reported closed (and
+# reopened) once that flush gives up. 20 makes it 0.5 s (bench/netns.py, a 10 s robot link
+# drop: back 2.5 s after the link returned with 4). An idle session sends a few bytes every 0.5 s.
+KEEP_ALIVES_PER_LEASE = 20
 
 
 class TransportError(RuntimeError):
@@ -75,6 +81,7 @@ def zenoh_config(
     cfg.insert_json5("connect/endpoints", json.dumps(list(connect)))
     # Reconnect quickly after a router restart (defaults start at 1 s and back off to 4 s).
     cfg.insert_json5("connect/retry", json.dumps(RECONNECT))
+    cfg.insert_json5("transport/link/tx/keep_alive", json.dumps(KEEP_ALIVES_PER_LEASE))
     if tls is not None:
         cfg.insert_json5("transport/link/protocols", json.dumps(["tls"]))
         cfg.insert_json5("transport/link/tls", json.dumps(tls))
