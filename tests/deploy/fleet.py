@@ -298,7 +298,8 @@ class Deployment:
         stale: commands refused as older than their TTL (the dead link's backlog, delivered late);
         max_applied_age_s: the oldest command, at the moment it was applied, among those the robot
         followed after the link returned (its state's last_command_id, matched to the observer's
-        copy of the command)."""
+        copy of the command); carried_command: the id the robot's first state after the return
+        still acknowledged from before the drop (left out of max_applied_age_s; None if none)."""
         rec, proc = self.recording, self.services[robot]
         assert rec is not None
         before = rec.latest(session, "state")
@@ -325,6 +326,17 @@ class Deployment:
         for s in states:
             if s["t"] > up and s["lc"] not in followed_before:
                 first_seen.setdefault(s["lc"], s["t"])
+        # After a drop longer than zenoh's lease the session closed and the states the robot
+        # published meanwhile were never delivered: the first state after the link returns still
+        # acknowledges the last command it applied before the drop. That one (issued before the
+        # link went down) was not applied after the return; it is left out, and named.
+        carried = None
+        lost = not any(down < s["t"] <= up for s in states)  # nothing published in the drop arrived
+        if first_seen and lost:
+            first = min(first_seen, key=first_seen.get)
+            if first in cmds and cmds[first]["issued"] < down:
+                carried = first
+                del first_seen[first]
         ages = [first_seen[i] - cmds[i]["issued"] for i in first_seen if i in cmds]
         return {
             "link_down_s": round(up - down, 3),
@@ -333,6 +345,7 @@ class Deployment:
             "stale": after["c"].get("stale", 0) - before["c"].get("stale", 0),
             "watchdog_trips": after["c"].get("watchdog", 0) - before["c"].get("watchdog", 0),
             "max_applied_age_s": round(max(ages), 3) if ages else None,
+            "carried_command": carried,
         }
 
     def operator_drop(
