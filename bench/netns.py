@@ -1,8 +1,8 @@
 """The compose topology in network namespaces beside loopback, and real link drops (issue 26).
 
-    .venv/bin/python bench/netns.py                      # ~8 min on two cores; needs root
-    .venv/bin/python bench/netns.py --runs 2 --json runs/bench/netns.json
-    .venv/bin/python bench/netns.py --runs 0 --no-impaired   # the link drops alone (~4 min)
+    .venv/bin/python bench/netns.py                      # all of it; needs root
+    .venv/bin/python bench/netns.py --runs 2 --json runs/bench/netns.json   # 5.6 min on two cores, load 4
+    .venv/bin/python bench/netns.py --runs 0 --no-impaired   # the link drops alone (~2 min)
 
 Each deployment (tests/deploy/fleet.py) is the router, an observer host and compose's robot and
 recognizer commands (deploy/compose.yaml, router address aside), then
@@ -29,6 +29,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
+import os
 import statistics
 import sys
 import time
@@ -170,7 +171,7 @@ def main() -> int:
     )
     ap.add_argument(
         "--drops",
-        default="robot:0.5,robot:2,robot:10,operator:2",
+        default="robot:0.5,robot:2,robot:5,robot:10,operator:2",
         help="HOST:SECONDS,... link drops in the netns phase (default: %(default)s)",
     )
     ap.add_argument("--impair", default=IMPAIR, help="impairment of phase 3 (default: the system test's)")
@@ -190,7 +191,11 @@ def main() -> int:
     for host, _ in drops:
         if host not in ("robot", "operator"):
             ap.error(f"--drops: host {host!r} is neither robot nor operator")
-    res: dict = {"date": time.strftime("%Y-%m-%d %H:%M:%S %Z"), "args": vars(args) | {"json": str(args.json)}}
+    res: dict = {
+        "date": time.strftime("%Y-%m-%d %H:%M:%S %Z"),
+        "args": vars(args) | {"json": str(args.json)},
+        "load_start": [round(x, 2) for x in os.getloadavg()],
+    }
     t0 = time.monotonic()
     # Loopback and netns deployments run side by side and their demo runs alternate, so that
     # both meet the same machine load (two cores shared with whatever else runs).
@@ -226,7 +231,9 @@ def main() -> int:
     if "netns_impaired" in res:
         res["netns_impaired_vs_loopback_s"] = _vs(base, res["netns_impaired"]["demo"])
     res["wall_s"] = round(time.monotonic() - t0, 1)
+    res["load_end"] = [round(x, 2) for x in os.getloadavg()]
     print(_table(res))
+    print(f"load average (1, 5, 15 min) at the start {res['load_start']}, at the end {res['load_end']}")
     print(f"netns vs loopback (median per-segment delay difference): {res['netns_vs_loopback_s']} s")
     if args.json is not None:
         args.json.parent.mkdir(parents=True, exist_ok=True)
