@@ -42,6 +42,7 @@ A, B = "default", "b"  # compose's session id (its environment), and the second 
 STARTUP_S = 240.0  # torch + PyBullet imports of four services on two loaded cores
 WATCHDOG_S = 1.0  # the robot's default (compose passes none)
 TTL_S = 0.5  # the recognizer's default command TTL
+DELAY_LIMIT_S = 4.0  # action onset -> the robot starts it (see _check_verdict)
 # the two pairs' scripts, played at once: other actions each, no action in common
 SCRIPTS = {"default": "idle:3,stab:7,idle:3,cut:7,idle:3", "b": "idle:3,push:7,idle:3,flip:7,idle:3"}
 
@@ -72,7 +73,10 @@ def _check_verdict(report: dict, want: list[str], session: str) -> list[float]:
         # (the shipped file restarts a planar push after a mid-push pause on some seeds:
         # bench/recognition.py counts those as "repeated")
         assert seg["executed"] and set(seg["executed"]) == {seg["expected"]}, (session, report)
-        assert seg["delay_s"] is not None and seg["delay_s"] < 3.0, (session, report)
+        # the shipped model's slowest demo segment starts 2.87 s after its onset on loopback and
+        # in the namespaces alike (cut, seed 0, load 4: bench/netns.py; 2.86 s here at load 7-10):
+        # 3.0 s left it 0.13 s for load; 4.0 s is still within every action segment (5.5-7 s)
+        assert seg["delay_s"] is not None and seg["delay_s"] < DELAY_LIMIT_S, (session, report)
     assert report["false_commands"] == 0 and report["ok"], (session, report)
     return [s["delay_s"] for s in actions]
 
