@@ -120,6 +120,8 @@ async def test_on_message_relay_publishes_from_the_callback(router: RouterProc) 
         for i in range(1, 21):
             pub.put(frame.model_copy(update={"seq": i}))
             msg = await back.get(timeout=5.0)
+            while msg.seq == 0:  # an echo of a routing probe still in flight when drain() ran
+                msg = await back.get(timeout=5.0)
             assert msg.seq == i and msg.data == data
 
 
@@ -264,10 +266,12 @@ async def test_a_message_naming_another_session_is_dropped_as_bad(router: Router
         tx.session.put(keys.key("t", STREAM), encode(other))
         pub.put(_cmd(2))
         got = await sub.get(timeout=5.0)
+        while got.command_id == 10_000:  # a routing probe still in flight when drain() ran
+            got = await sub.get(timeout=5.0)
         assert got.command_id == 2 and got.session == "t"
         assert await _until(lambda: sub.bad == 1)
         assert "wrong_session" in sub.last_error and "'other'" in sub.last_error and "'t'" in sub.last_error
-        assert sub.get_nowait() is None
+        assert all(m.command_id == 10_000 for m in sub.drain())  # nothing but late probes
 
 
 async def test_any_session_checks_the_message_against_its_keys_session(router: RouterProc) -> None:
