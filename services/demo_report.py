@@ -298,8 +298,10 @@ def score_starts(segments: list[Segment], starts: list[Start], t0: float = 0.0) 
         elif seg.delay_s is None:
             seg.delay_s = st.time_s - seg.onset_s
     action_segments = [s for s in segments if s.expected is not None]
+    # A session of idle and non-actions only (what must never move the robot) passes when nothing
+    # started; with no segments at all (no truth arrived) the early return above fails the run.
     ok = (
-        bool(action_segments)
+        (bool(action_segments) or not starts)
         and false_commands == 0
         and all(s.executed and all(a == s.expected for a in s.executed) for s in action_segments)
     )

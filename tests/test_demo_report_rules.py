@@ -42,6 +42,13 @@ def test_the_delay_is_the_first_start_of_the_segment() -> None:
     assert abs(rep.segments[1].delay_s - 1.2) < 0.03
 
 
-def test_a_run_with_no_action_segments_is_not_ok() -> None:
+def test_a_run_with_no_action_segments_passes_only_when_nothing_moved() -> None:
+    """A non-action session (waving, drinking: labels -1) is what must never move the robot: it
+    passes when nothing started (it used to fail for having no action to score), and any start
+    in it is a false command."""
     rep = score(report_observations([-1] * 200), report_states([], 10.0))
-    assert not rep.ok
+    assert rep.ok and rep.false_commands == 0
+    rep = score(report_observations([-1] * 200), report_states([(4.0, "stab"), (5.0, None)], 10.0))
+    assert not rep.ok and rep.false_commands >= 1
+    rep = score(report_observations([]), report_states([], 10.0))
+    assert not rep.ok  # no truth at all: nothing to say the run was a pass
