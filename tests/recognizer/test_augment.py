@@ -129,7 +129,8 @@ def test_window_augmentations_keep_shapes_and_lost_nodes_and_only_move_points_af
     dropped = augment_windows(raw, ("dropout",), np.random.default_rng(3))
     assert 0.02 < np.isnan(dropped[..., 0]).mean() < 0.08
     assert augment_windows(raw, (), rng) is raw
-    assert parse_augments("all") == ("rotate", "scale", "shear", "dropout") and parse_augments("none") == ()
+    assert parse_augments("all") == ("rotate", "scale", "shear", "dropout", "hand_tilt")
+    assert parse_augments("none") == ()
     with pytest.raises(ValueError, match="unknown augmentation 'flip'"):
         parse_augments("rotate,flip")
 
@@ -142,3 +143,26 @@ def test_sessions_load_from_subdirectories_named_by_their_path(tmp_path: Path) -
         save_session(tmp_path / sub / "cut_0000.npz", synthesize([Segment("cut", 2.5)], seed=1))
     names = sorted(s.name for s in load_sessions(tmp_path))
     assert names == ["3d/cut_0000", "planar/cut_0000"]
+
+
+def test_hand_tilt_turns_only_the_hand_about_the_wrist_one_rotation_a_window() -> None:
+    """hand_tilt: pinky, index and thumb relative to the wrist go through one fixed projected 3D
+    rotation per window (a 2x2 map, the same in every frame, never lengthening a vector); the
+    other nodes and lost points stay as they were; about half the windows are turned."""
+    from services.recognizer.training.augment import augment_windows
+
+    rng = np.random.default_rng(0)
+    raw = rng.uniform(0.2, 0.8, (200, 40, 8, 2)).astype(np.float32)
+    raw[0, 7, 5] = np.nan
+    out = augment_windows(raw, ("hand_tilt",), np.random.default_rng(4))
+    others = [0, 1, 2, 3, 7]
+    np.testing.assert_array_equal(out[:, :, others], raw[:, :, others])
+    assert np.isnan(out[0, 7, 5]).all() and np.isfinite(np.delete(out[0], 7, axis=0)).all()
+    turned = ~np.isclose(out, raw).all(axis=(1, 2, 3))
+    assert 0.35 < turned.mean() < 0.65
+    for w in [w for w in np.nonzero(turned)[0] if w > 0][:5]:  # window 0 has a lost point
+        d_in = (raw[w, :, 4:7] - raw[w, :, 3:4]).reshape(-1, 2).T  # [2, T*3]
+        d_out = (out[w, :, 4:7] - out[w, :, 3:4]).reshape(-1, 2).T
+        m = d_out @ np.linalg.pinv(d_in)
+        np.testing.assert_allclose(m @ d_in, d_out, atol=1e-4)
+        assert np.linalg.svd(m, compute_uv=False).max() <= 1 + 1e-4  # a projection: nothing longer

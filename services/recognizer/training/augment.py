@@ -70,7 +70,13 @@ WINDOW_AUGMENTS: dict[str, str] = {
     "shear": "shear of up to +-0.25",
     "dropout": "each landmark lost in 4 % of frames and, in 15 % of windows, the object or one "
     "finger landmark lost for a burst of 5-20 frames",
+    "hand_tilt": "in half the windows, the hand's points (pinky, index, thumb) turned out of the "
+    "image plane about the wrist by up to 80 degrees (a 3D rotation, then dropped depth)",
 }
+
+#: Nodes of the hand that `hand_tilt` turns about the wrist (shared.layout: wrist 3, pinky 4,
+#: index 5, thumb 6).
+_WRIST, _HAND = 3, (4, 5, 6)
 
 
 def parse_augments(text: str | None) -> tuple[str, ...]:
@@ -114,6 +120,8 @@ def augment_windows(raw: np.ndarray, names: tuple[str, ...], rng: np.random.Gene
             centre = np.nanmean(out[:, :, 0, :], axis=1)  # [B, 2]
         centre = np.where(np.isnan(centre), 0.5, centre)[:, None, None, :]
         out = np.einsum("bij,btvj->btvi", a, out - centre) + centre
+    if "hand_tilt" in names:
+        out = _hand_tilt(out, rng)
     if "dropout" in names:
         t, v = out.shape[1], out.shape[2]
         lost = rng.uniform(size=(b, t, v)) < 0.04
@@ -126,3 +134,31 @@ def augment_windows(raw: np.ndarray, names: tuple[str, ...], rng: np.random.Gene
         lost[:, :, 0] &= rng.uniform(size=(b, t)) < 0.25  # the centre node rarely: it anchors the window
         out[lost] = np.nan
     return out.astype(np.float32)
+
+
+def _hand_tilt(out: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """The hand seen from another angle: its points relative to the wrist, lifted to 3D at depth 0,
+    turned by one rotation per window about an axis in the image plane, the depth dropped.
+
+    Why: the planar operator draws a flip as the hand turning *in* the image (the thumb-pinky
+    vector sweeps ~140 degrees); a camera watching a real wrist turn sees it mostly
+    *foreshortened* (the 3D operator: ~30 degrees of sweep, the hand's length changing). A model
+    that learnt the first read 8 % of the second as flip (docs/model.md). Tilting the plane the
+    hand turns in shows both. Body-level views are the affine augmentations' job."""
+    b = out.shape[0]
+    chosen = np.nonzero(rng.uniform(size=b) < 0.5)[0]
+    if not len(chosen):
+        return out
+    alpha = np.radians(rng.uniform(0.0, 80.0, len(chosen)))
+    phi = rng.uniform(0.0, np.pi, len(chosen))
+    ux, uy = np.cos(phi), np.sin(phi)
+    c, k = np.cos(alpha), 1.0 - np.cos(alpha)  # (the sin term of Rodrigues only makes depth)
+    # the x, y rows of Rodrigues' rotation about u = (ux, uy, 0), applied to (dx, dy, 0)
+    rot = np.stack(
+        [np.stack([c + ux * ux * k, ux * uy * k], -1), np.stack([ux * uy * k, c + uy * uy * k], -1)], -2
+    ).astype(np.float32)  # [n, 2, 2]
+    hand = list(_HAND)
+    wrist = out[chosen][:, :, _WRIST : _WRIST + 1, :]  # [n, T, 1, 2]
+    rel = out[chosen][:, :, hand, :] - wrist  # NaN stays NaN
+    out[np.ix_(chosen, np.arange(out.shape[1]), hand)] = np.einsum("nij,ntvj->ntvi", rot, rel) + wrist
+    return out
