@@ -176,7 +176,10 @@ def main() -> int:
     a = ap.parse_args()
     lead_in = None
     if a.lead_in:
-        lo, hi = (float(x) for x in a.lead_in.split(","))
+        try:
+            lo, hi = (float(x) for x in a.lead_in.split(","))
+        except ValueError:
+            ap.error(f"--lead-in must be LO,HI in seconds, got {a.lead_in!r}")
         if not 0 < lo <= hi:
             ap.error(f"--lead-in must be LO,HI with 0 < LO <= HI, got {a.lead_in!r}")
         lead_in = (lo, hi)
@@ -190,7 +193,10 @@ def main() -> int:
     defaults = RecognizerSettings()
     # each row: its name and what it sets beyond the service defaults (RecognizerSettings fields)
     configs: list[tuple[str, dict]] = [
-        ("paper FSM (K=5)", {"k": 5, "confidence_floor": 0.0, "smooth_frames": 1, "gate": False}),
+        (
+            "paper FSM (K=5)",
+            {"k": 5, "confidence_floor": 0.0, "smooth_frames": 1, "gate": False, "hold_frames": None},
+        ),
         ("service defaults", {}),
     ]
     if load_checkpoint(a.checkpoint).gate:

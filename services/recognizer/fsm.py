@@ -8,10 +8,9 @@ idle). Beyond the paper, so the robot never moves when nobody asks it to:
 - a confidence floor: a prediction below it counts as "no confident action" (unless it is the
   action already being executed, which it only confirms);
 - while executing, a run of idle and no-confident-action frames leads to hold once it is
-  `hold_k` long (K unless set) and at least half of it is idle, once it ends in `hold_k` idle
-  frames in a row, or once it is
-  `uncertain_hold` long (1 s at 20 fps)
-  with hardly any idle in it: an operator who stops is seen as idle within K frames, whereas a
+  `hold_k` long (K unless set; the service uses 10) and at least half of it is idle, once it
+  ends in `hold_k` idle frames in a row, or once it is `uncertain_hold` long (1 s at 20 fps)
+  with hardly any idle in it: an operator who stops is seen as idle within `hold_k` frames, whereas a
   model unsure between two actions mid-action (it happens when an action's rhythm changes) is
   the paper's "inconsistent predictions are ignored", bounded so it cannot run on for ever;
 - no classifiable window (operator out of view, observations stopped) for longer than

@@ -1,7 +1,8 @@
 """Streaming recognizer: one Observation's nodes in, class probabilities out, every frame.
 
 The moving window advances one frame per `push`. Before it is full the output reports the fill
-level; after that it carries the class probabilities, the arg-max label (a class name or "idle")
+level (or, from `min_frames` frames on, classifies the window padded with its first frame); after
+that it carries the class probabilities, the arg-max label (a class name or "idle")
 and its confidence, or no label and a reason when the window is not classifiable (left shoulder
 missing in most frames). Preprocessing is the same `preprocess_windows` chain training used.
 
