@@ -62,12 +62,9 @@ class LinePiece:
         return out
 
 
-def cartesian_bound(dist: float, angle: float, options) -> tuple[float, float]:
-    """(shortest duration s, peak tip speed m/s) of a line the Cartesian limits alone allow: the
-    trapezoid (or triangle, on a short line) of ds/dt within max_linear / max_rotational speed and
-    accel. The joint limits can only make a line slower than this."""
-    if dist < 1e-9 and angle < 1e-9:
-        return 0.0, 0.0
+def _path_limits(dist: float, angle: float, options) -> tuple[float, float]:
+    """The fastest ds/dt and d2s/dt2 along a line (s from 0 to 1) that max_linear / max_rotational
+    speed and accel allow: a line `dist` m long turning `angle` rad."""
     v = min(
         options.max_linear_speed / dist if dist > 1e-9 else math.inf,
         options.max_rotational_speed / angle if angle > 1e-9 else math.inf,
@@ -76,6 +73,16 @@ def cartesian_bound(dist: float, angle: float, options) -> tuple[float, float]:
         options.max_linear_accel / dist if dist > 1e-9 else math.inf,
         options.max_rotational_accel / angle if angle > 1e-9 else math.inf,
     )
+    return v, a
+
+
+def cartesian_bound(dist: float, angle: float, options) -> tuple[float, float]:
+    """(shortest duration s, peak tip speed m/s) of a line the Cartesian limits alone allow: the
+    trapezoid (or triangle, on a short line) of ds/dt within max_linear / max_rotational speed and
+    accel. The joint limits can only make a line slower than this."""
+    if dist < 1e-9 and angle < 1e-9:
+        return 0.0, 0.0
+    v, a = _path_limits(dist, angle, options)
     v = min(v, math.sqrt(a))  # a triangle when the line is too short to reach v
     return 1.0 / v + v / a, v * dist
 
@@ -152,14 +159,7 @@ def time_line(
     s = np.linspace(0.0, 1.0, n + 1)
     dq = np.gradient(q, s, axis=0, edge_order=2)
     ddq = np.gradient(dq, s, axis=0, edge_order=2)
-    v_cart = min(
-        options.max_linear_speed / dist if dist > 1e-9 else math.inf,
-        options.max_rotational_speed / angle if angle > 1e-9 else math.inf,
-    )
-    a_cart = min(
-        options.max_linear_accel / dist if dist > 1e-9 else math.inf,
-        options.max_rotational_accel / angle if angle > 1e-9 else math.inf,
-    )
+    v_cart, a_cart = _path_limits(dist, angle, options)
     vm = JOINT_MARGIN * np.asarray(v_max, dtype=float)
     am = JOINT_MARGIN * np.asarray(a_max, dtype=float)
 
