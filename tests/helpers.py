@@ -81,7 +81,9 @@ class RouterProc:
         self.endpoint = endpoint
         self.proc: subprocess.Popen | None = None
 
-    def start(self) -> None:
+    def start(self, timeout: float = 20.0) -> None:
+        """Start it and wait `timeout` s for its ready line (the recorder's suites give 140: a
+        machine at load 40 needed more than 20)."""
         self.proc = subprocess.Popen(
             [PY, "-m", "services.router", "--listen", self.endpoint],
             cwd=ROOT,
@@ -89,7 +91,7 @@ class RouterProc:
             stderr=subprocess.DEVNULL,
             text=True,
         )
-        wait_for_line(self.proc, "router ready")
+        wait_for_line(self.proc, "router ready", timeout=timeout)
 
     def stop(self) -> None:
         if self.proc is not None and self.proc.poll() is None:

@@ -20,7 +20,7 @@ from shared.codec import encode
 from shared.schemas import Heartbeat, Observation
 from shared.settings import NetworkSettings
 from shared.transport import open_session
-from tests.helpers import RouterProc, free_port, wait_for_line
+from tests.helpers import RouterProc, free_port
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(300)]
 
@@ -30,10 +30,7 @@ S = "links"
 @pytest.fixture(scope="module")
 def router():
     r = RouterProc(f"tcp/127.0.0.1:{free_port()}")
-    try:
-        r.start()
-    except TimeoutError:  # its 20 s are not enough on a machine at load 40
-        wait_for_line(r.proc, "router ready", timeout=120)
+    r.start(timeout=140)  # the default 20 s are not enough on a machine at load 40
     yield r
     r.stop()
 

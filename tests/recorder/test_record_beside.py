@@ -12,7 +12,7 @@ from shared import keys
 from shared.record_beside import network_env
 from shared.schemas import Observation
 from shared.settings import NetworkSettings
-from tests.helpers import RouterProc, free_port, output_of, spawn, wait_for_line
+from tests.helpers import RouterProc, free_port, output_of, spawn
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(900)]
 
@@ -20,10 +20,7 @@ pytestmark = [pytest.mark.slow, pytest.mark.timeout(900)]
 @pytest.fixture
 def router():
     r = RouterProc(f"tcp/127.0.0.1:{free_port()}")
-    try:
-        r.start()
-    except TimeoutError:  # its 20 s are not enough on a machine at load 40
-        wait_for_line(r.proc, "router ready", timeout=120)
+    r.start(timeout=140)  # the default 20 s are not enough on a machine at load 40
     yield r
     r.stop()
 

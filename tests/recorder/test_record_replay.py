@@ -75,10 +75,7 @@ def _net(router: RouterProc, session: str) -> dict[str, str]:
 def run(tmp_path_factory) -> Run:
     tmp = tmp_path_factory.mktemp("recording")
     router = RouterProc(f"tcp/127.0.0.1:{free_port()}")
-    try:
-        router.start()
-    except TimeoutError:  # its 20 s are not enough on a machine at load 40
-        wait_for_line(router.proc, "router ready", timeout=120)
+    router.start(timeout=140)  # the default 20 s are not enough on a machine at load 40
     a, b = _net(router, "reca"), _net(router, "recb")
     paths = {"clean": tmp / "clean.mcap", "killed": tmp / "killed.mcap", "replayed": tmp / "replayed.mcap"}
     procs: dict[str, subprocess.Popen] = {}
