@@ -1,6 +1,7 @@
 """Straight-line Cartesian moves of the simulated Sawyer (issue 25): how far the hand strays from
 the line and how fast it goes, on go_to_cartesian_pose-style cases (a position, a half-turn, a
-90 degree turn, a 45 degree tilt) from the neutral pose.
+90 degree turn, a 45 degree tilt, and the script with no arguments: the pose of the SDK's default
+joint angles, a 173 degree turn, with those angles as the null-space bias) from the neutral pose.
 
     .venv/bin/python bench/cartesian.py [--json runs/bench/cartesian.json]
 
@@ -12,6 +13,8 @@ shortest duration the Cartesian limits alone allow (a trapezoid of the path spee
 max_linear/rotational speed and accel; on these short lines the accelerations keep it below
 max_linear_speed, and the joint limits can only lower it), and the fastest measured joint speed
 as a share of its limit (velocity limit x max_joint_speed_ratio).
+The no-argument case turns the long way round (187 degrees: every joint path to the default angles
+does); its "allowed" is still the short 173 degree way's, so its share is a lower bound.
 Targets: deviation <= 5 mm; peak >= 80 % of the allowed speed.
 """
 
@@ -31,18 +34,23 @@ sys.path.insert(0, str(ROOT))
 from services.robot_side.intera import Limb, MotionTrajectory, MotionWaypoint, MotionWaypointOptions  # noqa: E402
 from services.robot_side.intera.cartesian import cartesian_bound  # noqa: E402
 from services.robot_side.intera.motion import TrajectoryOptions  # noqa: E402
-from services.robot_side.kinematics import NEUTRAL  # noqa: E402
+from services.robot_side.kinematics import MOTION_DEFAULT, NEUTRAL, default_kinematics  # noqa: E402
 from services.robot_side.sim import SawyerSim  # noqa: E402
 
+_DEFAULT_POSE = default_kinematics().fk(MOTION_DEFAULT)
+# (name, position, orientation or None, null-space bias): go_to_cartesian_pose with no arguments
+# sends the SDK's default joint angles as a CARTESIAN waypoint, i.e. their FK pose with the angles
+# as the bias (sdk/motion.py, as the SDK's _check_cartesian_options does)
 CASES = [
-    ("position only", (0.6, 0.1, 0.3), None),
-    ("half-turn", (0.5, -0.2, 0.25), (0.0, 1.0, 0.0, 0.0)),
-    ("90 degree turn", (0.45, 0.35, 0.4), (0.5, 0.5, 0.5, 0.5)),
-    ("45 degree tilt", (0.7, 0.0, 0.2), (0.9239, 0.3827, 0.0, 0.0)),
+    ("position only", (0.6, 0.1, 0.3), None, NEUTRAL),
+    ("half-turn", (0.5, -0.2, 0.25), (0.0, 1.0, 0.0, 0.0), NEUTRAL),
+    ("90 degree turn", (0.45, 0.35, 0.4), (0.5, 0.5, 0.5, 0.5), NEUTRAL),
+    ("45 degree tilt", (0.7, 0.0, 0.2), (0.9239, 0.3827, 0.0, 0.0), NEUTRAL),
+    ("no arguments", tuple(_DEFAULT_POSE.position), tuple(_DEFAULT_POSE.orientation), MOTION_DEFAULT),
 ]
 
 
-def run_case(target, quat) -> dict:
+def run_case(target, quat, bias: tuple[float, ...] = NEUTRAL) -> dict:
     sim = SawyerSim(realtime=False)
     try:
         limb = Limb(sim)
@@ -50,9 +58,7 @@ def run_case(target, quat) -> dict:
         q1 = np.array(quat if quat is not None else q0, dtype=float)
         opts = MotionWaypointOptions(max_joint_speed_ratio=1.0)
         wp = MotionWaypoint(limb=limb, options=opts)
-        wp.set_cartesian_pose(
-            {"position": list(target), "orientation": list(q1)}, "right_hand", list(NEUTRAL)
-        )
+        wp.set_cartesian_pose({"position": list(target), "orientation": list(q1)}, "right_hand", list(bias))
         traj = MotionTrajectory(limb=limb, trajectory_options=TrajectoryOptions("CARTESIAN"))
         traj.append_waypoint(wp)
         path, speed, joint_speed = [], [], []
@@ -97,8 +103,8 @@ def main() -> int:
     ap.add_argument("--json", type=Path, default=None, help="also write the results here")
     args = ap.parse_args()
     rows = []
-    for name, target, quat in CASES:
-        r = {"case": name, **run_case(target, quat)}
+    for name, target, quat, bias in CASES:
+        r = {"case": name, **run_case(target, quat, bias)}
         rows.append(r)
         print(
             f"{name:15s} ok={r['ok']} deviation {r['deviation_mm']:.2f} mm, peak {r['peak_m_s']:.3f} m/s of "

@@ -11,7 +11,7 @@ import pytest
 from services.robot_side.intera import MotionTrajectory, MotionWaypoint, MotionWaypointOptions
 from services.robot_side.intera.cartesian import cartesian_bound
 from services.robot_side.intera.motion import TrajectoryOptions
-from services.robot_side.kinematics import NEUTRAL
+from services.robot_side.kinematics import MOTION_DEFAULT, NEUTRAL
 
 TURN_GOAL = (np.array([0.45, 0.35, 0.4]), np.array([0.5, 0.5, 0.5, 0.5]))  # bench/cartesian.py's case
 
@@ -138,3 +138,72 @@ def test_a_line_sent_while_the_arm_moves_still_runs_straight_to_its_goal(limb, s
     result = traj.send_trajectory(timeout=60)
     assert result, result.errorId
     assert np.linalg.norm(sim.hand_pose()[0] - goal) < 0.001
+
+
+def test_the_no_argument_go_to_cartesian_pose_turns_173_degrees_on_the_line(limb, sim) -> None:
+    """go_to_cartesian_pose with no arguments: the pose of the SDK's default joint angles, those
+    angles as the bias. The short way round ran j4 into its limit and the wrist flipped between
+    two samples (78 mm off the line, 16.8 s). Every joint path to those angles turns the hand the
+    long way round (187 degrees), so the line does: on the line, near the Cartesian speed, within
+    every joint limit, ending at the pose and near the default angles."""
+    kin = sim.kin
+    goal = kin.fk(MOTION_DEFAULT)
+    opts = MotionWaypointOptions(max_joint_speed_ratio=1.0)
+    wp = MotionWaypoint(limb=limb, options=opts)
+    wp.set_cartesian_pose(
+        {"position": list(goal.position), "orientation": list(goal.orientation)},
+        "right_hand",
+        list(MOTION_DEFAULT),
+    )
+    traj = MotionTrajectory(limb=limb, trajectory_options=TrajectoryOptions("CARTESIAN"))
+    traj.append_waypoint(wp)
+    p0, q0 = sim.hand_pose()[0].copy(), sim.hand_pose()[1].copy()
+    result, measured, hand, speed, trajectory = _run(sim, traj)
+    assert result, result.errorId
+    assert _deviation(hand, p0, goal.position) < 0.005  # 0.03 mm
+    turn = 2 * math.acos(min(1.0, abs(float(np.dot(q0, goal.orientation)))))
+    assert math.degrees(turn) == pytest.approx(172.9, abs=0.1)
+    _, allowed = cartesian_bound(float(np.linalg.norm(goal.position - p0)), turn, opts)
+    assert speed.max() >= 0.8 * allowed  # 93 % of the short way's allowance
+    assert speed.max() <= 1.01 * allowed  # (the flip spiked to 136 %)
+    limit = kin.velocity * opts.max_joint_speed_ratio
+    v_peak, _ = _setpoint_peaks(trajectory)
+    assert np.all(v_peak <= limit * 1.001), (v_peak / limit).round(3)
+    assert np.all(np.abs(measured).max(axis=0) <= limit), (np.abs(measured).max(axis=0) / limit).round(3)
+    ts = np.arange(0.0, trajectory.duration, 0.01)
+    qs = np.array([trajectory.sample(t)[0] for t in ts])
+    assert np.all(qs >= kin.lower) and np.all(qs <= kin.upper)
+    assert result.trajectory_duration < 4.0  # 3.41 s for a 2.92 s bound (16.8 s before)
+    end = sim.hand_pose()
+    assert np.linalg.norm(end[0] - goal.position) < 0.001
+    assert abs(float(np.dot(end[1], goal.orientation))) > math.cos(0.005)
+    assert np.max(np.abs(limb.joint_ordered_angles() - np.array(MOTION_DEFAULT))) < 0.06  # 0.04 rad
+
+
+def test_a_line_no_joint_path_can_follow_is_refused_naming_the_joint_and_limit(
+    limb, sim, monkeypatch
+) -> None:
+    """With j4 narrowed to +-0.5 rad neither the continuation nor the line planned ahead stays
+    within the limits: the line is refused before anything moves, naming the joint and its limit
+    (the wrist flip, a jump off the line, is never run)."""
+    kin = sim.kin
+    lower, upper = kin.lower.copy(), kin.upper.copy()
+    lower[4], upper[4] = -0.5, 0.5
+    monkeypatch.setattr(kin, "lower", lower)
+    monkeypatch.setattr(kin, "upper", upper)
+    goal = kin.fk(MOTION_DEFAULT)
+    wp = MotionWaypoint(limb=limb)
+    wp.set_cartesian_pose(
+        {"position": list(goal.position), "orientation": list(goal.orientation)},
+        "right_hand",
+        list(MOTION_DEFAULT),
+    )
+    traj = MotionTrajectory(limb=limb, trajectory_options=TrajectoryOptions("CARTESIAN"))
+    traj.append_waypoint(wp)
+    before = sim.joint_state().positions.copy()
+    result = traj.send_trajectory(timeout=10)
+    assert not result
+    assert result.errorId == "CARTESIAN_INTERPOLATION_FAILED"
+    assert "right_j4 would pass its upper limit 0.5000 rad" in result.message
+    sim.step(60)
+    assert np.allclose(sim.joint_state().positions, before, atol=1e-3)

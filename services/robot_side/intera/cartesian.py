@@ -5,7 +5,11 @@ by the same path fraction s in [0, 1]) is sampled on an even grid of s and each 
 continuation from the previous one: a fixed null-space pull towards the waypoint's bias, then
 Newton steps with the exact pseudo-inverse. The joint path q(s) is therefore smooth (the general
 IK's null-space pull acts per solver iteration, and a varying number of iterations per sample left
-kinks that needed 2-3x the acceleration limits to follow at speed).
+kinks that needed 2-3x the acceleration limits to follow at speed). Where that continuation runs
+a joint into its limit (go_to_cartesian_pose with no arguments: a 173 degree turn ran j4 into its
+limit and the IK flipped the wrist, 78 mm off the line), the redundancy is planned over the whole
+line: the goal configuration first, the turn the way the joints can go there, the samples pulled
+towards the joint interpolation to it; a line neither way can follow is refused (line_path).
 
 The path is then timed time-optimally (a forward-backward pass on x = ds/dt^2 over the grid, as
 in TOPP): at every sample, ds/dt is as high as max_linear_speed / max_rotational_speed, each
@@ -25,7 +29,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from .. import interp
-from ..kinematics import matrix_to_quat, quat_to_matrix, rotation_vector
+from ..kinematics import IKError, matrix_to_quat, quat_to_matrix, rotation_vector
+from .errors import UnreachablePoseError
 
 LINE_STEP = 0.005  # m of travel between samples
 LINE_ANGLE_STEP = 0.01  # rad of re-orientation between samples
@@ -33,7 +38,13 @@ MIN_INTERVALS = 16  # a short line still gets this many samples (the speed ramps
 JOINT_MARGIN = 0.97  # the timing aims at this share of each joint limit (the quintics' peaks
 # between samples land a little above the samples' own)
 NULLSPACE_PULL = 1.0  # null-space pull towards the bias per unit of s (e^-1 of the way over a line)
-MAX_SAMPLE_STEP = 0.2  # rad: a continuation step larger than this is solved by the general IK
+MAX_SAMPLE_STEP = 0.2  # rad: a continuation step larger than this is solved by the general IK,
+# and a general IK step larger than this is a jump off the line (a wrist flip)
+LONG_WAY_MIN_TURN = math.radians(150)  # a line may turn the other way round only past this (the
+# long way is then at most 1.4x the short one)
+TRACK_PULL = 16.0  # per unit of s: the planned line's pull towards the start-goal joint
+# interpolation (measured without the reference's lead: 4 let the 173 degree turn drift to another
+# goal configuration, j4 -2.5 rad; 40 followed a kink of the self-motion at 70 % of the line)
 
 
 @dataclass
@@ -111,25 +122,104 @@ def line_path(
     solve: Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray],
 ) -> tuple[np.ndarray, float, float]:
     """Joint samples (n + 1, 7) of the straight line from q_start's pose to the goal on an even
-    grid of s, the line's length and its turn. `solve(p, quat, seed)` is the general IK, used
-    where continuation fails (near a joint limit); it raises when a pose is unreachable."""
+    grid of s, the line's length and the turn the hand makes along it. `solve(p, quat, seed)` is
+    the general IK (it raises when a pose is unreachable).
+
+    First the samples are continued from the start with a weak pull towards `rest` (the lines
+    this has always solved keep their joint paths and timings). Where that meets a joint limit (a
+    173 degree turn ran j4 into its limit, and the IK's next solution was on the other wrist
+    branch: a jump of the hand off the line), the redundancy is planned over the whole line
+    instead: the joint configuration at the goal is solved first, the hand turns the way the
+    joints can go there (the other way round for a turn past LONG_WAY_MIN_TURN, where the short way
+    is not homotopic to any joint path to that goal), and each sample is pulled firmly towards the
+    joint-space interpolation from the start to the goal configuration. If that fails too, the line
+    is refused before anything moves, naming the joint and the limit.
+    """
     p0, qa, p1, qb, dist, angle = line_geometry(kin, q_start, position, orientation, tool)
-    n = max(MIN_INTERVALS, math.ceil(dist / LINE_STEP), math.ceil(angle / LINE_ANGLE_STEP))
     rest = np.asarray(rest, dtype=float)
-    qs = [np.asarray(q_start, dtype=float).copy()]
+    q0 = np.asarray(q_start, dtype=float).copy()
+    path, trouble = _continued(
+        kin, q0, p0, p1, qa, qb, dist, angle, tool, solve, lambda s: rest, NULLSPACE_PULL
+    )
+    if trouble is None:
+        return path, dist, angle
+    q_goal = solve(p1, qb, rest)
+    long_way = angle >= LONG_WAY_MIN_TURN and _joints_turn_long_way(kin, q0, q_goal, tool)
+    turn = 2.0 * math.pi - angle if long_way else angle
+
+    def reference(s: float) -> np.ndarray:
+        # the pull lags a ramp by 1 / TRACK_PULL of s: leading it by as much cancels the lag (the
+        # 173 degree turn ends 0.04 rad from the goal configuration, 0.10 without the lead)
+        return q0 + min(1.0, s + 1.0 / TRACK_PULL) * (q_goal - q0)
+
+    path, planned_trouble = _continued(
+        kin, q0, p0, p1, qa, qb, dist, turn, tool, solve, reference, TRACK_PULL, long_way
+    )
+    if planned_trouble is None:
+        return path, dist, turn
+    raise LineOutOfReachError(
+        f"the straight line to {np.round(p1, 4).tolist()} cannot be followed within the joint "
+        f"limits: {trouble} (planned over the whole line, turning the "
+        f"{'long' if long_way else 'short'} way round: {planned_trouble}); move in joint space or "
+        "through an intermediate pose"
+    )
+
+
+class LineOutOfReachError(UnreachablePoseError):
+    """A straight line whose every joint path leaves the joint limits (or jumps off the line)."""
+
+
+def _continued(
+    kin, q0, p0, p1, qa, qb, dist, turn, tool, solve, reference, pull, long_way: bool = False
+) -> tuple[np.ndarray, str | None]:
+    """The line's samples continued from q0 with a null-space pull of `pull` per unit of s towards
+    reference(s), and None; or the samples so far and what stopped them (which joint passes which
+    limit where, or the jump the general IK made)."""
+    n = max(MIN_INTERVALS, math.ceil(dist / LINE_STEP), math.ceil(turn / LINE_ANGLE_STEP))
+    qs = [q0]
     for k in range(1, n + 1):
         s = k / n
-        p, quat = p0 + s * (p1 - p0), _slerp(qa, qb, s)
-        q = _follow(kin, qs[-1], p, quat_to_matrix(quat), tool, rest, NULLSPACE_PULL / n)
+        p, quat = p0 + s * (p1 - p0), _slerp(qa, qb, s, long_way)
+        q, why = _follow(kin, qs[-1], p, quat_to_matrix(quat), tool, reference(s), pull / n)
         if q is None:
-            q = solve(p, quat, qs[-1])
+            try:
+                q = solve(p, quat, qs[-1])
+            except (UnreachablePoseError, IKError):
+                return np.array(
+                    qs
+                ), f"{why} at {100 * s:.0f} % of the line, with no solution within the limits"
+            jump = float(np.max(np.abs(q - qs[-1])))
+            if jump > MAX_SAMPLE_STEP:
+                j = int(np.argmax(np.abs(q - qs[-1])))
+                return np.array(qs), (
+                    f"{why} at {100 * s:.0f} % of the line, where the nearest solution within the "
+                    f"limits is {jump:.2f} rad away ({kin.joint_names[j]}): a jump off the line"
+                )
         qs.append(q)
-    return np.array(qs), dist, angle
+    return np.array(qs), None
 
 
-def _follow(kin, q_prev, p, rot, tool, rest, pull) -> np.ndarray | None:
-    """The sample at pose (p, rot) continued from q_prev, or None where Newton does not converge
-    within the joint limits (or jumps)."""
+def _joints_turn_long_way(kin, q_start, q_goal, tool) -> bool:
+    """Whether joint paths from q_start to q_goal turn the hand the long way round.
+
+    Every joint path between two configurations turns the hand in the same homotopy class (the
+    joint box is simply connected): followed as a continuous unit quaternion, the hand's
+    orientation along the joint-space interpolation ends at +-(the goal's quaternion), and a minus
+    against the short way means the long way. A line that turns the other way cannot end in q_goal.
+    """
+    steps = max(8, math.ceil(float(np.max(np.abs(q_goal - q_start))) / 0.02))
+    first = prev = matrix_to_quat(kin.fk_matrix(q_start, tool)[:3, :3])
+    for k in range(1, steps + 1):
+        quat = matrix_to_quat(kin.fk_matrix(q_start + (k / steps) * (q_goal - q_start), tool)[:3, :3])
+        prev = quat if np.dot(quat, prev) >= 0 else -quat
+    goal = matrix_to_quat(kin.fk_matrix(q_goal, tool)[:3, :3])
+    short_end = goal if np.dot(first, goal) >= 0 else -goal
+    return bool(np.dot(prev, short_end) < 0)
+
+
+def _follow(kin, q_prev, p, rot, tool, rest, pull) -> tuple[np.ndarray | None, str]:
+    """The sample at pose (p, rot) continued from q_prev, or None and why where Newton does not
+    converge within the joint limits (or jumps)."""
     jac, _ = kin.jacobian(q_prev, tool)
     j_pinv = np.linalg.pinv(jac, rcond=1e-4)
     q = q_prev + (np.eye(7) - j_pinv @ jac) @ (pull * (rest - q_prev))
@@ -137,11 +227,16 @@ def _follow(kin, q_prev, p, rot, tool, rest, pull) -> np.ndarray | None:
         jac, tip = kin.jacobian(q, tool)
         e = np.concatenate([p - tip[:3, 3], rotation_vector(rot @ tip[:3, :3].T)])
         if np.linalg.norm(e[:3]) < 1e-7 and np.linalg.norm(e[3:]) < 1e-6:
-            if not kin.within_limits(q) or np.max(np.abs(q - q_prev)) > MAX_SAMPLE_STEP:
-                return None
-            return q
+            if not kin.within_limits(q):
+                over = np.maximum(kin.lower - q, q - kin.upper)
+                j = int(np.argmax(over))
+                side, limit = ("upper", kin.upper[j]) if q[j] > kin.upper[j] else ("lower", kin.lower[j])
+                return None, f"{kin.joint_names[j]} would pass its {side} limit {limit:.4f} rad"
+            if np.max(np.abs(q - q_prev)) > MAX_SAMPLE_STEP:
+                return None, "the continued solution jumps"
+            return q, ""
         q = q + np.linalg.pinv(jac, rcond=1e-4) @ e
-    return None
+    return None, "the continuation does not converge"
 
 
 def time_line(
@@ -237,10 +332,12 @@ def _overshoot(piece: LinePiece, v_max: np.ndarray, a_max: np.ndarray) -> float:
     return worst
 
 
-def _slerp(q0, q1, s: float) -> np.ndarray:
+def _slerp(q0, q1, s: float, long_way: bool = False) -> np.ndarray:
+    """The orientation at fraction s of the constant-axis turn from q0 to q1 (the short way, or the
+    long way round about the same axis)."""
     q0, q1 = np.asarray(q0, dtype=float), np.asarray(q1, dtype=float)
     d = float(np.dot(q0, q1))
-    if d < 0:
+    if (d < 0) != long_way:
         q1, d = -q1, -d
     if d > 0.9995:
         q = q0 + s * (q1 - q0)
