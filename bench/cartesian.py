@@ -15,7 +15,8 @@ max_linear_speed, and the joint limits can only lower it), and the fastest measu
 as a share of its limit (velocity limit x max_joint_speed_ratio).
 The no-argument case turns the long way round (187 degrees: every joint path to the default angles
 does); its "allowed" is still the short 173 degree way's, so its share is a lower bound.
-Targets: deviation <= 5 mm; peak >= 80 % of the allowed speed.
+A case given as joint angles (no arguments) also reports how far the arm ends from them.
+Targets: deviation <= 5 mm; peak >= 80 % of the allowed speed; joint angles within 0.01 rad.
 """
 
 from __future__ import annotations
@@ -80,7 +81,7 @@ def run_case(target, quat, bias: tuple[float, ...] = NEUTRAL) -> dict:
         kin = sim.kin
         limit = kin.velocity * opts.max_joint_speed_ratio
         joint_peak = np.max(np.abs(np.array(joint_speed)), axis=0) / limit
-        return {
+        row = {
             "ok": bool(result),
             "errorId": result.errorId,
             "distance_m": round(dist, 4),
@@ -94,6 +95,10 @@ def run_case(target, quat, bias: tuple[float, ...] = NEUTRAL) -> dict:
             "joint_speed_peak_ratio": round(float(joint_peak.max()), 3),
             "final_error_mm": round(float(np.linalg.norm(sim.hand_pose()[0] - goal)) * 1000, 2),
         }
+        if np.linalg.norm(kin.fk(bias).position - goal) < 1e-5:  # given as joint angles: ends on them
+            end = np.asarray(limb.joint_ordered_angles()) - np.asarray(bias)
+            row["joint_end_error_rad"] = round(float(np.max(np.abs(end))), 4)
+        return row
     finally:
         sim.close()
 
@@ -110,13 +115,20 @@ def main() -> int:
             f"{name:15s} ok={r['ok']} deviation {r['deviation_mm']:.2f} mm, peak {r['peak_m_s']:.3f} m/s of "
             f"{r['allowed_peak_m_s']:.3f} allowed ({100 * r['peak_ratio']:.0f} %), {r['duration_s']:.2f} s "
             f"(Cartesian bound {r['cartesian_bound_s']:.2f} s), fastest joint at "
-            f"{100 * r['joint_speed_peak_ratio']:.0f} % of its limit, final error {r['final_error_mm']:.2f} mm",
+            f"{100 * r['joint_speed_peak_ratio']:.0f} % of its limit, final error {r['final_error_mm']:.2f} mm"
+            + (
+                f", {r['joint_end_error_rad']:.4f} rad from its joint angles"
+                if "joint_end_error_rad" in r
+                else ""
+            ),
             flush=True,
         )
     met = all(r["ok"] and r["deviation_mm"] <= 5.0 for r in rows)
     fast = [r["peak_ratio"] >= 0.8 for r in rows]
+    ends = all(r.get("joint_end_error_rad", 0.0) <= 0.01 for r in rows)
     print(
-        f"deviation <= 5 mm: {'met' if met else 'MISSED'}; peak >= 80 % of allowed: {sum(fast)}/{len(rows)} cases"
+        f"deviation <= 5 mm: {'met' if met else 'MISSED'}; peak >= 80 % of allowed: {sum(fast)}/{len(rows)} cases; "
+        f"joint angles within 0.01 rad: {'met' if ends else 'MISSED'}"
     )
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)

@@ -177,7 +177,7 @@ def test_the_no_argument_go_to_cartesian_pose_turns_173_degrees_on_the_line(limb
     end = sim.hand_pose()
     assert np.linalg.norm(end[0] - goal.position) < 0.001
     assert abs(float(np.dot(end[1], goal.orientation))) > math.cos(0.005)
-    assert np.max(np.abs(limb.joint_ordered_angles() - np.array(MOTION_DEFAULT))) < 0.06  # 0.04 rad
+    assert np.max(np.abs(limb.joint_ordered_angles() - np.array(MOTION_DEFAULT))) < 0.01  # was 0.04 rad
 
 
 def test_a_line_no_joint_path_can_follow_is_refused_naming_the_joint_and_limit(
@@ -207,3 +207,24 @@ def test_a_line_no_joint_path_can_follow_is_refused_naming_the_joint_and_limit(
     assert "right_j4 would pass its upper limit 0.5000 rad" in result.message
     sim.step(60)
     assert np.allclose(sim.joint_state().positions, before, atol=1e-3)
+
+
+def test_a_cartesian_waypoint_given_as_joint_angles_ends_on_them(limb, sim) -> None:
+    """A waypoint set by joint angles (their FK as its pose) under CARTESIAN interpolation: the
+    straight line ends on those angles (0.046 rad off before: the continuation's weak pull towards
+    them), on the line and within every joint velocity limit."""
+    target = [0.3, -1.0, 0.1, 1.9, -0.1, 0.4, 3.0]
+    opts = MotionWaypointOptions(max_joint_speed_ratio=1.0)
+    wp = MotionWaypoint(limb=limb, options=opts)
+    wp.set_joint_angles(target, perform_fk=True)
+    traj = MotionTrajectory(limb=limb, trajectory_options=TrajectoryOptions("CARTESIAN"))
+    traj.append_waypoint(wp)
+    p0 = sim.hand_pose()[0].copy()
+    result, measured, hand, _, trajectory = _run(sim, traj)
+    assert result, result.errorId
+    assert _deviation(hand, p0, sim.kin.fk(target).position) < 0.005
+    limit = sim.kin.velocity * opts.max_joint_speed_ratio
+    v_peak, _ = _setpoint_peaks(trajectory)
+    assert np.all(v_peak <= limit * 1.001), (v_peak / limit).round(3)
+    assert np.all(np.abs(measured).max(axis=0) <= limit), (np.abs(measured).max(axis=0) / limit).round(3)
+    assert np.max(np.abs(limb.joint_ordered_angles() - np.array(target))) < 0.01

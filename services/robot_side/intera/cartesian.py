@@ -10,6 +10,8 @@ a joint into its limit (go_to_cartesian_pose with no arguments: a 173 degree tur
 limit and the IK flipped the wrist, 78 mm off the line), the redundancy is planned over the whole
 line: the goal configuration first, the turn the way the joints can go there, the samples pulled
 towards the joint interpolation to it; a line neither way can follow is refused (line_path).
+A waypoint given as joint angles (their pose as its pose) is planned that way first, and its line
+ends on those angles (the pull's lag left the 173 degree turn 0.04 rad from them).
 
 The path is then timed time-optimally (a forward-backward pass on x = ds/dt^2 over the grid, as
 in TOPP): at every sample, ds/dt is as high as max_linear_speed / max_rotational_speed, each
@@ -45,6 +47,12 @@ LONG_WAY_MIN_TURN = math.radians(150)  # a line may turn the other way round onl
 TRACK_PULL = 16.0  # per unit of s: the planned line's pull towards the start-goal joint
 # interpolation (measured without the reference's lead: 4 let the 173 degree turn drift to another
 # goal configuration, j4 -2.5 rad; 40 followed a kink of the self-motion at 70 % of the line)
+ENDS_ON_GOAL = 2.0  # a known goal configuration: the pull per sample is at least this over the
+# samples left, so the lag shrinks as (1 - s)^2 to none at the last sample (the switch from
+# TRACK_PULL rounded over half its gain: unrounded, its kink made the 173 degree turn 4 % slower)
+GOAL_POSE_TOL = (1e-5, 1e-4)  # m, rad: the waypoint's joint angles are its goal configuration
+# where their pose is this close to the goal pose
+GOAL_SNAP = 1e-3  # rad: the continued last sample is replaced by the goal configuration within this
 
 
 @dataclass
@@ -120,10 +128,13 @@ def line_path(
     tool,
     rest,
     solve: Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray],
+    goal=None,
 ) -> tuple[np.ndarray, float, float]:
     """Joint samples (n + 1, 7) of the straight line from q_start's pose to the goal on an even
     grid of s, the line's length and the turn the hand makes along it. `solve(p, quat, seed)` is
-    the general IK (it raises when a pose is unreachable).
+    the general IK (it raises when a pose is unreachable). `goal`: the waypoint's joint angles,
+    the line's goal configuration where their pose is the goal pose (a Cartesian waypoint given
+    as joint angles: go_to_cartesian_pose with no arguments).
 
     First the samples are continued from the start with a weak pull towards `rest` (the lines
     this has always solved keep their joint paths and timings). Where that meets a joint limit (a
@@ -134,16 +145,24 @@ def line_path(
     is not homotopic to any joint path to that goal), and each sample is pulled firmly towards the
     joint-space interpolation from the start to the goal configuration. If that fails too, the line
     is refused before anything moves, naming the joint and the limit.
+
+    A known goal configuration is planned that way first (the weak continuation ends wherever
+    its pull has drawn the redundancy, not in the given angles), its pull growing over the last
+    part of the line so the last sample is the given angles (ENDS_ON_GOAL); the weak
+    continuation is then the fallback.
     """
     p0, qa, p1, qb, dist, angle = line_geometry(kin, q_start, position, orientation, tool)
     rest = np.asarray(rest, dtype=float)
     q0 = np.asarray(q_start, dtype=float).copy()
-    path, trouble = _continued(
-        kin, q0, p0, p1, qa, qb, dist, angle, tool, solve, lambda s: rest, NULLSPACE_PULL
-    )
-    if trouble is None:
-        return path, dist, angle
-    q_goal = solve(p1, qb, rest)
+    known = _goal_configuration(kin, goal, p1, qb, tool)
+    trouble = None
+    if known is None:
+        path, trouble = _continued(
+            kin, q0, p0, p1, qa, qb, dist, angle, tool, solve, lambda s: rest, NULLSPACE_PULL
+        )
+        if trouble is None:
+            return path, dist, angle
+    q_goal = known if known is not None else solve(p1, qb, rest)
     long_way = angle >= LONG_WAY_MIN_TURN and _joints_turn_long_way(kin, q0, q_goal, tool)
     turn = 2.0 * math.pi - angle if long_way else angle
 
@@ -153,10 +172,16 @@ def line_path(
         return q0 + min(1.0, s + 1.0 / TRACK_PULL) * (q_goal - q0)
 
     path, planned_trouble = _continued(
-        kin, q0, p0, p1, qa, qb, dist, turn, tool, solve, reference, TRACK_PULL, long_way
+        kin, q0, p0, p1, qa, qb, dist, turn, tool, solve, reference, TRACK_PULL, long_way, known
     )
     if planned_trouble is None:
         return path, dist, turn
+    if known is not None:
+        path, trouble = _continued(
+            kin, q0, p0, p1, qa, qb, dist, angle, tool, solve, lambda s: rest, NULLSPACE_PULL
+        )
+        if trouble is None:
+            return path, dist, angle
     raise LineOutOfReachError(
         f"the straight line to {np.round(p1, 4).tolist()} cannot be followed within the joint "
         f"limits: {trouble} (planned over the whole line, turning the "
@@ -165,22 +190,43 @@ def line_path(
     )
 
 
+def _goal_configuration(kin, goal, p1, qb, tool) -> np.ndarray | None:
+    """`goal` where it is a configuration within the joint limits whose pose is the line's goal
+    pose (to GOAL_POSE_TOL), else None."""
+    if goal is None:
+        return None
+    goal = np.asarray(goal, dtype=float)
+    if goal.shape != (7,) or not np.all(np.isfinite(goal)) or not kin.within_limits(goal):
+        return None
+    tip = kin.fk_matrix(goal, tool)
+    off = np.linalg.norm(p1 - tip[:3, 3])
+    turn = np.linalg.norm(rotation_vector(quat_to_matrix(qb) @ tip[:3, :3].T))
+    if off > GOAL_POSE_TOL[0] or turn > GOAL_POSE_TOL[1]:
+        return None
+    return goal.copy()
+
+
 class LineOutOfReachError(UnreachablePoseError):
     """A straight line whose every joint path leaves the joint limits (or jumps off the line)."""
 
 
 def _continued(
-    kin, q0, p0, p1, qa, qb, dist, turn, tool, solve, reference, pull, long_way: bool = False
+    kin, q0, p0, p1, qa, qb, dist, turn, tool, solve, reference, pull, long_way: bool = False, goal=None
 ) -> tuple[np.ndarray, str | None]:
     """The line's samples continued from q0 with a null-space pull of `pull` per unit of s towards
     reference(s), and None; or the samples so far and what stopped them (which joint passes which
-    limit where, or the jump the general IK made)."""
+    limit where, or the jump the general IK made). With a `goal` configuration (reference(1)) the
+    pull grows over the last part of the line to remove the rest of its lag by the last sample
+    (ENDS_ON_GOAL), and the last sample is `goal` itself."""
     n = max(MIN_INTERVALS, math.ceil(dist / LINE_STEP), math.ceil(turn / LINE_ANGLE_STEP))
     qs = [q0]
     for k in range(1, n + 1):
         s = k / n
         p, quat = p0 + s * (p1 - p0), _slerp(qa, qb, s, long_way)
-        q, why = _follow(kin, qs[-1], p, quat_to_matrix(quat), tool, reference(s), pull / n)
+        gain = pull / n
+        if goal is not None:  # the lag then shrinks as (1 - s)^ENDS_ON_GOAL, to none at s = 1
+            gain = min(1.0, _smooth_max(gain, ENDS_ON_GOAL / (n - k + 1), 0.5 * gain))
+        q, why = _follow(kin, qs[-1], p, quat_to_matrix(quat), tool, reference(s), gain)
         if q is None:
             try:
                 q = solve(p, quat, qs[-1])
@@ -196,7 +242,19 @@ def _continued(
                     f"limits is {jump:.2f} rad away ({kin.joint_names[j]}): a jump off the line"
                 )
         qs.append(q)
+    if goal is not None:
+        miss = float(np.max(np.abs(qs[-1] - goal)))
+        if miss > GOAL_SNAP:
+            return np.array(qs), f"the line ends {miss:.3f} rad from the given joint angles"
+        qs[-1] = np.asarray(goal, dtype=float).copy()
     return np.array(qs), None
+
+
+def _smooth_max(a: float, b: float, h: float) -> float:
+    """max(a, b) with its kink rounded over |a - b| < h (continuous slope)."""
+    if abs(a - b) >= h:
+        return max(a, b)
+    return 0.5 * (a + b) + (a - b) ** 2 / (4 * h) + h / 4
 
 
 def _joints_turn_long_way(kin, q_start, q_goal, tool) -> bool:

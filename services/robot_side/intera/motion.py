@@ -418,7 +418,9 @@ class MotionTrajectory:
         def solve(p_, q_, seed):
             return self._ik(p_, q_, wp.active_endpoint, seed, rest, tight=True)
 
-        path, dist, angle = line_path(kin, q_start, p, q, tool, rest, solve)
+        # a waypoint given as joint angles (their pose as its pose) ends on them
+        goal = rest if wp.get_joint_angles() else None
+        path, dist, angle = line_path(kin, q_start, p, q, tool, rest, solve, goal)
         o = wp.options
         return time_line(
             path,
