@@ -129,7 +129,15 @@ def test_window_augmentations_keep_shapes_and_lost_nodes_and_only_move_points_af
     dropped = augment_windows(raw, ("dropout",), np.random.default_rng(3))
     assert 0.02 < np.isnan(dropped[..., 0]).mean() < 0.08
     assert augment_windows(raw, (), rng) is raw
-    assert parse_augments("all") == ("rotate", "scale", "shear", "dropout", "hand_tilt")
+    assert parse_augments("all") == (
+        "rotate",
+        "scale",
+        "shear",
+        "dropout",
+        "hand_tilt",
+        "amplitude",
+        "offset",
+    )
     assert parse_augments("none") == ()
     with pytest.raises(ValueError, match="unknown augmentation 'flip'"):
         parse_augments("rotate,flip")
@@ -166,3 +174,48 @@ def test_hand_tilt_turns_only_the_hand_about_the_wrist_one_rotation_a_window() -
         m = d_out @ np.linalg.pinv(d_in)
         np.testing.assert_allclose(m @ d_in, d_out, atol=1e-4)
         assert np.linalg.svd(m, compute_uv=False).max() <= 1 + 1e-4  # a projection: nothing longer
+
+
+def test_amplitude_scales_motion_about_each_nodes_mean_not_the_shoulders() -> None:
+    """amplitude: elbow, wrist, fingers and object move about their own window means by one factor
+    per axis and window in 0.5-1.5 (the same for all of them: a pushing hand stays on its sponge);
+    the shoulders and lost points stay as they were."""
+    from services.recognizer.training.augment import augment_windows
+
+    rng = np.random.default_rng(0)
+    raw = rng.uniform(0.2, 0.8, (100, 40, 8, 2)).astype(np.float32)
+    raw[0, 5:9, 7] = np.nan
+    raw[1, :, 4] = np.nan  # a finger lost in the whole window
+    out = augment_windows(raw, ("amplitude",), np.random.default_rng(2))
+    np.testing.assert_array_equal(out[:, :, :2], raw[:, :, :2])
+    np.testing.assert_array_equal(np.isnan(out), np.isnan(raw))
+    np.testing.assert_allclose(np.nanmean(out[:, :, 2:], 1), np.nanmean(raw[:, :, 2:], 1), atol=1e-5)
+    factors = []
+    for w in range(2, 100):
+        dev_in = raw[w, :, 2:] - raw[w, :, 2:].mean(0)
+        dev_out = out[w, :, 2:] - out[w, :, 2:].mean(0)
+        f = (dev_out * dev_in).sum((0, 1)) / (dev_in**2).sum((0, 1))  # least squares, per axis
+        np.testing.assert_allclose(dev_out, f * dev_in, atol=1e-5)  # one factor for every node and frame
+        factors.append(f)
+    factors = np.array(factors)
+    assert factors.min() >= 0.5 - 1e-3 and factors.max() <= 1.5 + 1e-3
+    assert factors.std() > 0.2 and abs(factors[:, 0] - factors[:, 1]).mean() > 0.1  # x and y apart
+
+
+def test_offset_moves_only_the_object_by_a_fraction_of_the_shoulder_width() -> None:
+    """offset: the object node moves by one vector per window, within +-0.1 (x) and +-0.15 (y)
+    of that window's shoulder width; every other node and every lost point stays as it was."""
+    from services.recognizer.training.augment import augment_windows
+
+    rng = np.random.default_rng(0)
+    raw = rng.uniform(0.2, 0.8, (200, 40, 8, 2)).astype(np.float32)
+    raw[:, :, 1] = raw[:, :, 0] + np.array([0.2, 0.0], np.float32)  # shoulder width 0.2
+    raw[0, 3:6, 7] = np.nan
+    out = augment_windows(raw, ("offset",), np.random.default_rng(5))
+    np.testing.assert_array_equal(out[:, :, :7], raw[:, :, :7])
+    np.testing.assert_array_equal(np.isnan(out), np.isnan(raw))
+    shift = out[:, :, 7] - raw[:, :, 7]  # [B, T, 2]
+    np.testing.assert_allclose(shift[1:], np.broadcast_to(shift[1:, :1], shift[1:].shape), atol=1e-5)
+    per_window = shift[1:, 0] / 0.2
+    assert np.abs(per_window[:, 0]).max() <= 0.1 + 1e-4 and np.abs(per_window[:, 1]).max() <= 0.15 + 1e-4
+    assert per_window[:, 0].std() > 0.04 and per_window[:, 1].std() > 0.06

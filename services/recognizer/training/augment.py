@@ -10,6 +10,8 @@ resampling (`resample_tempo`), on held-out sessions the training never sees.
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 
 from services.recognizer.training.dataset import Session
@@ -72,11 +74,20 @@ WINDOW_AUGMENTS: dict[str, str] = {
     "finger landmark lost for a burst of 5-20 frames",
     "hand_tilt": "in half the windows, the hand's points (pinky, index, thumb) turned out of the "
     "image plane about the wrist by up to 80 degrees (a 3D rotation, then dropped depth)",
+    "amplitude": "the arm's, the hand's and the object's motion about their window means scaled, "
+    "x and y apart, each by 0.5-1.5 (the same motion seen foreshortened or from closer)",
+    "offset": "the object moved by one offset per window, up to +-0.1 shoulder widths in x and "
+    "+-0.15 in y (another grip, hover height or camera elevation)",
 }
 
 #: Nodes of the hand that `hand_tilt` turns about the wrist (shared.layout: wrist 3, pinky 4,
 #: index 5, thumb 6).
 _WRIST, _HAND = 3, (4, 5, 6)
+#: Nodes whose motion `amplitude` scales: elbow, wrist, the three fingers and the object (the
+#: shoulders stay: they set the features' origin and unit).
+_MOVING = (2, 3, 4, 5, 6, 7)
+#: `offset`'s largest shift of the object, x and y, in shoulder widths (docs/model.md: the sizes tried)
+OFFSET_RANGE = (0.1, 0.15)
 
 
 def parse_augments(text: str | None) -> tuple[str, ...]:
@@ -122,6 +133,10 @@ def augment_windows(raw: np.ndarray, names: tuple[str, ...], rng: np.random.Gene
         out = np.einsum("bij,btvj->btvi", a, out - centre) + centre
     if "hand_tilt" in names:
         out = _hand_tilt(out, rng)
+    if "amplitude" in names:
+        out = _amplitude(out, rng)
+    if "offset" in names:
+        out = _offset(out, rng)
     if "dropout" in names:
         t, v = out.shape[1], out.shape[2]
         lost = rng.uniform(size=(b, t, v)) < 0.04
@@ -161,4 +176,45 @@ def _hand_tilt(out: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     wrist = out[chosen][:, :, _WRIST : _WRIST + 1, :]  # [n, T, 1, 2]
     rel = out[chosen][:, :, hand, :] - wrist  # NaN stays NaN
     out[np.ix_(chosen, np.arange(out.shape[1]), hand)] = np.einsum("nij,ntvj->ntvi", rot, rel) + wrist
+    return out
+
+
+def _amplitude(out: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """The arm's, hand's and object's motion about each node's own window mean, scaled by one
+    factor per axis and window (the same for every moving node), the shoulders left as they are.
+
+    Why: the features are divided by the shoulder width, so the affine `scale` changes nothing a
+    model sees but the aspect; how far the hand moves *relative to the body* it leaves alone. A
+    camera does not: a cut seen at an angle, or along the stroke, moves a fraction of the planar
+    operator's stroke in the image, and a planar-trained model read 43 % of the 3D operator's cut
+    windows as idle (docs/model.md). One factor for all moving nodes keeps a pushing hand on the
+    sponge it pushes, and each node's mean keeps the pose (hand over, beside or on the object)."""
+    b = out.shape[0]
+    f = rng.uniform(0.5, 1.5, (b, 1, 1, 2)).astype(np.float32)
+    moving = list(_MOVING)
+    part = out[:, :, moving, :]
+    with np.errstate(invalid="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # a node lost in the whole window: mean NaN
+        mean = np.nanmean(part, axis=1, keepdims=True)  # [B, 1, V', 2]
+    out[:, :, moving, :] = mean + f * (part - mean)  # NaN stays NaN
+    return out
+
+
+def _offset(out: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """The object moved by one offset per window, in units of the window's shoulder width.
+
+    Why: where the hand sits relative to the object is something an action's definition leaves
+    free (how the knife is held, how high the hand hovers) and a camera changes (its elevation
+    lifts the hand above the object in the image). On the two generators' test windows the
+    fingertip's median height above the sponge is 0.07 shoulder widths for the planar operator's
+    cut and 0.18 for the 3D operator's, whose idle hand rests 0.23 above it: a planar-trained
+    model read 43 % of the 3D cuts as idle. Offsets this size make the object-relative features
+    say "near the object" rather than "exactly here", so the motion has to tell the action."""
+    b = out.shape[0]
+    with np.errstate(invalid="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # a shoulder lost in the whole window
+        width = np.nanmedian(np.linalg.norm(out[:, :, 1] - out[:, :, 0], axis=-1), axis=1)  # [B]
+    width = np.where(np.isfinite(width), width, 0.0).astype(np.float32)
+    shift = rng.uniform(-1.0, 1.0, (b, 2)).astype(np.float32) * np.array(OFFSET_RANGE, np.float32)
+    out[:, :, 7, :] += (shift * width[:, None])[:, None, :]  # NaN stays NaN
     return out
