@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -189,7 +190,9 @@ def test_amplitude_scales_motion_about_each_nodes_mean_not_the_shoulders() -> No
     out = augment_windows(raw, ("amplitude",), np.random.default_rng(2))
     np.testing.assert_array_equal(out[:, :, :2], raw[:, :, :2])
     np.testing.assert_array_equal(np.isnan(out), np.isnan(raw))
-    np.testing.assert_allclose(np.nanmean(out[:, :, 2:], 1), np.nanmean(raw[:, :, 2:], 1), atol=1e-5)
+    with np.errstate(invalid="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # the finger lost in all of window 1
+        np.testing.assert_allclose(np.nanmean(out[:, :, 2:], 1), np.nanmean(raw[:, :, 2:], 1), atol=1e-5)
     factors = []
     for w in range(2, 100):
         dev_in = raw[w, :, 2:] - raw[w, :, 2:].mean(0)
@@ -203,9 +206,9 @@ def test_amplitude_scales_motion_about_each_nodes_mean_not_the_shoulders() -> No
 
 
 def test_offset_moves_only_the_object_by_a_fraction_of_the_shoulder_width() -> None:
-    """offset: the object node moves by one vector per window, within +-0.1 (x) and +-0.15 (y)
-    of that window's shoulder width; every other node and every lost point stays as it was."""
-    from services.recognizer.training.augment import augment_windows
+    """offset: the object node moves by one vector per window, within OFFSET_RANGE (x, y) of that
+    window's shoulder width; every other node and every lost point stays as it was."""
+    from services.recognizer.training.augment import OFFSET_RANGE, augment_windows
 
     rng = np.random.default_rng(0)
     raw = rng.uniform(0.2, 0.8, (200, 40, 8, 2)).astype(np.float32)
@@ -217,5 +220,6 @@ def test_offset_moves_only_the_object_by_a_fraction_of_the_shoulder_width() -> N
     shift = out[:, :, 7] - raw[:, :, 7]  # [B, T, 2]
     np.testing.assert_allclose(shift[1:], np.broadcast_to(shift[1:, :1], shift[1:].shape), atol=1e-5)
     per_window = shift[1:, 0] / 0.2
-    assert np.abs(per_window[:, 0]).max() <= 0.1 + 1e-4 and np.abs(per_window[:, 1]).max() <= 0.15 + 1e-4
-    assert per_window[:, 0].std() > 0.04 and per_window[:, 1].std() > 0.06
+    (rx, ry) = OFFSET_RANGE
+    assert np.abs(per_window[:, 0]).max() <= rx + 1e-4 and np.abs(per_window[:, 1]).max() <= ry + 1e-4
+    assert per_window[:, 0].std() > 0.4 * rx and per_window[:, 1].std() > 0.4 * ry  # uniform: 0.58

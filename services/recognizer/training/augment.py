@@ -76,8 +76,8 @@ WINDOW_AUGMENTS: dict[str, str] = {
     "image plane about the wrist by up to 80 degrees (a 3D rotation, then dropped depth)",
     "amplitude": "the arm's, the hand's and the object's motion about their window means scaled, "
     "x and y apart, each by 0.5-1.5 (the same motion seen foreshortened or from closer)",
-    "offset": "the object moved by one offset per window, up to +-0.1 shoulder widths in x and "
-    "+-0.15 in y (another grip, hover height or camera elevation)",
+    "offset": "the object moved by one offset per window, up to +-0.2 shoulder widths in x and "
+    "+-0.3 in y (another grip, hover height or camera elevation)",
 }
 
 #: Nodes of the hand that `hand_tilt` turns about the wrist (shared.layout: wrist 3, pinky 4,
@@ -86,8 +86,9 @@ _WRIST, _HAND = 3, (4, 5, 6)
 #: Nodes whose motion `amplitude` scales: elbow, wrist, the three fingers and the object (the
 #: shoulders stay: they set the features' origin and unit).
 _MOVING = (2, 3, 4, 5, 6, 7)
-#: `offset`'s largest shift of the object, x and y, in shoulder widths (docs/model.md: the sizes tried)
-OFFSET_RANGE = (0.1, 0.15)
+#: `offset`'s largest shift of the object, x and y, in shoulder widths. Half of it raised the
+#: cross-generator figures less (docs/model.md, *Augmentation*).
+OFFSET_RANGE = (0.2, 0.3)
 
 
 def parse_augments(text: str | None) -> tuple[str, ...]:
@@ -209,7 +210,8 @@ def _offset(out: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     fingertip's median height above the sponge is 0.07 shoulder widths for the planar operator's
     cut and 0.18 for the 3D operator's, whose idle hand rests 0.23 above it: a planar-trained
     model read 43 % of the 3D cuts as idle. Offsets this size make the object-relative features
-    say "near the object" rather than "exactly here", so the motion has to tell the action."""
+    say "near the object" rather than "exactly here", so the motion has to tell the action (a
+    planar-trained model then read 86 % of the 3D cuts as cut)."""
     b = out.shape[0]
     with np.errstate(invalid="ignore"), warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)  # a shoulder lost in the whole window
