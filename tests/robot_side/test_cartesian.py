@@ -140,6 +140,20 @@ def test_a_line_sent_while_the_arm_moves_still_runs_straight_to_its_goal(limb, s
     assert np.linalg.norm(sim.hand_pose()[0] - goal) < 0.001
 
 
+def _line_to_default_pose(limb, goal, opts: MotionWaypointOptions | None = None) -> MotionTrajectory:
+    """go_to_cartesian_pose's no-argument request: a Cartesian line to the pose of the SDK's
+    default joint angles (`goal`), with those angles as the null-space bias."""
+    wp = MotionWaypoint(limb=limb, options=opts) if opts is not None else MotionWaypoint(limb=limb)
+    wp.set_cartesian_pose(
+        {"position": list(goal.position), "orientation": list(goal.orientation)},
+        "right_hand",
+        list(MOTION_DEFAULT),
+    )
+    traj = MotionTrajectory(limb=limb, trajectory_options=TrajectoryOptions("CARTESIAN"))
+    traj.append_waypoint(wp)
+    return traj
+
+
 def test_the_no_argument_go_to_cartesian_pose_turns_173_degrees_on_the_line(limb, sim) -> None:
     """go_to_cartesian_pose with no arguments: the pose of the SDK's default joint angles, those
     angles as the bias. The short way round ran j4 into its limit and the wrist flipped between
@@ -149,14 +163,7 @@ def test_the_no_argument_go_to_cartesian_pose_turns_173_degrees_on_the_line(limb
     kin = sim.kin
     goal = kin.fk(MOTION_DEFAULT)
     opts = MotionWaypointOptions(max_joint_speed_ratio=1.0)
-    wp = MotionWaypoint(limb=limb, options=opts)
-    wp.set_cartesian_pose(
-        {"position": list(goal.position), "orientation": list(goal.orientation)},
-        "right_hand",
-        list(MOTION_DEFAULT),
-    )
-    traj = MotionTrajectory(limb=limb, trajectory_options=TrajectoryOptions("CARTESIAN"))
-    traj.append_waypoint(wp)
+    traj = _line_to_default_pose(limb, goal, opts)
     p0, q0 = sim.hand_pose()[0].copy(), sim.hand_pose()[1].copy()
     result, measured, hand, speed, trajectory = _run(sim, traj)
     assert result, result.errorId
@@ -191,15 +198,7 @@ def test_a_line_no_joint_path_can_follow_is_refused_naming_the_joint_and_limit(
     lower[4], upper[4] = -0.5, 0.5
     monkeypatch.setattr(kin, "lower", lower)
     monkeypatch.setattr(kin, "upper", upper)
-    goal = kin.fk(MOTION_DEFAULT)
-    wp = MotionWaypoint(limb=limb)
-    wp.set_cartesian_pose(
-        {"position": list(goal.position), "orientation": list(goal.orientation)},
-        "right_hand",
-        list(MOTION_DEFAULT),
-    )
-    traj = MotionTrajectory(limb=limb, trajectory_options=TrajectoryOptions("CARTESIAN"))
-    traj.append_waypoint(wp)
+    traj = _line_to_default_pose(limb, kin.fk(MOTION_DEFAULT))
     before = sim.joint_state().positions.copy()
     result = traj.send_trajectory(timeout=10)
     assert not result
