@@ -138,6 +138,7 @@ def test_window_augmentations_keep_shapes_and_lost_nodes_and_only_move_points_af
         "hand_tilt",
         "amplitude",
         "offset",
+        "free_offset",
     )
     assert parse_augments("none") == ()
     with pytest.raises(ValueError, match="unknown augmentation 'flip'"):
@@ -223,3 +224,20 @@ def test_offset_moves_only_the_object_by_a_fraction_of_the_shoulder_width() -> N
     (rx, ry) = OFFSET_RANGE
     assert np.abs(per_window[:, 0]).max() <= rx + 1e-4 and np.abs(per_window[:, 1]).max() <= ry + 1e-4
     assert per_window[:, 0].std() > 0.4 * rx and per_window[:, 1].std() > 0.4 * ry  # uniform: 0.58
+
+
+def test_free_offset_moves_the_object_only_where_the_class_leaves_it_free() -> None:
+    """free_offset: cut and idle windows get the offset; stab, flip and push windows (defined by
+    the hand's contact with the item) stay exactly as they were; without labels it refuses."""
+    from services.recognizer.training.augment import FREE_OFFSET_CLASSES, augment_windows
+
+    rng = np.random.default_rng(0)
+    raw = rng.uniform(0.2, 0.8, (50, 40, 8, 2)).astype(np.float32)
+    labels = [("cut", "stab", "flip", "push", "idle")[i % 5] for i in range(50)]
+    out = augment_windows(raw, ("free_offset",), np.random.default_rng(6), labels=labels)
+    np.testing.assert_array_equal(out[:, :, :7], raw[:, :, :7])
+    for i, lab in enumerate(labels):
+        moved = not np.array_equal(out[i, :, 7], raw[i, :, 7])
+        assert moved == (lab in FREE_OFFSET_CLASSES), (i, lab)
+    with pytest.raises(ValueError, match="class label"):
+        augment_windows(raw, ("free_offset",), np.random.default_rng(6))

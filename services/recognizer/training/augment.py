@@ -11,6 +11,7 @@ resampling (`resample_tempo`), on held-out sessions the training never sees.
 from __future__ import annotations
 
 import warnings
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -78,7 +79,14 @@ WINDOW_AUGMENTS: dict[str, str] = {
     "x and y apart, each by 0.5-1.5 (the same motion seen foreshortened or from closer)",
     "offset": "the object moved by one offset per window, up to +-0.2 shoulder widths in x and "
     "+-0.3 in y (another grip, hover height or camera elevation)",
+    "free_offset": "offset, only in windows whose class leaves the hand's place at the item free "
+    "(cut: the hover height; idle and non-actions), not where it is defined by contact (stab, flip, push)",
 }
+
+#: The classes whose windows `free_offset` moves: their definitions do not fix where the hand is
+#: relative to the item (a cut's knife hovers at the grip's height; an idle hand rests anywhere).
+#: A stab goes into the item, a flip under it, a push against its side.
+FREE_OFFSET_CLASSES = frozenset({"cut", "idle"})
 
 #: Nodes of the hand that `hand_tilt` turns about the wrist (shared.layout: wrist 3, pinky 4,
 #: index 5, thumb 6).
@@ -104,11 +112,17 @@ def parse_augments(text: str | None) -> tuple[str, ...]:
     return names
 
 
-def augment_windows(raw: np.ndarray, names: tuple[str, ...], rng: np.random.Generator) -> np.ndarray:
+def augment_windows(
+    raw: np.ndarray,
+    names: tuple[str, ...],
+    rng: np.random.Generator,
+    labels: Sequence[str] | None = None,
+) -> np.ndarray:
     """Raw node windows [B, N_w, V, 2] (NaN = lost) transformed by the named augmentations.
 
     One affine map per window (not per frame: a camera does not move within 2 s), about the
-    window's mean left shoulder; NaN stays NaN."""
+    window's mean left shoulder; NaN stays NaN. `labels` (each window's class name) is needed by
+    `free_offset` only."""
     if not names:
         return raw
     b = raw.shape[0]
@@ -138,6 +152,12 @@ def augment_windows(raw: np.ndarray, names: tuple[str, ...], rng: np.random.Gene
         out = _amplitude(out, rng)
     if "offset" in names:
         out = _offset(out, rng)
+    if "free_offset" in names:
+        if labels is None or len(labels) != b:
+            raise ValueError("free_offset needs each window's class label")
+        free = np.array([lab in FREE_OFFSET_CLASSES for lab in labels], dtype=bool)
+        if free.any():
+            out[free] = _offset(out[free], rng)
     if "dropout" in names:
         t, v = out.shape[1], out.shape[2]
         lost = rng.uniform(size=(b, t, v)) < 0.04

@@ -415,7 +415,12 @@ def _features(
 
     raw = ws.raw(rows)
     if augments:
-        raw = augment_windows(raw, tuple(augments), rng if rng is not None else np.random.default_rng())
+        raw = augment_windows(
+            raw,
+            tuple(augments),
+            rng if rng is not None else np.random.default_rng(),
+            labels=[ws.classes[int(y)] for y in ws.labels[rows]],
+        )
     return preprocess_windows(raw, ws.cfg).x
 
 
