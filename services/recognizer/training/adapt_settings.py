@@ -66,7 +66,8 @@ class AdaptSettings(TeleopSettings):
     augment: tuple[str, ...] = Field(
         DEFAULTS["augment"],
         json_schema_extra={"metavar": "NAMES"},
-        description="window augmentations per step, comma-separated (rotate, scale, shear, dropout, all, none)",
+        description="window augmentations per step, comma-separated (those of teleop train: rotate, "
+        "scale, shear, dropout, ..., all, none)",
     )
     recalibrate: bool = Field(
         DEFAULTS["recalibrate"], description="re-estimate BatchNorm statistics on the clips first"

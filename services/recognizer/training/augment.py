@@ -224,9 +224,9 @@ def _amplitude(out: np.ndarray, rng: np.random.Generator) -> np.ndarray:
 def _offset(out: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     """The object moved by one offset per window, in units of the window's shoulder width.
 
-    Why: where the hand sits relative to the object is something an action's definition leaves
-    free (how the knife is held, how high the hand hovers) and a camera changes (its elevation
-    lifts the hand above the object in the image). On the two generators' test windows the
+    Why: where the hand sits relative to the object is partly left free by an action's definition
+    (how the knife is held, how high the hand hovers; not a push's contact, see `free_offset`) and
+    changed by a camera (its elevation lifts the hand above the object in the image). On the two generators' test windows the
     fingertip's median height above the sponge is 0.07 shoulder widths for the planar operator's
     cut and 0.18 for the 3D operator's, whose idle hand rests 0.23 above it: a planar-trained
     model read 43 % of the 3D cuts as idle. Offsets this size make the object-relative features

@@ -67,7 +67,8 @@ class RecognizerTrainSettings(TeleopSettings):
         _TRAIN.augment,
         json_schema_extra={"metavar": "NAMES"},
         description="window augmentations drawn for every training batch, comma-separated: rotate, "
-        "scale, shear, dropout, or all (docs/model.md says what each measured)",
+        "scale, shear, dropout, hand_tilt, amplitude, offset, free_offset, or all (docs/model.md says "
+        "what each measured)",
     )
     schedule: Literal["plateau", "cosine"] = Field(
         _TRAIN.schedule,  # type: ignore[arg-type]
