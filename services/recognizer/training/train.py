@@ -415,11 +415,9 @@ def _features(
 
     raw = ws.raw(rows)
     if augments:
+        labels = [ws.classes[int(y)] for y in ws.labels[rows]] if "free_offset" in augments else None
         raw = augment_windows(
-            raw,
-            tuple(augments),
-            rng if rng is not None else np.random.default_rng(),
-            labels=[ws.classes[int(y)] for y in ws.labels[rows]],
+            raw, tuple(augments), rng if rng is not None else np.random.default_rng(), labels=labels
         )
     return preprocess_windows(raw, ws.cfg).x
 

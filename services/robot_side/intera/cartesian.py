@@ -155,11 +155,14 @@ def line_path(
     rest = np.asarray(rest, dtype=float)
     q0 = np.asarray(q_start, dtype=float).copy()
     known = _goal_configuration(kin, goal, p1, qb, tool)
+
+    def weak() -> tuple[np.ndarray, str | None]:
+        # continued from the start with the weak pull towards `rest`: the lines this always solved
+        return _continued(kin, q0, p0, p1, qa, qb, dist, angle, tool, solve, lambda s: rest, NULLSPACE_PULL)
+
     trouble = None
     if known is None:
-        path, trouble = _continued(
-            kin, q0, p0, p1, qa, qb, dist, angle, tool, solve, lambda s: rest, NULLSPACE_PULL
-        )
+        path, trouble = weak()
         if trouble is None:
             return path, dist, angle
     q_goal = known if known is not None else solve(p1, qb, rest)
@@ -177,9 +180,7 @@ def line_path(
     if planned_trouble is None:
         return path, dist, turn
     if known is not None:
-        path, trouble = _continued(
-            kin, q0, p0, p1, qa, qb, dist, angle, tool, solve, lambda s: rest, NULLSPACE_PULL
-        )
+        path, trouble = weak()
         if trouble is None:
             return path, dist, angle
     raise LineOutOfReachError(
